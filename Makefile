@@ -1,0 +1,44 @@
+# Every install step lives here: `make demo` and `make test` work from a fresh clone.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+DEMO_MISSION := datasets/tamar-m5
+DEMO_OUT     := results/demo
+
+.PHONY: all venv demo test bench lint datasets clean
+
+all: test
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[test,archive]"
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	RERUN_ANALYTICS=0 $(BIN)/auvgraph smooth $(DEMO_MISSION) --out $(DEMO_OUT) --rrd --force
+	$(BIN)/auvgraph evaluate $(DEMO_MISSION) $(DEMO_OUT)
+	@echo "Results: $(DEMO_OUT)/ (trajectory.csv, currents.csv, summary.json)"
+	@echo "Rerun recording: $(DEMO_OUT)/recording.rrd  (open it with: $(BIN)/auvgraph view $(DEMO_OUT))"
+
+test: $(STAMP)
+	RERUN_ANALYTICS=0 MPLBACKEND=Agg $(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks
+
+lint: $(STAMP)
+	$(BIN)/python -m pip install --quiet "ruff>=0.5"
+	$(BIN)/ruff check auvgraph factors tests benchmarks
+
+datasets: $(STAMP)
+	$(BIN)/python -m auvgraph.sim.datasets --all
+
+clean:
+	rm -rf $(VENV) results

@@ -1,0 +1,5 @@
+import sys
+
+from auvgraph.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""The ``auvgraph`` command line (FORMAT.md "Command line"). One module per sub-command."""

@@ -1,0 +1,154 @@
+"""Results of a solution (FORMAT.md "Results of a solution").
+
+A :class:`Result` is what every method returns: the trajectory table, the current
+profile table, the summary dictionary, and optionally extra tables (the online
+smoother's causal estimate) and a callback that writes the Rerun recording.
+:func:`write_result` builds the directory beside the target and renames it into
+place only when everything is written, so a failed or interrupted run leaves
+nothing at ``out``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from auvgraph.errors import MissionFormatError
+from auvgraph.io.tables import CURRENT_COLUMNS, RESULT_FORMAT, TRAJECTORY_COLUMNS, Table
+
+
+@dataclass
+class Result:
+    """One solution of one mission.
+
+    ``trajectory`` has :data:`TRAJECTORY_COLUMNS`, ``currents`` has
+    :data:`CURRENT_COLUMNS` (sigmas NaN where a method produces none).
+    ``extra_tables`` maps a file name (``"causal.csv"``) to an additional table.
+    ``diagnostics`` holds in-memory arrays for the viewer (residuals, outlier
+    flags, covariances); it is not written to disk by :func:`write_result`.
+    """
+
+    trajectory: Table
+    currents: Table
+    summary: dict
+    extra_tables: dict[str, Table] = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def method(self) -> str:
+        return str(self.summary.get("method", ""))
+
+
+def format_table_csv(table: Table) -> str:
+    """CSV text of a table with the exact float repr (round-trips bit for bit)."""
+    names = table.column_names
+    cols = [table[n] for n in names]
+    lines = [",".join(names)]
+    for row in zip(*cols):
+        lines.append(",".join(repr(float(x)) if np.isfinite(x) else ("nan" if np.isnan(x) else repr(float(x))) for x in row))
+    return "\n".join(lines) + "\n"
+
+
+def _check_columns(table: Table, required: tuple[str, ...], what: str) -> None:
+    missing = [c for c in required if c not in table]
+    if missing:
+        raise ValueError(f"{what} is missing columns {missing}")
+
+
+def write_result(
+    result: Result,
+    out: str | Path,
+    *,
+    recording: Callable[[Path], None] | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write ``result`` to the directory ``out`` atomically.
+
+    The files are written into a temporary directory beside ``out`` and renamed
+    into place at the end; on any exception (including KeyboardInterrupt) the
+    temporary directory is removed and ``out`` is untouched. ``recording``, if
+    given, is called with the path of ``recording.rrd`` to write. An existing
+    ``out`` is replaced only with ``overwrite=True``.
+    """
+    out = Path(out)
+    _check_columns(result.trajectory, TRAJECTORY_COLUMNS, "trajectory")
+    _check_columns(result.currents, CURRENT_COLUMNS, "currents")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; choose another --out or pass --force")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        summary = {"format": RESULT_FORMAT, **{k: v for k, v in result.summary.items() if k != "format"}}
+        (tmp / "trajectory.csv").write_text(format_table_csv(_ordered(result.trajectory, TRAJECTORY_COLUMNS)))
+        (tmp / "currents.csv").write_text(format_table_csv(_ordered(result.currents, CURRENT_COLUMNS)))
+        for fname, table in result.extra_tables.items():
+            (tmp / fname).write_text(format_table_csv(table))
+        if recording is not None:
+            recording(tmp / "recording.rrd")
+        (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, sort_keys=False) + "\n")
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            os.rename(out, old)
+            os.rename(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _ordered(table: Table, columns: tuple[str, ...]) -> Table:
+    """The FORMAT columns first, in order, then any additional ones."""
+    rest = [c for c in table.column_names if c not in columns]
+    return Table(table.name, {c: table[c] for c in (*columns, *rest)}, table.source)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if np.isfinite(f) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def load_result(path: str | Path) -> Result:
+    """Load a result directory written by :func:`write_result`."""
+    from auvgraph.io.mission import read_csv_table  # the one CSV reader of the package
+
+    path = Path(path)
+    summary_file = path / "summary.json"
+    if not summary_file.is_file():
+        raise MissionFormatError(summary_file, "result has no summary.json")
+    try:
+        summary = json.loads(summary_file.read_text())
+    except json.JSONDecodeError as exc:
+        raise MissionFormatError(summary_file, f"is not valid JSON ({exc.msg})", exc.lineno) from None
+    if summary.get("format") != RESULT_FORMAT:
+        raise MissionFormatError(summary_file, f"unknown result format {summary.get('format')!r}, expected {RESULT_FORMAT!r}")
+    trajectory = read_csv_table(path / "trajectory.csv", "trajectory", TRAJECTORY_COLUMNS, allow_nan=True)
+    currents = read_csv_table(path / "currents.csv", "currents", CURRENT_COLUMNS, allow_nan=True)
+    extra = {}
+    for f in sorted(path.glob("*.csv")):
+        if f.name not in ("trajectory.csv", "currents.csv"):
+            extra[f.name] = read_csv_table(f, f.stem, ("t",), allow_nan=True)
+    return Result(trajectory, currents, summary, extra)

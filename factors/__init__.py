@@ -1,0 +1,1 @@
+"""factors: GTSAM factors for model-aided AUV navigation (importable on their own)."""

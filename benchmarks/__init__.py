@@ -1,0 +1,1 @@
+"""Benchmarks of auvgraph: `make bench` (python -m benchmarks) runs them all."""

@@ -1,0 +1,229 @@
+"""Tests of factors.imu: preintegration/ImuFactor at truth, bias factors, IMU outlier gates."""
+
+import time
+
+import numpy as np
+import pytest
+import gtsam
+
+from factors.imu import (ImuNoise, bias_prior_factor, bias_random_walk_factor, hampel_gate,
+                         imu_factor, or_gate, preintegrate, preintegration_params)
+from factors.keys import B, V, X
+
+G_NED = np.array([0.0, 0.0, 9.81])
+NOISE = ImuNoise()
+
+
+def constant_acceleration_case(a_ned, R_nb, v0, p0, T=1.0, rate=100):
+    """Truth and noise-free IMU samples for constant attitude and NED acceleration a_ned."""
+    n = int(round(T * rate))
+    f_body = R_nb.T @ (np.asarray(a_ned) - G_NED)
+    f = np.tile(f_body, (n, 1))
+    w = np.zeros((n, 3))
+    dt = np.full(n, 1.0 / rate)
+    v1 = v0 + a_ned * T
+    p1 = p0 + v0 * T + 0.5 * a_ned * T ** 2
+    return f, w, dt, p1, v1
+
+
+def imu_values(R, p0, v0, p1, v1, bias=None):
+    vals = gtsam.Values()
+    rot = gtsam.Rot3(R)
+    vals.insert(X(0), gtsam.Pose3(rot, p0))
+    vals.insert(V(0), v0)
+    vals.insert(X(1), gtsam.Pose3(rot, p1))
+    vals.insert(V(1), v1)
+    vals.insert(B(0), gtsam.imuBias.ConstantBias() if bias is None else bias)
+    return vals
+
+
+def test_params_are_ned_with_noise_densities():
+    params = preintegration_params(NOISE)
+    np.testing.assert_allclose(params.n_gravity, G_NED)
+    np.testing.assert_allclose(np.diag(params.getAccelerometerCovariance()), NOISE.accel_noise_density ** 2)
+
+
+def test_stationary_imu_gives_zero_error():
+    params = preintegration_params(NOISE)
+    R = np.eye(3)
+    f, w, dt, p1, v1 = constant_acceleration_case(np.zeros(3), R, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(f[0], [0.0, 0.0, -9.81])
+    pim = preintegrate(params, gtsam.imuBias.ConstantBias(), f, w, dt)
+    factor = imu_factor(0, 1, pim)
+    vals = imu_values(R, np.zeros(3), np.zeros(3), p1, v1)
+    assert np.max(np.abs(factor.unwhitenedError(vals))) < 1e-9
+
+
+def test_accelerating_descent_zero_error_at_truth_and_velocity_sign():
+    params = preintegration_params(NOISE)
+    R = gtsam.Rot3.Ypr(0.7, -0.4, 0.05).matrix()  # yaw 40°, nose down 23°
+    a = np.array([0.2, -0.1, 0.05])
+    v0, p0 = np.array([1.5, 0.4, 0.8]), np.array([10.0, -5.0, 2.0])
+    f, w, dt, p1, v1 = constant_acceleration_case(a, R, v0, p0)
+    pim = preintegrate(params, gtsam.imuBias.ConstantBias(), f, w, dt)
+    factor = imu_factor(0, 1, pim)
+    vals = imu_values(R, p0, v0, p1, v1)
+    assert np.max(np.abs(factor.unwhitenedError(vals))) < 1e-9
+    # ImuFactor error is [rotation, position, velocity], preintegrated minus state-implied:
+    # moving V(1) by δ (NED) changes the velocity residual by −R0ᵀ δ, p1 by δ the position one.
+    delta = np.array([0.01, -0.02, 0.005])
+    vals.update(V(1), v1 + delta)
+    err = factor.unwhitenedError(vals)
+    np.testing.assert_allclose(err[6:9], -R.T @ delta, atol=1e-9)
+    np.testing.assert_allclose(err[:6], 0.0, atol=1e-9)
+    vals.update(V(1), v1)
+    vals.update(X(1), gtsam.Pose3(gtsam.Rot3(R), p1 + delta))
+    err = factor.unwhitenedError(vals)
+    np.testing.assert_allclose(err[3:6], -R.T @ delta, atol=1e-9)
+    vals.update(X(1), gtsam.Pose3(gtsam.Rot3(R).compose(gtsam.Rot3.Expmap(np.array([1e-3, 0, 0]))), p1))
+    np.testing.assert_allclose(factor.unwhitenedError(vals)[:3], [-1e-3, 0, 0], atol=1e-9)
+
+
+def test_bias_random_walk_sigma_scales_with_sqrt_dt():
+    dt = 4.0
+    factor = bias_random_walk_factor(0, 1, dt, NOISE)
+    vals = gtsam.Values()
+    vals.insert(B(0), gtsam.imuBias.ConstantBias())
+    sigma_a = NOISE.accel_bias_rw * np.sqrt(dt)
+    vals.insert(B(1), gtsam.imuBias.ConstantBias(np.array([sigma_a, 0, 0]), np.zeros(3)))
+    np.testing.assert_allclose(factor.unwhitenedError(vals), [sigma_a, 0, 0, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(factor.error(vals), 0.5, rtol=1e-9)  # one sigma: ½·1²
+
+
+def test_bias_prior_whitened_by_initial_sigma():
+    factor = bias_prior_factor(0, NOISE)
+    vals = gtsam.Values()
+    vals.insert(B(0), gtsam.imuBias.ConstantBias(np.zeros(3), np.array([0, 0, 2 * NOISE.gyro_bias_sigma])))
+    np.testing.assert_allclose(factor.error(vals), 0.5 * 4.0, rtol=1e-9)
+
+
+def test_preintegrate_rejects_bad_dt():
+    params = preintegration_params(NOISE)
+    with pytest.raises(ValueError):
+        preintegrate(params, gtsam.imuBias.ConstantBias(), np.zeros((2, 3)), np.zeros((2, 3)), np.array([0.01, 0.0]))
+
+
+# --- outlier gates --------------------------------------------------------------
+
+def test_or_gate_single_spike_is_dropped_and_previous_value_held():
+    a = np.zeros((10, 3))
+    a[:, 0] = np.linspace(0.0, 0.09, 10)  # 0.01 per step, well inside 0.25
+    a[4, 0] += 1.0
+    clean, rejected = or_gate(a)
+    assert rejected.tolist() == [i == 4 for i in range(10)]
+    np.testing.assert_allclose(clean[4], a[3])
+    np.testing.assert_allclose(clean[5:], a[5:])
+
+
+def test_or_gate_threshold_and_axes():
+    a = np.zeros((3, 3))
+    a[1, 1] = 0.24  # below threshold on y
+    a[2, 2] = 5.0   # z is not checked by default (thesis: x and y only)
+    _, rejected = or_gate(a)
+    assert not rejected.any()
+    _, rejected = or_gate(a, axes=(0, 1, 2))
+    assert rejected.tolist() == [False, False, True]
+
+
+def test_or_gate_previous_reading_rejects_sample_after_spike():
+    a = np.zeros((6, 3))
+    a[2, 0] = 1.0
+    _, rejected = or_gate(a, reference="previous")
+    assert rejected.tolist() == [False, False, True, True, False, False]
+
+
+def test_or_gate_locks_out_after_a_genuine_step_unless_max_hold():
+    a = np.zeros((100, 3))
+    a[50:, 0] = 0.5
+    _, rejected = or_gate(a)
+    assert rejected[50:].all() and not rejected[:50].any()
+    _, rejected = or_gate(a, max_hold=5)
+    assert rejected[50:55].all() and not rejected[55:].any()
+
+
+def test_hampel_gate_follows_a_genuine_step_where_the_or_gate_locks_out():
+    rng = np.random.default_rng(4)
+    a = 0.01 * rng.standard_normal((500, 3))
+    a[250:, 0] += 0.5  # a real surge-acceleration change, twice the OR threshold
+    clean, rejected = hampel_gate(a)
+    assert not rejected[245:256].any()
+    np.testing.assert_allclose(clean[260:, 0].mean(), 0.5, atol=0.01)
+    # 3σ on Gaussian noise flags 0.27 % per axis: ~4 of 1500 axis-samples expected.
+    assert rejected.sum() < 15
+    _, or_rejected = or_gate(a)
+    assert or_rejected[250:].all()
+
+
+def spiky_specific_force(n, fraction, seed, noise=0.02, rate=25.0):
+    """Smooth body-axes specific force + white noise + spikes on ``fraction`` of samples.
+
+    White noise σ = 0.02 m/s² gives a mean sample-to-sample fluctuation of
+    0.02·√2·√(2/π) ≈ 0.023 m/s², the thesis' 0.025 m/s² (§5.3.3). Spikes are
+    0.4–3 m/s² with random sign on every axis.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    true = np.stack([0.15 * np.sin(2 * np.pi * t / 20.0), 0.08 * np.sin(2 * np.pi * t / 13.0 + 1.0),
+                     -9.81 + 0.05 * np.sin(2 * np.pi * t / 9.0)], axis=1)
+    measured = true + noise * rng.standard_normal((n, 3))
+    spikes = rng.random(n) < fraction
+    k = int(spikes.sum())
+    measured[spikes] += rng.choice([-1.0, 1.0], (k, 3)) * rng.uniform(0.4, 3.0, (k, 3))
+    return true, measured, spikes, 1.0 / rate
+
+
+def gate_scores(true, clean, rejected, spikes, dt):
+    """(precision, recall, max horizontal velocity error after integrating the cleaned signal)."""
+    hits = np.sum(rejected & spikes)
+    precision = hits / max(1, rejected.sum())
+    recall = hits / max(1, spikes.sum())
+    velocity_error = np.cumsum((clean - true)[:, :2] * dt, axis=0)  # horizontal, body axes
+    return np.array([precision, recall, float(np.max(np.linalg.norm(velocity_error, axis=1)))])
+
+
+GATES = {
+    "or_held": lambda a: or_gate(a),
+    "or_previous": lambda a: or_gate(a, reference="previous"),
+    "hampel": lambda a: hampel_gate(a),
+}
+
+
+def mean_scores(fraction, seeds=(1, 2, 3), n=6000):
+    """Scores of every gate averaged over seeded 240 s records at 25 Hz."""
+    totals = {name: np.zeros(3) for name in GATES}
+    for seed in seeds:
+        true, measured, spikes, dt = spiky_specific_force(n, fraction, seed)
+        for name, gate in GATES.items():
+            totals[name] += gate_scores(true, *gate(measured), spikes, dt) / len(seeds)
+    return totals
+
+
+# 240 s of 0.02 m/s² white noise at 25 Hz integrates to 0.02·√(240/25) ≈ 0.06 m/s per
+# axis (1 σ); the max over the record of the horizontal norm is ~2–3 times that.
+NOISE_FLOOR_VELOCITY = 0.2
+
+
+@pytest.mark.parametrize("fraction", [0.10, 0.25])
+def test_hampel_beats_or_gate_on_spiky_data(fraction):
+    scores = mean_scores(fraction)
+    hampel = scores["hampel"]
+    assert hampel[0] > 0.97 and hampel[1] > 0.97, scores
+    assert hampel[2] < NOISE_FLOOR_VELOCITY, scores
+    for name in ("or_held", "or_previous"):
+        assert hampel[0] > scores[name][0], scores   # precision
+        assert hampel[2] < scores[name][2], scores   # velocity error
+
+
+def test_gates_tie_with_few_spikes():
+    # At the thesis' lowest outlier rate (2 %) both gates reach the noise floor.
+    scores = mean_scores(0.02)
+    for name, (precision, recall, verr) in scores.items():
+        assert recall > 0.97 and verr < NOISE_FLOOR_VELOCITY, (name, scores)
+
+
+def test_or_gate_is_fast_on_a_long_mission():
+    _, measured, _, _ = spiky_specific_force(360_000, 0.25, seed=3)
+    start = time.perf_counter()
+    or_gate(measured)
+    elapsed = time.perf_counter() - start
+    assert elapsed < 0.5, elapsed

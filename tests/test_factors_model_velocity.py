@@ -1,0 +1,113 @@
+"""Tests of factors.model_velocity: V − C − R v_model at truth, signs, noise, correlation."""
+
+import numpy as np
+import pytest
+import gtsam
+
+from factors import custom
+from factors.keys import C, V
+from factors.model_velocity import (BASELINE_MODEL_RMS, correlated_sigma, model_sigma,
+                                    model_velocity_factor)
+
+R_NB = gtsam.Rot3.Ypr(1.2, -0.44, 0.03).matrix()  # heading 69°, pitch −25° (nose down), roll 2°
+V_MODEL = np.array([2.0, 0.05, 0.1])               # body axes, relative to water
+CURRENT = np.array([0.6, -0.5, 0.0])
+SIGMA = np.array([0.13, 0.03, 0.02])
+
+
+def truth_values():
+    vals = gtsam.Values()
+    vals.insert(V(0), CURRENT + R_NB @ V_MODEL)
+    vals.insert(C(0), CURRENT)
+    return vals
+
+
+def test_zero_error_at_truth():
+    factor = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    assert np.max(np.abs(factor.unwhitenedError(truth_values()))) < 1e-12
+
+
+def test_error_sign_and_units():
+    factor = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    delta = np.array([0.1, -0.2, 0.05])
+    vals = truth_values()
+    vals.update(V(0), vals.atVector(V(0)) + delta)
+    np.testing.assert_allclose(factor.unwhitenedError(vals), delta, atol=1e-12)  # +δ in V → +δ
+    vals = truth_values()
+    vals.update(C(0), CURRENT + delta)
+    np.testing.assert_allclose(factor.unwhitenedError(vals), -delta, atol=1e-12)  # +δ in C → −δ
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_noise_is_body_axes_sigma(axis):
+    # A one-sigma error along body axis i (rotated to NED) whitens to norm 1.
+    factor = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    vals = truth_values()
+    vals.update(V(0), vals.atVector(V(0)) + R_NB[:, axis] * SIGMA[axis])
+    np.testing.assert_allclose(factor.error(vals), 0.5, rtol=1e-9)
+
+
+def test_robust_kernel_option():
+    factor = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA, robust_kernel="huber")
+    vals = truth_values()
+    vals.update(V(0), vals.atVector(V(0)) + R_NB[:, 0] * 10 * SIGMA[0])
+    # Huber (k = 1.345): cost k(|e| − k/2) instead of ½e² for |e| = 10.
+    np.testing.assert_allclose(factor.error(vals), 1.345 * (10 - 1.345 / 2), rtol=1e-6)
+
+
+def test_known_attitude_error_bound():
+    # Treating the INS attitude as known: 0.01° of attitude error at 2 m/s.
+    dtheta = np.deg2rad(0.01)
+    R_err = R_NB @ gtsam.Rot3.Expmap(np.array([0.0, 0.0, dtheta])).matrix()
+    v_err = np.linalg.norm((R_err - R_NB) @ np.array([2.0, 0.0, 0.0]))
+    assert v_err < 0.36e-3
+    np.testing.assert_allclose(v_err, dtheta * 2.0, rtol=1e-6)
+
+
+def test_model_sigma():
+    np.testing.assert_allclose(model_sigma(), BASELINE_MODEL_RMS)
+    np.testing.assert_allclose(model_sigma((0.03, 0.04, 0.0), speed=2.0, speed_fraction=0.02),
+                               [0.05, np.hypot(0.04, 0.04), 0.04])
+
+
+def test_correlated_sigma_limits():
+    sigma = np.array([0.1, 0.02, 0.02])
+    np.testing.assert_allclose(correlated_sigma(sigma, 0.0, 0.1), sigma)
+    np.testing.assert_allclose(correlated_sigma(sigma, 1e-3, 0.1), sigma, rtol=1e-12)  # τ ≪ Δt
+    np.testing.assert_allclose(correlated_sigma(sigma, 100.0, 0.1), sigma * np.sqrt(2000.0), rtol=1e-3)
+    np.testing.assert_allclose(correlated_sigma(sigma, 10.0, 0.1, form="simple"), sigma * 10.0)
+    np.testing.assert_allclose(correlated_sigma(sigma, 0.05, 0.1, form="simple"), sigma)
+
+
+def test_correlated_sigma_matches_variance_of_the_mean_of_an_ar1_process():
+    # Empirical check of the claim in the docstring: with σ_eff the mean of N correlated
+    # samples has the variance σ_eff²/N that N independent factors would imply.
+    rng = np.random.default_rng(11)
+    tau, dt, n, trials = 2.0, 0.1, 2000, 400
+    rho = np.exp(-dt / tau)
+    e = np.empty((trials, n))
+    e[:, 0] = rng.standard_normal(trials)
+    shocks = rng.standard_normal((trials, n)) * np.sqrt(1 - rho ** 2)
+    for i in range(1, n):  # 2000 steps over 400 trials at once
+        e[:, i] = rho * e[:, i - 1] + shocks[:, i]
+    empirical = np.var(e.mean(axis=1))
+    predicted = correlated_sigma(1.0, tau, dt) ** 2 / n
+    # 400 trials: the sample variance has a relative SD of √(2/400) ≈ 7 %.
+    assert abs(empirical / predicted - 1.0) < 0.25, (empirical, predicted)
+
+
+def test_custom_version_matches_builtin_and_its_jacobians():
+    builtin = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    cf = custom.model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    vals = truth_values()
+    vals.update(V(0), vals.atVector(V(0)) + np.array([0.3, 0.1, -0.2]))
+    np.testing.assert_allclose(cf.unwhitenedError(vals), builtin.unwhitenedError(vals), atol=1e-12)
+    np.testing.assert_allclose(cf.error(vals), builtin.error(vals), rtol=1e-12)
+    A_cf, b_cf = cf.linearize(vals).jacobian()
+    A_bi, b_bi = builtin.linearize(vals).jacobian()
+    # Same keys in a different order: compare per key.
+    cols_cf = dict(zip(cf.keys(), np.split(A_cf, 2, axis=1)))
+    cols_bi = dict(zip(builtin.keys(), np.split(A_bi, 2, axis=1)))
+    for key in (V(0), C(0)):
+        np.testing.assert_allclose(cols_cf[key], cols_bi[key], atol=1e-9)
+    np.testing.assert_allclose(b_cf, b_bi, atol=1e-9)

@@ -11,17 +11,15 @@ nothing at ``out``.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from auvgraph.errors import MissionFormatError
+from auvgraph.io.mission import atomic_directory, format_csv, jsonable, read_csv_table
 from auvgraph.io.tables import CURRENT_COLUMNS, RESULT_FORMAT, TRAJECTORY_COLUMNS, Table
+
+_RESERVED_FILES = ("trajectory.csv", "currents.csv", "summary.json", "recording.rrd")
 
 
 @dataclass
@@ -46,14 +44,12 @@ class Result:
         return str(self.summary.get("method", ""))
 
 
-def format_table_csv(table: Table) -> str:
-    """CSV text of a table with the exact float repr (round-trips bit for bit)."""
-    names = table.column_names
-    cols = [table[n] for n in names]
-    lines = [",".join(names)]
-    for row in zip(*cols):
-        lines.append(",".join(repr(float(x)) if np.isfinite(x) else ("nan" if np.isnan(x) else repr(float(x))) for x in row))
-    return "\n".join(lines) + "\n"
+def format_table_csv(table: Table, columns: tuple[str, ...] = ()) -> str:
+    """CSV text of a table with the exact float repr (round-trips bit for bit).
+
+    ``columns`` come first, in order, then the table's other columns.
+    """
+    return format_csv(table, columns)
 
 
 def _check_columns(table: Table, required: tuple[str, ...], what: str) -> None:
@@ -80,31 +76,18 @@ def write_result(
     out = Path(out)
     _check_columns(result.trajectory, TRAJECTORY_COLUMNS, "trajectory")
     _check_columns(result.currents, CURRENT_COLUMNS, "currents")
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} exists; choose another --out or pass --force")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
-        summary = {"format": RESULT_FORMAT, **{k: v for k, v in result.summary.items() if k != "format"}}
-        (tmp / "trajectory.csv").write_text(format_table_csv(_ordered(result.trajectory, TRAJECTORY_COLUMNS)))
-        (tmp / "currents.csv").write_text(format_table_csv(_ordered(result.currents, CURRENT_COLUMNS)))
+    for fname in result.extra_tables:
+        if Path(fname).name != fname or fname in _RESERVED_FILES or not fname.endswith(".csv"):
+            raise ValueError(f"extra table file name {fname!r} must be a plain new *.csv name")
+    summary = {"format": RESULT_FORMAT, **{k: v for k, v in result.summary.items() if k != "format"}}
+    with atomic_directory(out, overwrite) as tmp:
+        (tmp / "trajectory.csv").write_text(format_csv(result.trajectory, TRAJECTORY_COLUMNS), encoding="utf-8")
+        (tmp / "currents.csv").write_text(format_csv(result.currents, CURRENT_COLUMNS), encoding="utf-8")
         for fname, table in result.extra_tables.items():
-            (tmp / fname).write_text(format_table_csv(table))
+            (tmp / fname).write_text(format_csv(table), encoding="utf-8")
         if recording is not None:
             recording(tmp / "recording.rrd")
-        (tmp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2, sort_keys=False) + "\n")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        (tmp / "summary.json").write_text(json.dumps(jsonable(summary), indent=2, sort_keys=False) + "\n", encoding="utf-8")
     return out
 
 
@@ -114,41 +97,28 @@ def _ordered(table: Table, columns: tuple[str, ...]) -> Table:
     return Table(table.name, {c: table[c] for c in (*columns, *rest)}, table.source)
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if np.isfinite(f) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+_jsonable = jsonable  # the old private name
 
 
 def load_result(path: str | Path) -> Result:
     """Load a result directory written by :func:`write_result`."""
-    from auvgraph.io.mission import read_csv_table  # the one CSV reader of the package
-
     path = Path(path)
     summary_file = path / "summary.json"
     if not summary_file.is_file():
         raise MissionFormatError(summary_file, "result has no summary.json")
     try:
-        summary = json.loads(summary_file.read_text())
+        summary = json.loads(summary_file.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise MissionFormatError(summary_file, "is not UTF-8 text (a binary file?)") from None
     except json.JSONDecodeError as exc:
         raise MissionFormatError(summary_file, f"is not valid JSON ({exc.msg})", exc.lineno) from None
-    if summary.get("format") != RESULT_FORMAT:
-        raise MissionFormatError(summary_file, f"unknown result format {summary.get('format')!r}, expected {RESULT_FORMAT!r}")
+    if not isinstance(summary, dict) or summary.get("format") != RESULT_FORMAT:
+        found = summary.get("format") if isinstance(summary, dict) else None
+        raise MissionFormatError(summary_file, f"unknown result format {found!r}, expected {RESULT_FORMAT!r}")
     trajectory = read_csv_table(path / "trajectory.csv", "trajectory", TRAJECTORY_COLUMNS, allow_nan=True)
     currents = read_csv_table(path / "currents.csv", "currents", CURRENT_COLUMNS, allow_nan=True)
     extra = {}
     for f in sorted(path.glob("*.csv")):
         if f.name not in ("trajectory.csv", "currents.csv"):
-            extra[f.name] = read_csv_table(f, f.stem, ("t",), allow_nan=True)
+            extra[f.name] = read_csv_table(f, f.stem, (), allow_nan=True)
     return Result(trajectory, currents, summary, extra)

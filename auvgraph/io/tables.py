@@ -61,6 +61,10 @@ class Table:
     def __getitem__(self, column: str) -> np.ndarray:
         return self.columns[column]
 
+    def __repr__(self) -> str:
+        # Short: the default dataclass repr would print every array in full.
+        return f"Table({self.name!r}, {len(self)} rows: {', '.join(self.columns)})"
+
     def __contains__(self, column: str) -> bool:
         return column in self.columns
 

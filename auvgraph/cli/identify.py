@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibrate", type=Path, default=None, metavar="BASE.json",
                    help="calibrate this baseline model instead of identifying from scratch")
     p.add_argument("--thrust", action="store_true", help="identify the thrust coefficient too")
+    p.add_argument("--segments", type=lambda text: [s for s in text.split(",") if s], default=None,
+                   metavar="NAMES", help="use only these named segments of the mission manifest, "
+                   "comma separated (e.g. run1,run2,run3,run4)")
     p.add_argument("--force", action="store_true", help="replace MODEL.json if it exists")
     p.set_defaults(func=run)
 

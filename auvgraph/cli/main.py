@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from auvgraph import progress
 
     progress.set_quiet(args.quiet)
+    _terminate_like_interrupt()
     try:
         status = args.func(args)
     except AuvgraphError as exc:
@@ -60,6 +61,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"auvgraph {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
     return EXIT_OK if status is None else int(status)
+
+
+def _terminate_like_interrupt() -> None:
+    """Make SIGTERM unwind like Ctrl-C, so temporary result directories are removed."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (e.g. called from a worker): leave it alone
+        pass
 
 
 if __name__ == "__main__":

@@ -1,0 +1,501 @@
+"""What the thesis pipeline and the comparison filters share: time grid, INS accelerations, start state.
+
+Every baseline follows the same steps (thesis §5.3, Figure 5.3):
+
+1. **Time grid.** The filter runs at the thesis' INS rate, 25 Hz (Δt = 0.04 s,
+   §5.2.1), because its process noise Q = 1e-8·I is per step (§5.3.4). The grid
+   starts at the start of the descent t_d (below) and ends at the end of the IMU
+   and attitude logs.
+2. **INS accelerations.** From the specific force f (body axes) and the attitude,
+   the body-axes acceleration over ground is a_b = f + R_nbᵀ g with
+   g = [0, 0, 9.81] NED (a level vehicle at rest reads f = [0, 0, −9.81], a_b = 0).
+   It is averaged over each 0.04 s grid interval (the IMU may log faster than
+   25 Hz), optionally cleaned by the thesis' OR gate on body x and y
+   (:func:`factors.imu.or_gate`, §5.3.3), and rotated to NED: a_n = R_nb a_b.
+   The gate compares each sample with the last accepted one, so as the thesis
+   states it, one accepted spike (or a genuine step above 0.25 m/s²) is held for
+   the rest of the mission: on the simulated Tamar missions that happened and
+   rejected 99.5 % of the samples. We therefore re-accept a sample after
+   ``or_max_hold`` = 12 rejections in a row (0.48 s), far longer than any spike.
+3. **The filter's frame.** The thesis writes the filter of eqs 5.4–5.5 in surge and
+   sway, u, v. Here its two horizontal axes are **NED north and east**: the state
+   [u̇, v̇, u, v] is [a_N, a_E, v_N, v_E], and aiding velocities given in body axes
+   (model, water track, DVL) are rotated to NED with the attitude before fusion.
+   Reason: in body axes the derivative of the velocity is a_b − ω × v_b, a
+   transport term F cannot represent, so a turning vehicle would be filtered
+   wrongly; in NED the state's derivative is exactly the INS acceleration. For a
+   straight descent at constant attitude and equal σ on both axes the two
+   formulations give the same velocity (the gain commutes with the rotation), so
+   the thesis' results carry over. The aiding σ is therefore one value for both
+   horizontal axes (:class:`BaselineConfig`).
+4. **Position.** North and east are the trapezoid integral of the filtered NED
+   velocity from the start position; down is the depth sensor interpolated to the
+   grid, and v_D its time derivative (central differences). The thesis fuses only
+   u, v and has no position covariance: the sigma columns are NaN.
+5. **Start state from the surface GPS** (:func:`surface_start`). The start of the
+   descent t_d is the time of the last GPS fix before the depth first exceeds
+   ``dive_depth_m``. With the fixes p_i of the last ``surface_window_s`` seconds
+   (t_i ≤ t_d) and the INS displacement D(t_i) relative to t_d (double integral of
+   the NED acceleration), each axis is fitted by weighted least squares
+
+       p_i = p_d + v_d (t_i − t_d) + D(t_i),      weights 1 / σ_i²,
+
+   i.e. p_d is the (weighted) mean of the surface fixes, each carried to t_d by
+   the vehicle's own motion (fixes more than 4 σ off the fit are dropped and the
+   fit repeated, against GPS outliers), and v_d is the GPS-derived ground velocity at the
+   start of the descent (the thesis' "GPS-aided INS" initial condition, §5.3.4).
+   The INS used here is the OR-gated one for every method, so that all methods
+   start from the same state. The filter starts from x0 = [a_N, a_E, v_d], a the
+   median gated NED acceleration over the last second before t_d (one sample may
+   be an outlier), with P0 of :func:`initial_covariance`.
+
+After bottom lock the descent methods (thesis, model-aided, water-track) switch
+to the DVL bottom track where it is valid, as a vehicle would (and as the thesis
+assumes: "once the AUV ... has acquired the DVL bottom-lock, the accuracy of the
+INS localisation solution will be maintained", §5.1), so the final error is the
+descent's error carried to the end of the mission. ``unaided`` never uses it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from auvgraph.baselines.kalman import THESIS_PROCESS_NOISE, fuse
+from auvgraph.errors import InsufficientDataError
+from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
+from factors.imu import or_gate as thesis_or_gate
+
+GRAVITY_NED = np.array([0.0, 0.0, 9.81])
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """Settings of the baselines, with the thesis' values and where they come from.
+
+    Sigmas are 1-σ, SI units; a mission's manifest ``sensors`` block overrides the
+    sensor ones (see :func:`config_for_mission`).
+    """
+
+    filter_rate_hz: float = 25.0        # thesis INS log rate (§5.2.1); Q is per step
+    process_noise: float = THESIS_PROCESS_NOISE  # Q = 1e-8 I (§5.3.4)
+    sigma_ins: float = 0.025            # σ_INS, m/s²: mean step fluctuation (§5.3.3)
+    sigma_model: float | None = None    # σ of the model velocity; None: the model's velocity_rms
+    sigma_model_default: float = 0.13   # Table 2.4 surge RMS of the baseline (used if the model has none)
+    sigma_water_track: float = 0.3      # Table 2.1 DVL water-track aided INS, m/s
+    sigma_current_prior: float = 0.0    # m/s added (in quadrature) to water-relative aiding used as ground velocity
+    sigma_dvl: float = 0.004            # Table 5.1 bottom track, m/s ...
+    sigma_dvl_fraction: float = 0.002   # ... or 0.2 % of the velocity, whichever is larger
+    sigma_v0: float = 0.05              # GPS-aided INS velocity at the start (Table 2.1)
+    or_threshold: float = 0.25          # OR gate, m/s² between 0.04 s samples (§5.3.3)
+    or_max_hold: int | None = 12        # re-accept after this many rejections in a row (0.48 s)
+    dive_depth_m: float = 1.0           # depth that marks the dive
+    surface_window_s: float = 20.0      # GPS fixes used for the start state
+    flow_threshold: float = 0.001       # Algorithm 1 step limit, m/s per step (§5.3.5)
+    flow_step_s: float = 0.04           # ... the "step": one 25 Hz sample (0.03 m of depth at 25°)
+    layer_thickness_m: float = 1.0      # depth bins of currents.csv
+    output_rate_hz: float = 5.0         # rows of trajectory.csv (the filter runs at filter_rate_hz)
+    dvl_after_lock: bool = True         # descent methods use the bottom track after lock
+    initial_covariance: str = "steady-state"  # P0: "steady-state" or "gps" (initial_covariance())
+
+
+def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineConfig:
+    """``base`` with the sensor sigmas of the manifest's ``sensors`` block where given.
+
+    Recognised keys: ``water_track.sigma``, ``dvl.sigma``, ``dvl.sigma_fraction``.
+    (The IMU block gives noise densities of the raw samples, not the thesis' σ_INS
+    of step-to-step fluctuation, so σ_INS keeps its thesis value.)
+    """
+    base = base or BaselineConfig()
+    sensors = dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {})
+    changes = {}
+
+    def positive(block: str, key: str):
+        try:
+            x = float((sensors.get(block) or {}).get(key))
+        except (TypeError, ValueError):
+            return None
+        return x if np.isfinite(x) and x > 0 else None
+
+    for field_name, block, key in (("sigma_water_track", "water_track", "sigma"),
+                                   ("sigma_dvl", "dvl", "sigma"),
+                                   ("sigma_dvl_fraction", "dvl", "sigma_fraction")):
+        x = positive(block, key)
+        if x is not None:
+            changes[field_name] = x
+    return replace(base, **changes) if changes else base
+
+
+# --- rotations ---------------------------------------------------------------------------
+def rotation_body_to_ned(roll, pitch, yaw) -> np.ndarray:
+    """R_nb (N, 3, 3) of Z-Y-X Euler angles (NED to body): v_ned = R_nb v_body."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    R = np.empty(np.shape(roll) + (3, 3))
+    R[..., 0, 0] = cp * cy
+    R[..., 0, 1] = sr * sp * cy - cr * sy
+    R[..., 0, 2] = cr * sp * cy + sr * sy
+    R[..., 1, 0] = cp * sy
+    R[..., 1, 1] = sr * sp * sy + cr * cy
+    R[..., 1, 2] = cr * sp * sy - sr * cy
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = sr * cp
+    R[..., 2, 2] = cr * cp
+    return R
+
+
+def body_to_ned(R_nb: np.ndarray, v_body: np.ndarray) -> np.ndarray:
+    """Rotate (N, 3) body-axes vectors to NED."""
+    return np.einsum("nij,nj->ni", R_nb, v_body)
+
+
+def body_acceleration(specific_force: np.ndarray, R_nb: np.ndarray) -> np.ndarray:
+    """a_b = f + R_nbᵀ g (body axes, m/s²): the INS acceleration over ground."""
+    return specific_force + np.einsum("nji,j->ni", R_nb, GRAVITY_NED)
+
+
+def attitude_at(mission, t: np.ndarray) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw at ``t`` (linear interpolation, yaw unwrapped)."""
+    att = mission.attitude
+    return np.column_stack([np.interp(t, att.t, att["roll"]), np.interp(t, att.t, att["pitch"]),
+                            np.interp(t, att.t, np.unwrap(att["yaw"]))])
+
+
+def bin_average(t_samples: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Mean of the samples within half a grid step of each grid time; interpolated where none.
+
+    values (M, K) -> (N, K). ``grid`` is uniform.
+    """
+    values = np.asarray(values, dtype=float).reshape(len(t_samples), -1)
+    n = len(grid)
+    if n == 1:
+        return np.array([[np.interp(grid[0], t_samples, c) for c in values.T]])
+    dt = grid[1] - grid[0]
+    k = np.floor((t_samples - grid[0]) / dt + 0.5).astype(np.int64)
+    inside = (k >= 0) & (k < n)
+    k, vals = k[inside], values[inside]
+    counts = np.bincount(k, minlength=n)
+    out = np.empty((n, values.shape[1]))
+    have = counts > 0
+    for j in range(values.shape[1]):
+        sums = np.bincount(k, weights=vals[:, j], minlength=n)
+        col = np.full(n, np.nan)
+        col[have] = sums[have] / counts[have]
+        col[~have] = np.interp(grid[~have], t_samples, values[:, j])
+        out[:, j] = col
+    return out
+
+
+# --- the grid and the INS ------------------------------------------------------------------
+@dataclass
+class DescentData:
+    """Everything a baseline needs on its filter grid (NED unless said otherwise)."""
+
+    t: np.ndarray                 # (N,) grid times, t[0] = t_d
+    dt: float
+    R_nb: np.ndarray              # (N, 3, 3)
+    acc_body: np.ndarray          # (N, 3) a_b, OR-gated when asked
+    acc_ned: np.ndarray           # (N, 3) R_nb a_b
+    rejected: np.ndarray          # (N,) bool, samples the OR gate rejected
+    depth: np.ndarray             # (N,) depth sensor interpolated
+    start_position: np.ndarray    # (2,) north, east at t_d
+    start_velocity: np.ndarray    # (2,) ground velocity at t_d
+    start_acceleration: np.ndarray  # (2,) NED acceleration at t_d (median of the last second)
+    start_velocity_sigma: float   # its 1-σ: max(σ_v0, the fit's σ)
+    surface_window: tuple[float, float]
+    t_lock: float | None          # first valid bottom-track sample after t_d
+
+
+def descent_start(mission, config: BaselineConfig) -> float:
+    """t_d: the last GPS fix before the depth first exceeds ``config.dive_depth_m``."""
+    if not mission.has("gps") or len(mission.gps) == 0:
+        raise InsufficientDataError(
+            f"mission {mission.name} has no gps.csv: the baselines start from the surface GPS fixes")
+    depth = mission.depth
+    deep = np.flatnonzero(depth["depth"] > config.dive_depth_m)
+    t_dive = depth.t[deep[0]] if deep.size else depth.t[-1]
+    before = mission.gps.t[mission.gps.t <= t_dive]
+    if before.size == 0:
+        raise InsufficientDataError(
+            f"mission {mission.name}: gps.csv has no fix before the dive at t = {t_dive:.1f} s")
+    return float(before[-1])
+
+
+def bottom_lock_time(mission, t_start: float) -> float | None:
+    """First valid DVL bottom-track sample at or after ``t_start`` (None without lock)."""
+    if not mission.has("dvl"):
+        return None
+    dvl = mission.dvl
+    ok = np.flatnonzero((dvl["valid"] > 0.5) & (dvl.t >= t_start))
+    return float(dvl.t[ok[0]]) if ok.size else None
+
+
+def _ins_acceleration(mission, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_nb on the grid, body acceleration averaged onto the grid)."""
+    imu = mission.imu
+    att_imu = attitude_at(mission, imu.t)
+    R_imu = rotation_body_to_ned(att_imu[:, 0], att_imu[:, 1], att_imu[:, 2])
+    a_body = body_acceleration(imu.as_array("fx", "fy", "fz"), R_imu)
+    att = attitude_at(mission, grid)
+    return rotation_body_to_ned(att[:, 0], att[:, 1], att[:, 2]), bin_average(imu.t, a_body, grid)
+
+
+def prepare_descent(mission, config: BaselineConfig, or_gate: bool) -> DescentData:
+    """Grid, INS accelerations (OR-gated if ``or_gate``), depth and the GPS start state."""
+    for stream in ("imu", "attitude", "depth"):
+        if not mission.has(stream) or len(mission.streams[stream]) < 2:
+            raise InsufficientDataError(f"mission {mission.name} has too few {stream} samples")
+    t_d = descent_start(mission, config)
+    t_end = min(mission.imu.t[-1], mission.attitude.t[-1])
+    dt = 1.0 / config.filter_rate_hz
+    window0 = max(t_d - config.surface_window_s, mission.imu.t[0], mission.attitude.t[0])
+    if t_end - t_d < 2 * dt:
+        raise InsufficientDataError(f"mission {mission.name}: no IMU data after the descent start")
+    # One grid from the start of the surface window; the descent part starts at t_d.
+    n_pre = int(np.floor((t_d - window0) / dt))
+    n_post = int(np.floor((t_end - t_d) / dt + 1e-9))
+    full = t_d + dt * np.arange(-n_pre, n_post + 1)
+    R_full, a_raw = _ins_acceleration(mission, full)
+    a_gated, rejected = thesis_or_gate(a_raw, threshold=config.or_threshold, axes=(0, 1),
+                                       max_hold=config.or_max_hold)
+    # The start state is the same for every method: from the gated INS (module docstring, 5).
+    start_pos, start_vel, start_vel_sigma = surface_start(
+        mission, full[: n_pre + 1], body_to_ned(R_full[: n_pre + 1], a_gated[: n_pre + 1])[:, :2], t_d)
+    # Initial acceleration state: median of the gated NED acceleration over the last second
+    # (a single sample may be an outlier, and the steady-state P0 would trust it for ~10 s).
+    last = slice(max(0, n_pre + 1 - int(round(1.0 / dt))), n_pre + 1)
+    start_acc = np.median(body_to_ned(R_full[last], a_gated[last])[:, :2], axis=0)
+    if not or_gate:
+        rejected = np.zeros(len(full), dtype=bool)
+    a_full = a_gated if or_gate else a_raw
+    acc_ned_full = body_to_ned(R_full, a_full)
+    sl = slice(n_pre, None)
+    t = full[sl]
+    return DescentData(
+        t=t, dt=dt, R_nb=R_full[sl], acc_body=a_full[sl], acc_ned=acc_ned_full[sl],
+        rejected=rejected[sl], depth=np.interp(t, mission.depth.t, mission.depth["depth"]),
+        start_position=start_pos, start_velocity=start_vel, start_acceleration=start_acc,
+        start_velocity_sigma=max(config.sigma_v0, start_vel_sigma),
+        surface_window=(float(full[0]), t_d), t_lock=bottom_lock_time(mission, t_d))
+
+
+def surface_start(mission, t_pre: np.ndarray, acc_pre: np.ndarray,
+                  t_d: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Position and ground velocity (north, east) at t_d from the surface fixes (module docstring, 5).
+
+    Also returns the 1-σ of the fitted velocity (from the fixes' σ, per axis).
+
+    ``t_pre`` is the grid from the start of the surface window to t_d (last
+    element), ``acc_pre`` the NED horizontal INS acceleration on it.
+    """
+    gps = mission.gps
+    use = (gps.t >= t_pre[0] - 1e-9) & (gps.t <= t_d + 1e-9)
+    if use.sum() < 2:
+        raise InsufficientDataError(
+            f"mission {mission.name}: fewer than two GPS fixes before the descent start at t = {t_d:.1f} s")
+    tf = gps.t[use]
+    fixes = np.column_stack([gps["north"][use], gps["east"][use]])
+    sigma = np.where(gps["sigma"][use] > 0, gps["sigma"][use], 1.0)
+    # D(t) relative to t_d: integrate backwards from t_d (D(t_d) = 0, Ḋ(t_d) = 0).
+    if len(t_pre) >= 2:
+        dt = t_pre[1] - t_pre[0]
+        vel = _cumtrapz(acc_pre, dt)
+        vel -= vel[-1]
+        disp = _cumtrapz(vel, dt)
+        disp -= disp[-1]
+        D = np.column_stack([np.interp(tf, t_pre, disp[:, j]) for j in (0, 1)])
+    else:
+        D = np.zeros_like(fixes)
+    tau = tf - t_d
+    A = np.column_stack([np.ones_like(tau), tau]) / sigma[:, None]
+    b = (fixes - D) / sigma[:, None]
+    use = np.ones(len(tau), dtype=bool)
+    for _ in range(3):  # drop fixes more than 4 σ off the line (GPS outliers), refit
+        sol, *_ = np.linalg.lstsq(A[use], b[use], rcond=None)
+        normalised = np.linalg.norm(A @ sol - b, axis=1)
+        keep = normalised <= max(4.0, 3.0 * float(np.median(normalised[use])))
+        if keep.sum() < 2 or np.array_equal(keep, use):
+            break
+        use = keep
+    velocity_sigma = float(np.sqrt(np.linalg.inv(A[use].T @ A[use])[1, 1]))
+    return sol[0], sol[1], velocity_sigma
+
+
+def _cumtrapz(y: np.ndarray, dt: float) -> np.ndarray:
+    """Cumulative trapezoid integral along axis 0, starting at 0."""
+    out = np.zeros_like(y, dtype=float)
+    out[1:] = np.cumsum(0.5 * dt * (y[1:] + y[:-1]), axis=0)
+    return out
+
+
+# --- aiding --------------------------------------------------------------------------------
+def stream_velocity_ned(mission, stream: str, data: DescentData) -> tuple[np.ndarray, np.ndarray]:
+    """A body-axes velocity stream (dvl or water_track) on the grid, in NED (N, 3), and its validity.
+
+    Each grid time takes the nearest earlier valid sample if it is at most one
+    sample interval old (the DVL logs at 0.5–2 Hz); elsewhere NaN / invalid.
+    """
+    table = mission.streams[stream]
+    ok = table["valid"] > 0.5
+    vel_body = np.full((len(data.t), 3), np.nan)
+    valid = np.zeros(len(data.t), dtype=bool)
+    if ok.sum() == 0:
+        return vel_body, valid
+    ts = table.t[ok]
+    vs = table.as_array("vx", "vy", "vz")[ok]
+    interval = float(np.median(np.diff(table.t))) if len(table) > 1 else 1.0
+    j = np.searchsorted(ts, data.t + 1e-9, side="right") - 1
+    fresh = (j >= 0)
+    age = np.where(fresh, data.t - ts[np.clip(j, 0, None)], np.inf)
+    valid = fresh & (age <= 1.5 * interval)
+    vel_body[valid] = vs[j[valid]]
+    out = np.full_like(vel_body, np.nan)
+    out[valid] = body_to_ned(data.R_nb[valid], vel_body[valid])
+    return out, valid
+
+
+def dvl_sigma(config: BaselineConfig, vel_ned: np.ndarray) -> np.ndarray:
+    """σ of the bottom track: max(σ_dvl, fraction·|v|) (Table 5.1), (N,)."""
+    speed = np.linalg.norm(np.nan_to_num(vel_ned), axis=1)
+    return np.maximum(config.sigma_dvl, config.sigma_dvl_fraction * speed)
+
+
+def water_relative_sigma(sigma: float, config: BaselineConfig) -> float:
+    """σ of a water-relative velocity used as ground velocity: sqrt(σ² + σ²_current,prior)."""
+    return float(np.hypot(sigma, config.sigma_current_prior))
+
+
+def model_sigma(model, config: BaselineConfig) -> float:
+    """σ of the model's horizontal velocity: config, else the model's surge fit RMS, else 0.13."""
+    if config.sigma_model is not None:
+        return float(config.sigma_model)
+    rms = getattr(model, "velocity_rms", None)
+    if rms:
+        return float(rms[0])
+    return config.sigma_model_default
+
+
+def model_velocity_body(mission, model, t: np.ndarray) -> np.ndarray:
+    """Block 1: the model's water-relative velocity (body axes, (N, 3)) at ``t``.
+
+    ``model`` is a :class:`auvgraph.model.parameters.HydroModel` (simulated with
+    :func:`auvgraph.model.hydrodynamics.model_velocity` from the mission's logs), or
+    any callable ``t -> (N, 3)`` body velocity (a seam for tests and other models).
+    """
+    if callable(model):
+        return np.asarray(model(t), dtype=float).reshape(len(t), 3)
+    from auvgraph.model.hydrodynamics import model_velocity
+
+    return model_velocity(model, mission, t_out=t)
+
+
+def model_velocity_ned(mission, model, data: DescentData) -> np.ndarray:
+    """The model velocity on the grid, rotated to NED with the attitude (N, 3)."""
+    return body_to_ned(data.R_nb, model_velocity_body(mission, model, data.t))
+
+
+# --- fusion and output ---------------------------------------------------------------------
+def run_filter(data: DescentData, config: BaselineConfig, aiding: np.ndarray,
+               aiding_sigma: np.ndarray) -> np.ndarray:
+    """Blocks 3/5: fuse the NED INS acceleration with an aiding velocity; (N, 2) NED velocity.
+
+    ``aiding`` (N, 2) NED horizontal, NaN where absent; ``aiding_sigma`` (N,) or scalar.
+    """
+    sig = np.broadcast_to(np.asarray(aiding_sigma, dtype=float), (len(data.t),))
+    sig = np.where(np.all(np.isfinite(aiding), axis=1), sig, np.nan)
+    x0 = np.array([*data.start_acceleration, *data.start_velocity])
+    p0 = initial_covariance(data, config, sig[0])
+    out = fuse(data.acc_ned[:, :2], aiding, np.column_stack([sig, sig]), data.dt,
+               config.sigma_ins, x0, p0, q=config.process_noise)
+    return out.velocity
+
+
+def initial_covariance(data: DescentData, config: BaselineConfig, first_sigma: float) -> np.ndarray:
+    """P0 (4, 4) of the filter at t_d (module docstring, 5).
+
+    ``config.initial_covariance`` "steady-state": the filter's own steady-state
+    (updated) covariance for the aiding σ it starts with, from the discrete
+    Riccati equation — the filter is taken to be running in steady state when the
+    descent begins, as the GPS-aided INS at the surface is; without aiding at the
+    start (unaided) and with "gps": diag(σ²_INS, σ²_INS, σ²_v0, σ²_v0) with σ_v0
+    of the surface fit.
+    """
+    if config.initial_covariance == "steady-state" and np.isfinite(first_sigma):
+        from auvgraph.baselines.kalman import steady_state_gain
+
+        K = steady_state_gain(data.dt, config.sigma_ins, float(first_sigma), config.process_noise)
+        F = np.array([[1.0, 0.0], [data.dt, 1.0]])
+        R = np.diag([config.sigma_ins ** 2, float(first_sigma) ** 2])
+        # updated covariance: with H = I, K = P⁻ (P⁻ + R)⁻¹, so P = (I − K) P⁻ = K R
+        P = K @ R
+        P = 0.5 * (P + P.T)
+        P0 = np.zeros((4, 4))
+        for i in (0, 1):
+            P0[np.ix_([i, i + 2], [i, i + 2])] = P
+        return P0
+    return np.diag([config.sigma_ins ** 2] * 2 + [data.start_velocity_sigma ** 2] * 2)
+
+
+def trajectory_table(data: DescentData, config: BaselineConfig, velocity_ne: np.ndarray) -> Table:
+    """Integrate to position (trapezoid), add depth; decimate to ``output_rate_hz`` (last row kept)."""
+    ne = data.start_position + _cumtrapz(velocity_ne, data.dt)
+    vd = np.gradient(data.depth, data.t) if len(data.t) > 1 else np.zeros(1)
+    step = max(1, int(round(config.filter_rate_hz / config.output_rate_hz)))
+    rows = np.arange(0, len(data.t), step)
+    if rows[-1] != len(data.t) - 1:
+        rows = np.append(rows, len(data.t) - 1)
+    nan = np.full(len(rows), np.nan)
+    cols = dict(t=data.t[rows], north=ne[rows, 0], east=ne[rows, 1], down=data.depth[rows],
+                vn=velocity_ne[rows, 0], ve=velocity_ne[rows, 1], vd=vd[rows],
+                sigma_north=nan, sigma_east=nan, sigma_down=nan)
+    return Table("trajectory", {c: np.asarray(cols[c], dtype=float) for c in TRAJECTORY_COLUMNS})
+
+
+def empty_currents() -> Table:
+    """A currents table with no rows (methods without a current estimate)."""
+    return Table("currents", {c: np.zeros(0) for c in CURRENT_COLUMNS})
+
+
+def currents_by_depth(depth: np.ndarray, current_ne: np.ndarray, thickness: float) -> Table:
+    """Mean current (north, east) in depth bins of ``thickness`` m; depth = bin centre; sigma NaN.
+
+    Depths above the surface count as 0. Only bins with samples are written.
+    """
+    d = np.maximum(np.asarray(depth, dtype=float), 0.0)
+    k = np.floor(d / thickness).astype(np.int64)
+    if len(k) == 0:
+        return empty_currents()
+    counts = np.bincount(k)
+    have = np.flatnonzero(counts)
+    cn = np.bincount(k, weights=current_ne[:, 0])[have] / counts[have]
+    ce = np.bincount(k, weights=current_ne[:, 1])[have] / counts[have]
+    nan = np.full(len(have), np.nan)
+    return Table("currents", {"depth": (have + 0.5) * thickness, "cn": cn, "ce": ce,
+                              "sigma_cn": nan, "sigma_ce": nan})
+
+
+def gate_for(options, method_default: bool) -> bool:
+    """Whether to OR-gate the INS for a method: ``imu_gate`` "thesis" forces it on, "none" off."""
+    gate = getattr(options, "imu_gate", "robust") if options is not None else "robust"
+    if gate == "thesis":
+        return True
+    if gate == "none":
+        return False
+    return method_default
+
+
+def base_summary(method: str, mission, data: DescentData, extra: dict | None = None) -> dict:
+    """Summary fields every baseline writes (the CLI adds runtime and the metrics)."""
+    summary = {
+        "method": method,
+        "mission": mission.name,
+        "descent_start_s": float(data.t[0]),
+        "bottom_lock_s": data.t_lock,
+        "surface_window_s": list(data.surface_window),
+        "filter_rate_hz": 1.0 / data.dt,
+        "imu_rejected_fraction": float(np.mean(data.rejected)) if len(data.rejected) else 0.0,
+    }
+    summary.update(extra or {})
+    return summary

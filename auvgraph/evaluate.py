@@ -1,0 +1,247 @@
+"""Metrics of a solution against the mission's truth, the comparison table, ``auvgraph evaluate``.
+
+Definitions (all horizontal quantities are north/east, NED metres and m/s):
+
+``final_error_m``
+    ‖p̂(t_N) − p(t_N)‖ horizontal, at the last trajectory time t_N, truth
+    linearly interpolated (thesis Figure 5.8: the error at the end of the mission).
+``evaluation_start_s``
+    The start of the evaluated span, the same for every method on a mission: the
+    descent start t_d (the last surface GPS fix before the depth first exceeds
+    1 m, :func:`auvgraph.baselines.common.descent_start`), or the first
+    trajectory time when the mission has no GPS. The surface run before t_d is
+    under GPS for every method and is not evaluated: counting it would lengthen
+    the denominator of the percentage for methods whose trajectory includes it.
+``distance_travelled_m``
+    The 3-D path length Σ‖p(t_{i+1}) − p(t_i)‖ of the **truth** over the
+    evaluated span [max(t_d, t_0), t_N] (truth rows inside the span plus the two
+    interpolated end points), when the mission has truth.csv; otherwise the
+    3-D path length of the result's own trajectory. The truth is used when
+    available so that the denominator of the percentage does not depend on the
+    estimate (a wiggling estimate must not lower its own error percentage).
+    ``distance_source`` says which.
+``final_error_pct_distance``
+    100 · final_error_m / distance_travelled_m (thesis §5.4.2, "% of distance
+    travelled").
+``velocity_rms_mps``
+    sqrt(mean_i ‖v̂_h(t_i) − v_h(t_i)‖²) over the trajectory rows in the
+    evaluated span (thesis Figure 5.4, horizontal velocity RMS).
+``current_rms_mps``
+    sqrt(mean_j ‖ĉ_j − c(d_j)‖²) over the result's current layers j whose depth
+    d_j lies within the depths the vehicle visited during the trajectory span,
+    with current_truth.csv interpolated linearly in depth (and, for a current
+    that changes in time, in time at the first time the vehicle reached d_j).
+    None when the result has no current layers.
+``coverage_2sigma``
+    Fraction of trajectory rows in the evaluated span with (Δn/σ_n)² + (Δe/σ_e)² ≤ 2² (Mahalanobis
+    distance with the diagonal sigmas). None when the sigmas are NaN. For a
+    correct Gaussian 2-D estimate the expected value is 1 − e⁻² ≈ 0.865.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from auvgraph.io.tables import Table
+
+TRUTH_METRICS = ("final_error_m", "final_error_pct_distance", "velocity_rms_mps",
+                 "current_rms_mps", "coverage_2sigma")
+
+
+def path_length(points: np.ndarray) -> float:
+    """Σ ‖p_{i+1} − p_i‖ of an (N, D) polyline."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return 0.0
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def truth_path_length(truth: Table, t0: float, t1: float) -> float:
+    """3-D path length of the truth between t0 and t1 (end points interpolated)."""
+    inside = (truth.t > t0) & (truth.t < t1)
+    t = np.concatenate([[t0], truth.t[inside], [t1]])
+    pts = np.column_stack([np.interp(t, truth.t, truth[c]) for c in ("north", "east", "down")])
+    return path_length(pts)
+
+
+def _interp_columns(table: Table, names, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, table.t, table[c]) for c in names])
+
+
+def current_truth_at(current_truth: Table, depth: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2) north/east truth current at ``depth`` (and times ``t`` when the table has a t column).
+
+    Linear in depth (held beyond the table's depths); for a time-varying table,
+    linear in time between the profiles at the bracketing times.
+    """
+    depth = np.asarray(depth, dtype=float)
+    if "t" not in current_truth or t is None:
+        order = np.argsort(current_truth["depth"], kind="stable")
+        d = current_truth["depth"][order]
+        return np.column_stack([np.interp(depth, d, current_truth[c][order]) for c in ("cn", "ce")])
+    times = np.unique(current_truth["t"])
+    profiles = []
+    for tk in times:  # one profile per distinct time; few of them
+        rows = current_truth["t"] == tk
+        order = np.argsort(current_truth["depth"][rows], kind="stable")
+        d = current_truth["depth"][rows][order]
+        profiles.append(np.column_stack([np.interp(depth, d, current_truth[c][rows][order])
+                                         for c in ("cn", "ce")]))
+    profiles = np.stack(profiles)  # (T, N, 2)
+    t = np.broadcast_to(np.asarray(t, dtype=float), depth.shape)
+    j = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1)
+    j1 = np.clip(j + 1, 0, len(times) - 1)
+    span = times[j1] - times[j]
+    w = np.where(span > 0, np.clip((t - times[j]) / np.where(span > 0, span, 1.0), 0, 1), 0.0)
+    idx = np.arange(len(depth))
+    return profiles[j, idx] * (1 - w)[:, None] + profiles[j1, idx] * w[:, None]
+
+
+def _current_rms(mission, result, truth: Table, t0: float, t1: float):
+    cur = result.currents
+    if len(cur) == 0 or not mission.has("current_truth"):
+        return None
+    inside = (truth.t >= t0) & (truth.t <= t1)
+    t_path = truth.t[inside] if inside.any() else truth.t
+    d_path = truth["down"][inside] if inside.any() else truth["down"]
+    visited = (cur["depth"] >= d_path.min()) & (cur["depth"] <= d_path.max())
+    if not visited.any():
+        return None
+    depths = cur["depth"][visited]
+    times = None
+    if "t" in mission.current_truth:
+        # the first time the vehicle reached each layer depth (descending through it)
+        reached = np.maximum.accumulate(d_path)
+        k = np.clip(np.searchsorted(reached, depths, side="left"), 0, len(t_path) - 1)
+        times = t_path[k]
+    true_c = current_truth_at(mission.current_truth, depths, times)
+    est = np.column_stack([cur["cn"][visited], cur["ce"][visited]])
+    return float(np.sqrt(np.mean(np.sum((est - true_c) ** 2, axis=1))))
+
+
+def evaluation_start(mission, default: float) -> float:
+    """The method-independent start of the evaluated span (see the module docstring)."""
+    from auvgraph.baselines.common import BaselineConfig, descent_start
+    from auvgraph.errors import InsufficientDataError
+
+    try:
+        return max(descent_start(mission, BaselineConfig()), default)
+    except InsufficientDataError:
+        return default
+
+
+def solution_metrics(mission, result) -> dict:
+    """The summary.json metrics of ``result`` on ``mission`` (see the module docstring).
+
+    Without truth.csv only ``distance_travelled_m`` (of the estimate) is returned.
+    """
+    traj = result.trajectory
+    if len(traj) == 0:
+        return {"distance_travelled_m": 0.0, "distance_source": "estimate"}
+    est_pos = traj.as_array("north", "east", "down")
+    metrics: dict = {}
+    if not mission.has("truth") or len(mission.truth) < 2:
+        metrics["distance_travelled_m"] = path_length(est_pos)
+        metrics["distance_source"] = "estimate"
+        return metrics
+    truth = mission.truth
+    overlap = (traj.t >= truth.t[0]) & (traj.t <= truth.t[-1])
+    if not overlap.any():
+        metrics["distance_travelled_m"] = path_length(est_pos)
+        metrics["distance_source"] = "estimate"
+        return metrics
+    t_start = evaluation_start(mission, float(traj.t[overlap][0]))
+    overlap &= traj.t >= t_start
+    if not overlap.any():
+        overlap[np.flatnonzero((traj.t >= truth.t[0]) & (traj.t <= truth.t[-1]))[-1]] = True
+    t = traj.t[overlap]
+    t0, t1 = float(t[0]), float(t[-1])
+    metrics["evaluation_start_s"] = t0
+    distance = truth_path_length(truth, t0, t1)
+    true_pos = _interp_columns(truth, ("north", "east"), t)
+    true_vel = _interp_columns(truth, ("vn", "ve"), t)
+    err = traj.as_array("north", "east")[overlap] - true_pos
+    verr = traj.as_array("vn", "ve")[overlap] - true_vel
+    final = float(np.hypot(*err[-1]))
+    metrics["distance_travelled_m"] = distance
+    metrics["distance_source"] = "truth"
+    metrics["final_error_m"] = final
+    metrics["final_error_pct_distance"] = 100.0 * final / distance if distance > 0 else None
+    metrics["velocity_rms_mps"] = float(np.sqrt(np.mean(np.sum(verr ** 2, axis=1))))
+    metrics["current_rms_mps"] = _current_rms(mission, result, truth, t0, t1)
+    sig = traj.as_array("sigma_north", "sigma_east")[overlap]
+    ok = np.all(np.isfinite(sig) & (sig > 0), axis=1)
+    if ok.any():
+        m2 = np.sum((err[ok] / sig[ok]) ** 2, axis=1)
+        metrics["coverage_2sigma"] = float(np.mean(m2 <= 4.0))
+    else:
+        metrics["coverage_2sigma"] = None
+    return metrics
+
+
+def evaluate_results(mission, results: list, labels: list[str] | None = None) -> list[dict]:
+    """One row per result: label, method, runtime and :func:`solution_metrics` (recomputed)."""
+    rows = []
+    for i, result in enumerate(results):
+        label = labels[i] if labels and i < len(labels) else (result.method or f"result{i + 1}")
+        row = {"label": label, "method": result.method, "mission": mission.name,
+               "runtime_s": result.summary.get("runtime_s")}
+        row.update(solution_metrics(mission, result))
+        rows.append(row)
+    return rows
+
+
+def _fmt(value, digits: int) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+TABLE_COLUMNS = (
+    ("label", "result", None),
+    ("final_error_m", "final error (m)", 2),
+    ("final_error_pct_distance", "% of distance", 2),
+    ("velocity_rms_mps", "velocity RMS (m/s)", 3),
+    ("current_rms_mps", "current RMS (m/s)", 3),
+    ("coverage_2sigma", "2σ coverage", 2),
+    ("runtime_s", "runtime (s)", 2),
+)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """A Markdown table of :func:`evaluate_results` rows (– for a missing value)."""
+    lines = ["| " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
+             "|" + "|".join("---" if d is None else "---:" for _, _, d in TABLE_COLUMNS) + "|"]
+    for row in rows:
+        cells = [str(row.get(k, "")) if d is None else _fmt(row.get(k), d) for k, _, d in TABLE_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_evaluate(args) -> int:
+    """``auvgraph evaluate MISSION RESULT... [--plot DIR] [--json FILE]``."""
+    from auvgraph.io.mission import load_mission
+    from auvgraph.io.results import _jsonable, load_result
+
+    mission = load_mission(args.mission)
+    results = [load_result(p) for p in args.results]
+    labels = [Path(p).name for p in args.results]
+    rows = evaluate_results(mission, results, labels)
+    print(f"mission {mission.name}" + ("" if mission.has("truth") else " (no truth.csv: no error metrics)"))
+    print(markdown_table(rows), end="")
+    if args.json is not None:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
+    if args.plot is not None:
+        try:
+            from auvgraph.viz.plots import thesis_figures
+        except ImportError:
+            print("auvgraph evaluate: --plot needs auvgraph.viz.plots.thesis_figures, which is not available")
+            return 1
+        written = thesis_figures(rows, Path(args.plot), missions={mission.name: (mission, results)})
+        print(f"wrote {len(written)} figures to {args.plot}")
+    return 0

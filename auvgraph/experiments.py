@@ -1,0 +1,172 @@
+"""The methods × missions table: every solution method on every mission, one Markdown/JSON table.
+
+    python -m auvgraph.experiments --missions datasets/tamar-m1 datasets/tamar-m5 --out results/table
+
+runs each method of :data:`auvgraph.methods.METHODS` (the factor graph included)
+on each mission with the Gavia baseline model (or ``--model``), evaluates it
+against the mission's truth (:func:`auvgraph.evaluate.solution_metrics`) and
+writes ``table.md`` (one section per mission plus a summary of the final error in
+% of distance travelled, methods × missions) and ``table.json`` (all rows) into
+``--out``. A method that raises is recorded in its row (``error``) and the run
+goes on. A ``--missions`` entry that is not a directory but a scenario name of
+:mod:`auvgraph.sim.scenarios` is simulated in memory with its shipped seed.
+``--save-results`` also writes each result directory under ``OUT/results``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from auvgraph.evaluate import markdown_table, solution_metrics
+from auvgraph.methods import METHODS, SmoothOptions, method_function
+
+
+def load_or_simulate(spec: str):
+    """A mission from a directory, or simulated from a scenario name."""
+    path = Path(spec)
+    if path.is_dir():
+        from auvgraph.io.mission import load_mission
+
+        return load_mission(path)
+    from auvgraph.sim.scenarios import SCENARIOS, simulate_scenario
+
+    if spec in SCENARIOS:
+        return simulate_scenario(spec)
+    from auvgraph.errors import MissionFormatError
+
+    raise MissionFormatError(spec, "is neither a mission directory nor a scenario name")
+
+
+def run_method(mission, model, method: str, options: SmoothOptions, save_to: Path | None = None) -> dict:
+    """One row: the method's metrics and runtime, or its error."""
+    row = {"mission": mission.name, "method": method, "label": method}
+    try:
+        start = time.perf_counter()
+        result = method_function(method)(mission, model, options)
+        runtime = time.perf_counter() - start
+        result.summary.setdefault("method", method)
+        result.summary["mission"] = mission.name
+        result.summary["runtime_s"] = runtime
+        metrics = solution_metrics(mission, result)
+        result.summary.update(metrics)
+        row.update(metrics)
+        row["runtime_s"] = runtime
+        common = common_span_percentage(mission, result, metrics)
+        if common is not None:
+            row["final_error_pct_from_descent"] = common
+        for key in ("flow_profile", "imu_rejected_fraction"):
+            if key in result.summary:
+                row[key] = result.summary[key]
+        if save_to is not None:
+            from auvgraph.io.results import write_result
+
+            write_result(result, save_to / mission.name / method, overwrite=True)
+    except Exception as exc:  # recorded, not fatal: one failing method must not hide the others
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        row["traceback"] = traceback.format_exc(limit=4)
+    return row
+
+
+def common_span_percentage(mission, result, metrics: dict) -> float | None:
+    """100 · final error / the truth's 3-D path from the descent start to the result's last time.
+
+    The same denominator for every method (the descent start t_d of
+    :func:`auvgraph.baselines.common.descent_start`), whatever span its trajectory
+    covers; None without truth or GPS.
+    """
+    from auvgraph.baselines.common import BaselineConfig, descent_start
+    from auvgraph.evaluate import truth_path_length
+
+    if metrics.get("final_error_m") is None or not mission.has("truth") or len(result.trajectory) == 0:
+        return None
+    try:
+        t_d = descent_start(mission, BaselineConfig())
+    except Exception:
+        return None
+    distance = truth_path_length(mission.truth, t_d, float(result.trajectory.t[-1]))
+    return 100.0 * metrics["final_error_m"] / distance if distance > 0 else None
+
+
+def summary_table(rows: list[dict], methods: list[str], missions: list[str],
+                  key: str = "final_error_pct_distance") -> str:
+    """Methods (rows) × missions (columns) of one metric, Markdown; 'error' where a method failed."""
+    lines = ["| method | " + " | ".join(missions) + " |",
+             "|---|" + "---:|" * len(missions)]
+    by = {(r["mission"], r["method"]): r for r in rows}
+    for method in methods:
+        cells = []
+        for mission in missions:
+            r = by.get((mission, method), {})
+            v = r.get(key)
+            cells.append("error" if "error" in r else ("–" if v is None else f"{v:.2f}"))
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(rows: list[dict], methods: list[str], missions: list[str], out: Path) -> None:
+    """table.md and table.json into ``out``."""
+    from auvgraph.io.results import _jsonable
+
+    out.mkdir(parents=True, exist_ok=True)
+    parts = ["# Methods × missions\n",
+             "Final position error in % of distance travelled (truth path length over the "
+             "trajectory's span), per method and mission:\n\n",
+             summary_table(rows, methods, missions),
+             "\nFinal position error in metres (the percentages above divide by each result's own "
+             "time span: the baselines start at the descent, the graph may cover the whole mission):\n\n",
+             summary_table(rows, methods, missions, key="final_error_m"),
+             "\nFinal position error in % of the truth's distance from the start of the descent "
+             "(the GPS fix the baselines start from) to the end: one denominator for all methods:\n\n",
+             summary_table(rows, methods, missions, key="final_error_pct_from_descent")]
+    for mission in missions:
+        mine = [r for r in rows if r["mission"] == mission]
+        parts.append(f"\n## {mission}\n")
+        parts.append(markdown_table([r for r in mine if "error" not in r]))
+        for r in mine:
+            if "error" in r:
+                parts.append(f"\n- {r['method']}: failed: {r['error']}\n")
+    (out / "table.md").write_text("".join(parts))
+    (out / "table.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m auvgraph.experiments", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--missions", nargs="+", required=True, help="mission directories or scenario names")
+    parser.add_argument("--out", type=Path, required=True, help="directory for table.md and table.json")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
+                        help="methods to run (default: all)")
+    parser.add_argument("--model", type=Path, default=None, help="model JSON (default: the Gavia baseline)")
+    parser.add_argument("--save-results", action="store_true", help="also write every result directory")
+    args = parser.parse_args(argv)
+
+    from auvgraph.errors import AuvgraphError
+    from auvgraph.model.modelfile import gavia_baseline, load_model
+
+    try:
+        model = load_model(args.model) if args.model else gavia_baseline()
+        missions = [load_or_simulate(m) for m in args.missions]
+    except AuvgraphError as exc:
+        print(f"experiments: error: {exc}", file=sys.stderr)
+        return 2
+    rows = []
+    for mission in missions:
+        for method in args.methods:
+            row = run_method(mission, model, method, SmoothOptions(),
+                             args.out / "results" if args.save_results else None)
+            pct = row.get("final_error_pct_distance")
+            status = row.get("error") or (f"{'–' if pct is None else f'{pct:.2f}'} % of distance "
+                                          f"in {row['runtime_s']:.2f} s")
+            print(f"{mission.name:16s} {method:12s} {status}", flush=True)
+            rows.append(row)
+    write_tables(rows, args.methods, [m.name for m in missions], args.out)
+    print(f"wrote {args.out / 'table.md'} and {args.out / 'table.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 DEMO_MISSION := datasets/tamar-m5
 DEMO_OUT     := results/demo
 
-.PHONY: all venv demo test bench lint datasets clean
+.PHONY: all venv demo test bench lint datasets table clean
 
 all: test
 
@@ -39,6 +39,12 @@ lint: $(STAMP)
 
 datasets: $(STAMP)
 	$(BIN)/python -m auvgraph.sim.datasets --all
+
+# The methods x missions table of the README (all methods on the six tamar missions and bluewater-500).
+TABLE_MISSIONS := datasets/tamar-m1 datasets/tamar-m2 datasets/tamar-m3 datasets/tamar-m4 \
+                  datasets/tamar-m5 datasets/tamar-m6 bluewater-500
+table: $(STAMP)
+	$(BIN)/python -m auvgraph.experiments --missions $(TABLE_MISSIONS) --out results/table --readme README.md
 
 clean:
 	rm -rf $(VENV) results

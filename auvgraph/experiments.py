@@ -56,9 +56,6 @@ def run_method(mission, model, method: str, options: SmoothOptions, save_to: Pat
         result.summary.update(metrics)
         row.update(metrics)
         row["runtime_s"] = runtime
-        common = common_span_percentage(mission, result, metrics)
-        if common is not None:
-            row["final_error_pct_from_descent"] = common
         for key in ("flow_profile", "imu_rejected_fraction"):
             if key in result.summary:
                 row[key] = result.summary[key]
@@ -70,26 +67,6 @@ def run_method(mission, model, method: str, options: SmoothOptions, save_to: Pat
         row["error"] = f"{type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=4)
     return row
-
-
-def common_span_percentage(mission, result, metrics: dict) -> float | None:
-    """100 · final error / the truth's 3-D path from the descent start to the result's last time.
-
-    The same denominator for every method (the descent start t_d of
-    :func:`auvgraph.baselines.common.descent_start`), whatever span its trajectory
-    covers; None without truth or GPS.
-    """
-    from auvgraph.baselines.common import BaselineConfig, descent_start
-    from auvgraph.evaluate import truth_path_length
-
-    if metrics.get("final_error_m") is None or not mission.has("truth") or len(result.trajectory) == 0:
-        return None
-    try:
-        t_d = descent_start(mission, BaselineConfig())
-    except Exception:
-        return None
-    distance = truth_path_length(mission.truth, t_d, float(result.trajectory.t[-1]))
-    return 100.0 * metrics["final_error_m"] / distance if distance > 0 else None
 
 
 def summary_table(rows: list[dict], methods: list[str], missions: list[str],
@@ -114,15 +91,17 @@ def write_tables(rows: list[dict], methods: list[str], missions: list[str], out:
 
     out.mkdir(parents=True, exist_ok=True)
     parts = ["# Methods × missions\n",
-             "Final position error in % of distance travelled (truth path length over the "
-             "trajectory's span), per method and mission:\n\n",
+             "Final position error in % of distance travelled (the truth's 3-D path from the "
+             "descent start to the end of the mission: one denominator for every method):\n\n",
              summary_table(rows, methods, missions),
-             "\nFinal position error in metres (the percentages above divide by each result's own "
-             "time span: the baselines start at the descent, the graph may cover the whole mission):\n\n",
+             "\nFinal position error in metres:\n\n",
              summary_table(rows, methods, missions, key="final_error_m"),
-             "\nFinal position error in % of the truth's distance from the start of the descent "
-             "(the GPS fix the baselines start from) to the end: one denominator for all methods:\n\n",
-             summary_table(rows, methods, missions, key="final_error_pct_from_descent")]
+             "\nHorizontal velocity RMS against truth (m/s):\n\n",
+             summary_table(rows, methods, missions, key="velocity_rms_mps"),
+             "\nCurrent-profile RMS against the true current (m/s; – where a method has none):\n\n",
+             summary_table(rows, methods, missions, key="current_rms_mps"),
+             "\n2-σ coverage of the reported position uncertainty (– where a method reports none):\n\n",
+             summary_table(rows, methods, missions, key="coverage_2sigma")]
     for mission in missions:
         mine = [r for r in rows if r["mission"] == mission]
         parts.append(f"\n## {mission}\n")
@@ -134,6 +113,28 @@ def write_tables(rows: list[dict], methods: list[str], missions: list[str], out:
     (out / "table.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
 
 
+README_START = "<!-- methods-x-missions:start -->"
+README_END = "<!-- methods-x-missions:end -->"
+
+
+def update_readme(readme: Path, rows: list[dict], methods: list[str], missions: list[str], spec: str) -> None:
+    """Replace the README block between the table markers with the final-error table."""
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise SystemExit(f"{readme}: no {README_START} ... {README_END} block to replace")
+    block = (f"{README_START}\n"
+             "Final position error, % of the distance travelled from the descent start (`make table`):\n\n"
+             + summary_table(rows, methods, missions)
+             + "\nCurrent-profile RMS (m/s):\n\n"
+             + summary_table(rows, methods, missions, key="current_rms_mps")
+             + "\n2-σ coverage of the reported uncertainty:\n\n"
+             + summary_table(rows, methods, missions, key="coverage_2sigma")
+             + f"{README_END}")
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    readme.write_text(head + block + tail)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m auvgraph.experiments", description=__doc__.split("\n\n")[0])
     parser.add_argument("--missions", nargs="+", required=True, help="mission directories or scenario names")
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="methods to run (default: all)")
     parser.add_argument("--model", type=Path, default=None, help="model JSON (default: the Gavia baseline)")
     parser.add_argument("--save-results", action="store_true", help="also write every result directory")
+    parser.add_argument("--readme", type=Path, default=None,
+                        help="also replace the block between the table markers of this README")
     args = parser.parse_args(argv)
 
     from auvgraph.errors import AuvgraphError
@@ -164,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{mission.name:16s} {method:12s} {status}", flush=True)
             rows.append(row)
     write_tables(rows, args.methods, [m.name for m in missions], args.out)
+    if args.readme is not None:
+        update_readme(args.readme, rows, args.methods, [m.name for m in missions], " ".join(args.missions))
     print(f"wrote {args.out / 'table.md'} and {args.out / 'table.json'}")
     return 0
 

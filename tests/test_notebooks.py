@@ -34,3 +34,13 @@ def test_the_four_notebooks_exist():
     for expected in ("quickstart.ipynb", "thesis-figures.ipynb", "online-smoothing.ipynb",
                      "identification.ipynb"):
         assert expected in names, f"notebooks/{expected} is missing"
+
+
+def test_committed_notebooks_match_their_builder():
+    """notebooks/build_notebooks.py is the source; the committed .ipynb files must be in step."""
+    import subprocess
+    import sys
+
+    builder = Path(__file__).resolve().parents[1] / "notebooks" / "build_notebooks.py"
+    proc = subprocess.run([sys.executable, str(builder), "--check"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr

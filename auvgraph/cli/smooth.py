@@ -34,6 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--imu-gate", choices=("robust", "thesis", "none"), default=SmoothOptions.imu_gate,
                    help="IMU outlier handling: robust kernel (default), the thesis' OR gate, or none")
     p.add_argument("--rrd", action="store_true", help="also write recording.rrd (Rerun)")
+    p.add_argument("--geojson", type=Path, default=None, metavar="FILE",
+                   help="also write the tracks as GeoJSON (WGS-84; needs the mission's origin)")
     p.add_argument("--force", action="store_true", help="replace RESULT if it exists")
     p.set_defaults(func=run)
 
@@ -48,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
     if args.out.exists() and not args.force:
         raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
     mission = load_mission(args.mission)
+    if getattr(args, "geojson", None) is not None:
+        from auvgraph.viz.geojson import mission_origin
+
+        mission_origin(mission)  # fail before solving if the mission has no origin
     model = load_model(args.model) if args.model else gavia_baseline()
     options = SmoothOptions(
         online=args.online,
@@ -73,5 +79,9 @@ def run(args: argparse.Namespace) -> int:
             write_recording(path, mission, [result])
 
     write_result(result, args.out, recording=recording, overwrite=args.force)
+    if getattr(args, "geojson", None) is not None:
+        from auvgraph.viz.geojson import write_geojson
+
+        write_geojson(args.geojson, mission, [result])
     print(f"{args.method}: wrote {args.out} in {runtime:.2f} s")
     return 0

@@ -1,0 +1,215 @@
+"""Noise parameters and structure of the factor graph (one dataclass, documented defaults).
+
+Defaults come from the sensor table of METHOD.md (thesis Tables 2.1 and 5.1); a
+mission's manifest may override them with ``extra["sensors"]`` (see
+:meth:`GraphConfig.from_mission`). Units are SI; sigmas are 1-σ.
+
+IMU white noise from the thesis figures (§5.3 block 2): consecutive 25 Hz
+accelerations fluctuate by 0.025 m/s² on average (a tenth of the 0.25 m/s² OR-gate
+threshold), i.e. σ ≈ 0.025/√2 ≈ 0.018 m/s² per sample and a noise density of
+0.018/√25 ≈ 3.5e-3 m/s²/√Hz. The INS rate accuracy (±1.6e-4 rad/s at 25 Hz, Table
+5.1) gives ≈ 3.2e-5 rad/s/√Hz. Bias figures are not in the thesis; they are those
+of a navigation-grade unit and are documented on the field.
+
+Model-velocity noise. The calm-water model's error against the truth (RMS
+σ = 0.13, 0.03, 0.02 m/s in u, v, w, thesis Table 2.4) is not white: it is a slowly
+varying bias set by the vehicle's state (speed, pitch). Treated as first-order
+Gauss–Markov (AR(1)) with correlation time τ and sampled every Δt, ρ = exp(−Δt/τ),
+the mean of N samples has variance (σ²/N)(1+ρ)/(1−ρ); independent factors carry
+the same information about the mean only if each has
+σ_k = σ·sqrt((1+ρ)/(1−ρ)) ≈ σ·sqrt(2τ/Δt) for τ ≫ Δt (``factors.model_velocity.
+correlated_sigma``). The graph then trusts the model over a span of τ about as much
+as one sample of σ, not τ/Δt times more. Default τ = 10 s (σ_u ≈ 0.82 m/s per
+keyframe at 2 Hz). Measured on tamar-m4/m5 and bluewater-500: τ = 10, 60 or 300 s
+changed the final error by < 1 cm, because with ADCP, water track and DVL the
+model prior carries little weight; it matters on missions without them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+#: Baseline model error (thesis Table 2.4): RMS u, v, w in m/s, body axes.
+BASELINE_MODEL_VELOCITY_RMS = (0.13, 0.03, 0.02)
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Every noise parameter and structural choice of the graph, with its default.
+
+    Attribute names follow the stream they describe; values are 1-σ in SI units.
+    """
+
+    # --- structure -----------------------------------------------------------
+    keyframe_rate_hz: float = 2.0          # keyframes per second over the IMU span
+    layer_thickness_m: float = 1.0         # current-layer thickness
+    bias_block_s: float = 10.0             # one IMU bias shared per block of this many seconds (0: one per keyframe);
+                                           # bluewater-500: LM 1.8 s vs 2.3 s per keyframe, same error (0.06 vs 0.07 %)
+    robust_kernel: str | None = "huber"    # M-estimator on measurement factors (None: Gaussian)
+    imu_gate: str = "robust"               # "robust" (Hampel), "thesis" (OR gate), "none"
+    imu_gate_threshold: float = 0.25       # OR gate: m/s² between consecutive samples (thesis §5.3)
+    imu_gate_window_s: float = 0.5         # Hampel gate: window length
+    imu_gate_n_sigmas: float = 4.0         # Hampel gate: MAD multiples
+    imu_gate_floor_mps2: float = 0.1       # Hampel gate: never reject a deviation below this (m/s²):
+                                           # with a quiet IMU the MAD is ~0.01 m/s² and the curvature
+                                           # of a real pitch manoeuvre would otherwise be clipped
+
+    # --- IMU (body axes) ---------------------------------------------------
+    accel_noise_density: float = 3.5e-3    # m/s²/√Hz
+    gyro_noise_density: float = 3.2e-5     # rad/s/√Hz
+    accel_bias_rw: float = 1.0e-4          # m/s²/√s (random walk of the bias)
+    gyro_bias_rw: float = 1.0e-6           # rad/s/√s
+    accel_bias_sigma: float = 0.02         # m/s², prior on the initial bias
+    gyro_bias_sigma: float = 1.0e-4        # rad/s
+    integration_sigma: float = 1.0e-3      # m/s·√s, preintegration integration noise (NOTES: 1e-4 made systems indeterminate)
+    gravity: float = 9.81                  # m/s², NED +z
+
+    # --- attitude (INS, thesis Table 5.1) ------------------------------------
+    attitude_sigma_rpy: tuple[float, float, float] = (8.7e-5, 8.7e-5, 1.75e-4)  # rad: roll, pitch ±0.005°, heading ±0.010°
+
+    # --- depth (Keller 33Xe, 0.1 % of depth) -----------------------------------
+    depth_sigma_fraction: float = 1.0e-3
+    depth_sigma_min: float = 0.02          # m, floor near the surface (waves, offset)
+
+    # --- GPS ---------------------------------------------------------------
+    gps_sigma_default: float = 3.0         # m, used only if a fix's own sigma is not positive
+    gps_max_depth_m: float = 0.5           # fixes taken deeper than this are rejected (antenna submerged)
+
+    # --- DVL bottom track (±0.004 m/s or 0.2 % of velocity) -------------------
+    dvl_sigma: float = 0.004               # m/s, body axes
+    dvl_sigma_fraction: float = 2.0e-3
+
+    # --- water track and ADCP ------------------------------------------------
+    water_track_sigma: float = 0.3         # m/s, body axes, relative to the water (Table 2.1: ±0.3 m/s RMS)
+    adcp_sigma: float = 0.1                # m/s per bin (±0.1 m/s, METHOD.md sensor table)
+    adcp_max_range_m: float = 100.0        # use bins up to this range (m) from the vehicle (fan-out of each keyframe)
+    adcp_ping_interval_s: float = 0.0      # use ADCP pings at least this far apart (0: all); see assembly
+    adcp_ping_interval_locked_s: float = 5.0  # the same while DVL bottom track is valid (the ADCP then only
+                                              # refines the current profile, not the navigation)
+
+    # --- model velocity --------------------------------------------------------
+    model_velocity_rms: tuple[float, float, float] = BASELINE_MODEL_VELOCITY_RMS  # m/s, body u, v, w
+    model_error_correlation_s: float = 10.0  # τ of the model error (see module docstring)
+
+    # --- current layers --------------------------------------------------------
+    current_prior_sigma: float = 2.0            # m/s, weak prior on each layer's horizontal current
+    current_vertical_sigma: float = 0.01        # m/s, tight prior: no vertical mean current
+    current_smoothness_per_sqrt_m: float = 0.05  # m/s/√m, random walk of the current with depth
+    current_time_walk_per_sqrt_s: float = 3.0e-3  # m/s/√s, random walk in time between visits
+    layer_revisit_gap_s: float = 300.0           # a layer visited again after this long gets a new state
+    layer_epoch_max_s: float = 120.0             # and no layer state spans more than this (a current that changes in time)
+
+    # --- measurement alignment -------------------------------------------------
+    alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe
+
+    @classmethod
+    def from_mission(cls, mission, options=None, model=None) -> "GraphConfig":
+        """Defaults, then the mission's ``extra["sensors"]``, then the smooth options.
+
+        ``model.velocity_rms`` (when the model has it) sets the model-velocity noise.
+        Sensor entries understood (any subset; unknown entries are ignored)::
+
+            {"imu": {"accel_noise_density", "gyro_noise_density", "accel_bias_rw",
+                     "gyro_bias_rw", "accel_bias_sigma", "gyro_bias_sigma"},
+             "attitude": {"sigma_rpy" | "sigma_roll", "sigma_pitch", "sigma_yaw"},
+             "depth": {"sigma_floor" | "sigma", "sigma_fraction"}, "gps": {"max_depth"},
+             "dvl": {"sigma", "sigma_fraction"},
+             "water_track": {"sigma"}, "adcp": {"sigma"}}
+        """
+        updates: dict = {}
+        sensors = {}
+        if mission is not None:
+            sensors = dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {})
+        updates.update(_sensor_updates(sensors))
+        if model is not None and getattr(model, "velocity_rms", None) is not None:
+            rms = np.asarray(model.velocity_rms, dtype=float).ravel()
+            if rms.size == 3 and np.all(np.isfinite(rms)) and np.all(rms > 0):
+                updates["model_velocity_rms"] = tuple(float(x) for x in rms)
+        if options is not None:
+            for name, attr in (("keyframe_rate_hz", "keyframe_rate_hz"),
+                               ("layer_thickness_m", "layer_thickness_m"),
+                               ("imu_gate", "imu_gate")):
+                if hasattr(options, attr):
+                    updates[name] = getattr(options, attr)
+            if hasattr(options, "robust"):
+                r = options.robust
+                updates["robust_kernel"] = None if r in (None, "", "none") else r
+        config = replace(cls(), **updates)
+        config.validate()
+        return config
+
+    def validate(self) -> None:
+        """ValueError naming the first parameter out of its domain."""
+        if not self.keyframe_rate_hz > 0:
+            raise ValueError("keyframe_rate_hz must be positive")
+        if not self.layer_thickness_m > 0:
+            raise ValueError("layer_thickness_m must be positive")
+        if self.imu_gate not in ("robust", "thesis", "none"):
+            raise ValueError(f"imu_gate must be 'robust', 'thesis' or 'none', not {self.imu_gate!r}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not np.isfinite(v):
+                raise ValueError(f"{f.name} must be finite")
+
+    def depth_sigma(self, depth: np.ndarray) -> np.ndarray:
+        """σ_z = max(σ_min, fraction·|depth|) in metres (Keller 33Xe: 0.1 % of depth)."""
+        return np.maximum(self.depth_sigma_min, self.depth_sigma_fraction * np.abs(depth))
+
+    def dvl_sigma_body(self, v_body: np.ndarray) -> np.ndarray:
+        """Per-axis σ of bottom track: max(σ, fraction·|v|), (N,3) for (N,3) body velocities."""
+        speed = np.linalg.norm(np.atleast_2d(v_body), axis=1, keepdims=True)
+        return np.maximum(self.dvl_sigma, self.dvl_sigma_fraction * speed) * np.ones((1, 3))
+
+
+_IMU_KEYS = ("accel_noise_density", "gyro_noise_density", "accel_bias_rw", "gyro_bias_rw",
+             "accel_bias_sigma", "gyro_bias_sigma")
+
+
+def _sensor_updates(sensors: dict) -> dict:
+    """Map the manifest's ``sensors`` block to GraphConfig field updates."""
+    out: dict = {}
+
+    def num(d: dict, *names):
+        for n in names:
+            if n in d and d[n] is not None:
+                try:
+                    x = float(d[n])
+                except (TypeError, ValueError):
+                    continue
+                if np.isfinite(x) and x > 0:
+                    return x
+        return None
+
+    imu = sensors.get("imu") or {}
+    for k in _IMU_KEYS:
+        x = num(imu, k)
+        if x is not None:
+            out[k] = x
+    att = sensors.get("attitude") or {}
+    if isinstance(att.get("sigma_rpy"), (list, tuple)) and len(att["sigma_rpy"]) == 3:
+        out["attitude_sigma_rpy"] = tuple(float(x) for x in att["sigma_rpy"])
+    else:
+        r, p, y = (num(att, "sigma_roll", "roll_sigma"), num(att, "sigma_pitch", "pitch_sigma"),
+                   num(att, "sigma_yaw", "yaw_sigma", "heading_sigma"))
+        if r or p or y:
+            d = GraphConfig.attitude_sigma_rpy
+            out["attitude_sigma_rpy"] = (r or d[0], p or d[1], y or d[2])
+    depth = sensors.get("depth") or {}
+    if (x := num(depth, "sigma_floor", "sigma", "sigma_min")) is not None:
+        out["depth_sigma_min"] = x
+    if (x := num(depth, "sigma_fraction", "fraction")) is not None:
+        out["depth_sigma_fraction"] = x
+    if (x := num(sensors.get("gps") or {}, "max_depth")) is not None:
+        out["gps_max_depth_m"] = x
+    dvl = sensors.get("dvl") or {}
+    if (x := num(dvl, "sigma")) is not None:
+        out["dvl_sigma"] = x
+    if (x := num(dvl, "sigma_fraction", "fraction")) is not None:
+        out["dvl_sigma_fraction"] = x
+    if (x := num(sensors.get("water_track") or {}, "sigma")) is not None:
+        out["water_track_sigma"] = x
+    if (x := num(sensors.get("adcp") or {}, "sigma")) is not None:
+        out["adcp_sigma"] = x
+    return out

@@ -1,0 +1,249 @@
+"""``--method graph``: the factor-graph smoother end to end, ``solve(mission, model, options)``.
+
+Builds the graph (:mod:`auvgraph.graph.assembly`), solves it in batch (LM, QR) or
+online (iSAM2 / fixed-lag, ``options.online``), and turns the estimate into an
+:class:`auvgraph.io.results.Result`: the trajectory at the keyframe times with 1-σ
+NED position sigmas, the current profile of the visited layers, a summary and
+the diagnostics listed in docs/design.md.
+
+Online (``options.online``): ``trajectory.csv`` is the estimate at the end (full
+iSAM2: after the final relinearisation, with marginal sigmas of the whole graph;
+fixed lag: each keyframe's estimate when it left the window, with its causal
+sigma, a conservative bound), ``causal.csv`` what the vehicle knew at each
+keyframe time.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from auvgraph.graph import batch as batch_solver
+from auvgraph.graph import online as online_solver
+from auvgraph.graph.assembly import GraphProblem, build_graph
+from auvgraph.graph.config import GraphConfig
+from auvgraph.io.results import Result
+from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
+from factors.keys import C, V, X
+
+#: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
+MEASUREMENT_TYPES = ("gps", "depth", "dvl", "water_track", "adcp", "model_velocity")
+#: Whitened residual norm above which a measurement is listed as down-weighted.
+DOWNWEIGHT_REPORT_SIGMAS = 3.0
+
+
+def solve(mission, model, options) -> Result:
+    """Smooth ``mission`` with the factor graph; batch unless ``options.online``."""
+    config = GraphConfig.from_mission(mission, options, model)
+    problem = build_graph(mission, model, config)
+    return solve_problem(mission, problem, options)
+
+
+def solve_problem(mission, problem: GraphProblem, options=None) -> Result:
+    """Solve an already built graph (batch, or online if ``options.online``) into a Result."""
+    if options is not None and getattr(options, "online", False):
+        return _solve_online(mission, problem, options)
+    return _solve_batch(mission, problem)
+
+
+def _solve_batch(mission, problem: GraphProblem) -> Result:
+    sol = batch_solver.solve_batch(problem.graph, problem.initial)
+    values = sol.values
+    tree = batch_solver.bayes_tree(problem.graph, values)
+    pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
+    reported = reported_layer_states(problem)
+    cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
+    position, velocity = _states(values, problem.n_keyframes)
+    residuals, downweighted = residual_report(problem, values)
+    rejected = problem.rejected + downweighted
+    summary = _summary(problem, "graph", rejected)
+    summary.update({"iterations": sol.iterations, "initial_graph_error": sol.initial_error,
+                    "final_graph_error": sol.final_error})
+    _note_missing_sigmas(summary, pos_cov, cur_cov)
+    currents = current_table(problem, {int(s): values.atVector(C(int(s))) for s in problem.layer_states},
+                             reported, cur_cov)
+    diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
+                   "residuals": residuals, "rejected": rejected, "problem": problem}
+    return Result(trajectory=trajectory_table(problem.t_kf, position, velocity, pos_cov),
+                  currents=currents, summary=summary, diagnostics=diagnostics)
+
+
+def _solve_online(mission, problem: GraphProblem, options) -> Result:
+    lag = getattr(options, "fixed_lag_s", None)
+    sol = online_solver.solve_online(problem, lag_s=lag)
+    K = problem.n_keyframes
+    values = sol.final_values
+    if lag is None:
+        tree = batch_solver.bayes_tree(problem.graph, values)
+        pos_cov = batch_solver.position_covariances(tree, values, K)
+        cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported_layer_states(problem)])
+        residuals, downweighted = residual_report(problem, values)
+        final_error = float(problem.graph.error(values))
+    else:
+        # the window only: report the causal sigmas for the trajectory
+        pos_cov = np.zeros((K, 3, 3))
+        pos_cov[:, [0, 1, 2], [0, 1, 2]] = sol.causal_sigma ** 2
+        cur_cov = np.full((len(reported_layer_states(problem)), 3, 3), np.nan)
+        residuals, downweighted, final_error = {}, [], float("nan")
+    rejected = problem.rejected + downweighted
+    summary = _summary(problem, "graph-online", rejected)
+    if lag is None:
+        _note_missing_sigmas(summary, pos_cov, cur_cov)
+    lat = sol.latency_ms
+    summary.update({
+        "iterations": sol.extra_updates, "final_graph_error": final_error,
+        "update_latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                              "max": float(lat.max())},
+        "fixed_lag_s": lag, "dropped_factors_fixed_lag": sol.dropped_factors,
+    })
+    truth_metrics = _causal_truth_metrics(mission, problem, sol)
+    summary.update(truth_metrics)
+    cur = {s: v for s, v in sol.final_current.items()}
+    currents = current_table(problem, cur, reported_layer_states(problem), cur_cov)
+    causal = trajectory_table(problem.t_kf, sol.causal_position, sol.causal_velocity, None,
+                              sigma=sol.causal_sigma, name="causal")
+    diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
+                   "residuals": residuals, "rejected": rejected, "latency_ms": lat, "problem": problem}
+    return Result(trajectory=trajectory_table(problem.t_kf, sol.final_position, sol.final_velocity, pos_cov),
+                  currents=currents, summary=summary, extra_tables={"causal.csv": causal},
+                  diagnostics=diagnostics)
+
+
+def _note_missing_sigmas(summary: dict, pos_cov: np.ndarray, cur_cov: np.ndarray) -> None:
+    n_pos = int(np.sum(~np.isfinite(pos_cov[:, 0, 0])))
+    n_cur = int(np.sum(~np.isfinite(cur_cov[:, 0, 0]))) if len(cur_cov) else 0
+    if n_pos or n_cur:
+        summary["notes"].append(f"marginal covariance not computable (nearly indeterminate linear system) "
+                                f"at {n_pos} keyframes and {n_cur} layer states: sigmas there are NaN")
+
+
+def _states(values: gtsam.Values, K: int) -> tuple[np.ndarray, np.ndarray]:
+    position = np.array([values.atPose3(X(k)).translation() for k in range(K)])
+    velocity = np.array([values.atVector(V(k)) for k in range(K)])
+    return position, velocity
+
+
+def trajectory_table(t, position, velocity, cov, sigma=None, name="trajectory") -> Table:
+    """TRAJECTORY_COLUMNS from (K,3) NED position, velocity and (K,3,3) covariance or (K,3) sigma."""
+    if sigma is None:
+        sigma = np.sqrt(np.maximum(np.diagonal(cov, axis1=1, axis2=2), 0.0)) if cov is not None \
+            else np.full_like(position, np.nan)
+    cols = dict(zip(TRAJECTORY_COLUMNS, (t, *position.T, *velocity.T, *sigma.T)))
+    return Table.from_arrays(name, **cols)
+
+
+def reported_layer_states(problem: GraphProblem) -> np.ndarray:
+    """Per visited layer (increasing depth), the index of its state used by the most factors."""
+    if len(problem.layer_states) == 0:
+        return np.zeros(0, dtype=int)
+    out = []
+    for j in np.unique(problem.layer_index):
+        cand = np.flatnonzero(problem.layer_index == j)
+        out.append(cand[np.argmax(problem.layer_usage[cand])])
+    return np.asarray(out, dtype=int)
+
+
+def current_table(problem: GraphProblem, estimates: dict, reported: np.ndarray, cov: np.ndarray) -> Table:
+    """CURRENT_COLUMNS, one row per visited layer; ``cov`` (len(reported),3,3) NED."""
+    rows = []
+    for n, i in enumerate(reported):
+        s = int(problem.layer_states[i])
+        if s not in estimates:
+            continue
+        c = estimates[s]
+        sig = np.sqrt(np.maximum(np.diag(cov[n]), 0.0)) if np.all(np.isfinite(cov[n])) else np.full(3, np.nan)
+        rows.append((problem.layer_depths[i], c[0], c[1], sig[0], sig[1]))
+    arr = np.array(rows, dtype=float).reshape(-1, 5)
+    return Table.from_arrays("currents", **dict(zip(CURRENT_COLUMNS, arr.T)))
+
+
+def residual_report(problem: GraphProblem, values: gtsam.Values) -> tuple[dict, list[dict]]:
+    """Whitened residual norm per factor, grouped by type; large measurement residuals listed.
+
+    The norm is ‖Σ^{-1/2} e‖ of the base Gaussian (before the robust kernel), so it
+    reads in σ: a measurement above 3 σ has been down-weighted by the kernel.
+    """
+    graph = problem.graph
+    norms = np.full(graph.size(), np.nan)
+    skip = {"attitude", "start_prior"}
+    for i in range(graph.size()):
+        if problem.factor_type[i] in skip:
+            continue
+        f = graph.at(i)
+        try:
+            e = f.noiseModel().whiten(f.unwhitenedError(values))
+            norms[i] = float(np.linalg.norm(e))
+        except (AttributeError, RuntimeError):
+            norms[i] = float(np.sqrt(2.0 * f.error(values)))
+    types = np.asarray(problem.factor_type)
+    residuals = {}
+    for kind in np.unique(types):
+        sel = (types == kind) & np.isfinite(norms)
+        if sel.any():
+            residuals[str(kind)] = (problem.factor_time[sel], norms[sel])
+    flagged = []
+    if problem.config is not None and problem.config.robust_kernel is not None:
+        for kind in MEASUREMENT_TYPES:
+            sel = np.flatnonzero((types == kind) & (norms > DOWNWEIGHT_REPORT_SIGMAS))
+            if kind == "model_velocity":
+                continue  # a Gaussian prior, not robust: large values are shown in residuals only
+            for t0, t1 in _group_times(problem.factor_time[sel], 2.0):
+                flagged.append({"stream": kind, "t0": t0, "t1": t1,
+                                "reason": f"robust kernel down-weighted (whitened residual > {DOWNWEIGHT_REPORT_SIGMAS:g} σ)"})
+    return residuals, flagged
+
+
+def _group_times(times: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
+    if times.size == 0:
+        return []
+    t = np.sort(times)
+    cut = np.flatnonzero(np.diff(t) > max_gap)
+    starts, stops = np.r_[0, cut + 1], np.r_[cut, t.size - 1]
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
+
+
+def _summary(problem: GraphProblem, method: str, rejected: list[dict]) -> dict:
+    counts = {}
+    for kind in problem.factor_type:
+        counts[kind] = counts.get(kind, 0) + 1
+    return {
+        "method": method,
+        "keyframes": int(problem.n_keyframes),
+        "layers": int(len(np.unique(problem.layer_index))) if len(problem.layer_states) else 0,
+        "layer_states": int(len(problem.layer_states)),
+        "factors": counts,
+        "model_prior": bool(problem.has_model),
+        "notes": list(problem.notes),
+        "imu_samples_rejected": int(len(problem.imu_outliers_t)),
+        "rejected": rejected,
+    }
+
+
+def bottom_lock_time(mission, after: float | None = None) -> float | None:
+    """Time of the first valid DVL bottom-track ping (after ``after``), or None."""
+    if not mission.has("dvl") or len(mission.dvl) == 0:
+        return None
+    d = mission.dvl
+    ok = d["valid"] > 0.5
+    if after is not None:
+        ok &= d.t > after
+    return float(d.t[ok][0]) if ok.any() else None
+
+
+def _causal_truth_metrics(mission, problem: GraphProblem, sol) -> dict:
+    """Causal horizontal error just before bottom lock (what the vehicle knew then)."""
+    if not mission.has("truth"):
+        return {}
+    tr = mission.truth
+    gps_t = mission.gps.t if mission.has("gps") and len(mission.gps) else np.zeros(1)
+    t_lock = bottom_lock_time(mission, after=float(gps_t[0]))
+    if t_lock is None:
+        return {}
+    k = int(np.searchsorted(problem.t_kf, t_lock - 1e-9)) - 1
+    if k < 0:
+        return {}
+    t = problem.t_kf[k]
+    true_ne = np.array([np.interp(t, tr.t, tr["north"]), np.interp(t, tr.t, tr["east"])])
+    err = float(np.linalg.norm(sol.causal_position[k, :2] - true_ne))
+    return {"bottom_lock_t": t_lock, "causal_error_at_bottom_lock_m": err,
+            "causal_sigma_at_bottom_lock_m": float(np.hypot(*sol.causal_sigma[k, :2]))}

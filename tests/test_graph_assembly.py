@@ -1,0 +1,164 @@
+"""Graph assembly: keyframes, sample alignment, which factor for which sample, input errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from auvgraph.errors import InsufficientDataError
+from auvgraph.graph.assembly import build_graph
+from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.keyframes import keyframe_times, nearest_keyframe, rotations_at, split_imu
+from auvgraph.graph.testing import SyntheticDescent, synthetic_descent
+from auvgraph.io.tables import Mission, Table
+
+
+@pytest.fixture(scope="module")
+def descent():
+    return synthetic_descent(SyntheticDescent(duration_s=50.0, surface_s=15.0, level_at_s=40.0, bottom_depth_m=19.0), seed=3)
+
+
+def test_keyframes_cover_span_and_hold_anchor_times():
+    rng = np.random.default_rng(1)
+    anchors = np.sort(rng.uniform(1.0, 29.0, 25))
+    t = keyframe_times(0.0, 30.0, 2.0, anchors)
+    assert t[0] == 0.0 and t[-1] == 30.0
+    assert np.all(np.diff(t) > 0)
+    # no two keyframes closer than the minimum gap (0.75 / rate)
+    assert np.diff(t).min() >= 0.375 - 1e-12
+    # every anchor is a keyframe or within the gap of a kept anchor keyframe
+    kept = np.isin(anchors, t)
+    assert kept.sum() >= 10
+    for a in anchors[~kept]:
+        assert np.min(np.abs(t - a)) < 0.375
+    # a gap without keyframes is at most a grid step plus the two exclusion zones
+    assert np.diff(t).max() <= 0.5 + 2 * 0.375 + 1e-9
+
+
+def test_split_imu_is_an_exact_partition_of_the_keyframe_intervals():
+    rng = np.random.default_rng(2)
+    t_imu = np.cumsum(rng.uniform(0.008, 0.012, 2000))
+    t_kf = keyframe_times(t_imu[0], t_imu[-1], 2.0, t_imu[[300, 301, 950]] + 0.0031)
+    split = split_imu(t_imu, t_kf)
+    for k in range(len(t_kf) - 1):
+        idx, dt = split.interval(k)
+        assert dt.sum() == pytest.approx(t_kf[k + 1] - t_kf[k], abs=1e-12)
+        # each segment uses the sample that was held at the segment's start
+        seg_start = t_kf[k] + np.concatenate([[0.0], np.cumsum(dt)[:-1]])
+        assert np.all(t_imu[idx] <= seg_start + 1e-12)
+        nxt = np.minimum(idx + 1, len(t_imu) - 1)
+        assert np.all((t_imu[nxt] > seg_start - 1e-12) | (idx == len(t_imu) - 1))
+    assert split.dt.sum() == pytest.approx(t_kf[-1] - t_kf[0], abs=1e-9)
+
+
+def test_rotations_at_reproduce_the_log_and_slerp_between():
+    t = np.array([0.0, 1.0])
+    rpy = np.array([[0.1, -0.2, 0.3], [0.1, -0.2, 0.5]])
+    R = rotations_at(t, rpy[:, 0], rpy[:, 1], rpy[:, 2], np.array([0.0, 0.5, 1.0]))
+    expected0 = Rotation.from_euler("ZYX", [0.3, -0.2, 0.1]).as_matrix()
+    assert np.allclose(R[0], expected0, atol=1e-12)
+    # a yaw-only change: halfway is halfway in yaw (slerp), body x in NED rotated by 0.4
+    mid = Rotation.from_matrix(R[1]).as_euler("ZYX")
+    assert mid == pytest.approx([0.4, -0.2, 0.1], abs=1e-9)
+
+
+def test_nearest_keyframe_shift():
+    t_kf = np.array([0.0, 0.5, 1.0])
+    idx, shift = nearest_keyframe(t_kf, np.array([0.1, 0.3, 0.99, 2.0]))
+    assert idx.tolist() == [0, 1, 2, 2]
+    assert shift == pytest.approx([-0.1, 0.2, 0.01, -1.0])
+
+
+def test_config_reads_mission_sensors_and_model_rms(descent):
+    mission, _, _ = descent
+
+    class Model:
+        velocity_rms = (0.04, 0.01, 0.01)
+
+    cfg = GraphConfig.from_mission(mission, None, Model())
+    assert cfg.accel_noise_density == SyntheticDescent.accel_noise_density
+    assert cfg.depth_sigma_min == SyntheticDescent.depth_sigma
+    assert cfg.model_velocity_rms == (0.04, 0.01, 0.01)
+    assert GraphConfig.from_mission(None).model_velocity_rms == (0.13, 0.03, 0.02)
+
+
+def test_factor_counts_follow_the_streams(descent):
+    mission, model_velocity, _ = descent
+    cfg = GraphConfig.from_mission(mission)
+    problem = build_graph(mission, None, cfg, model_velocity_body=model_velocity)
+    K = problem.n_keyframes
+    counts = {k: problem.factor_type.count(k) for k in set(problem.factor_type)}
+    assert counts["imu"] == K - 1
+    assert counts["attitude"] == K
+    assert counts["model_velocity"] == K
+    assert counts["gps"] == len(mission.gps)          # all fixes taken at the surface
+    assert counts["dvl"] == int(mission.dvl["valid"].sum())  # only valid bottom track
+    assert counts["depth"] == len(mission.depth)
+    # GPS fixes and valid DVL pings sit exactly on keyframes
+    assert np.all(np.isin(mission.gps.t, problem.t_kf))
+    assert np.all(np.isin(mission.dvl.t[mission.dvl["valid"] > 0.5], problem.t_kf))
+    # one layer state per metre visited, chained by smoothness factors
+    depth_max = mission.depth["depth"].max()
+    assert len(problem.layer_states) == pytest.approx(np.floor(depth_max) + 1, abs=1)
+    assert counts["current_smoothness"] == len(problem.layer_states) - 1
+    # the graph's key set equals the initial values' key set (nothing dangling)
+    assert set(problem.graph.keyVector()) == set(problem.initial.keys())
+    # online bookkeeping: no factor becomes available before its variables
+    keys_ok = [max(problem.key_step[key] for key in problem.graph.at(i).keys()) <= problem.factor_step[i]
+               for i in range(problem.graph.size())]
+    assert all(keys_ok)
+
+
+def test_initial_values_come_from_dead_reckoning_not_truth(descent):
+    mission, model_velocity, truth = descent
+    problem = build_graph(mission, None, GraphConfig.from_mission(mission), model_velocity_body=model_velocity)
+    from factors.keys import X
+    p0 = np.array([problem.initial.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])
+    tp = np.column_stack([np.interp(problem.t_kf, truth["t"], truth["position"][:, i]) for i in range(3)])
+    err = np.linalg.norm(p0[:, :2] - tp[:, :2], axis=1)
+    # dead reckoning with a biased model drifts (not truth), but stays in the right area
+    assert err.max() > 0.1
+    assert err.max() < 0.5 * SyntheticDescent.duration_s
+
+
+def test_no_model_means_no_model_prior_and_a_note(descent):
+    mission, _, _ = descent
+    problem = build_graph(mission, None, GraphConfig.from_mission(mission))
+    assert "model_velocity" not in problem.factor_type
+    assert any("no model-velocity prior" in n for n in problem.notes)
+    assert len(problem.layer_states) == 0
+
+
+def test_imu_gate_reports_injected_spikes(descent):
+    mission, model_velocity, _ = descent
+    imu = dict(mission.imu.columns)
+    fx = imu["fx"].copy()
+    spikes = np.arange(400, 4000, 337)
+    fx[spikes] += 3.0
+    imu["fx"] = fx
+    spiked = Mission(mission.manifest, {**mission.streams, "imu": Table("imu", imu)})
+    for gate in ("robust", "thesis"):
+        cfg = dataclasses.replace(GraphConfig.from_mission(spiked), imu_gate=gate)
+        problem = build_graph(spiked, None, cfg, model_velocity_body=model_velocity)
+        flagged = np.isin(mission.imu.t[spikes], problem.imu_outliers_t)
+        assert flagged.all(), gate
+        imu_rows = [r for r in problem.rejected if r["stream"] == "imu"]
+        assert len(imu_rows) >= len(spikes)
+    cfg = dataclasses.replace(GraphConfig.from_mission(spiked), imu_gate="none")
+    assert len(build_graph(spiked, None, cfg, model_velocity_body=model_velocity).imu_outliers_t) == 0
+
+
+@pytest.mark.parametrize("drop", ["depth", "gps", "imu"])
+def test_insufficient_data_raises_one_clear_error(descent, drop):
+    mission, model_velocity, _ = descent
+    streams = {k: v for k, v in mission.streams.items() if k != drop}
+    if drop == "gps":
+        streams.pop("dvl")
+    broken = Mission(mission.manifest, streams)
+    with pytest.raises(InsufficientDataError) as info:
+        build_graph(broken, None, GraphConfig(), model_velocity_body=model_velocity)
+    assert drop in str(info.value).lower() or "anchor" in str(info.value)
+    assert "\n" not in str(info.value)

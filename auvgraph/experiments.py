@@ -143,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="methods to run (default: all)")
     parser.add_argument("--model", type=Path, default=None, help="model JSON (default: the Gavia baseline)")
     parser.add_argument("--save-results", action="store_true", help="also write every result directory")
+    parser.add_argument("--extra-model", default=None, metavar="LABEL=MODEL.json",
+                        help="also run graph and thesis with this model; rows are named 'METHOD (LABEL)'")
     parser.add_argument("--readme", type=Path, default=None,
                         help="also replace the block between the table markers of this README")
     args = parser.parse_args(argv)
@@ -166,9 +168,25 @@ def main(argv: list[str] | None = None) -> int:
                                           f"in {row['runtime_s']:.2f} s")
             print(f"{mission.name:16s} {method:12s} {status}", flush=True)
             rows.append(row)
-    write_tables(rows, args.methods, [m.name for m in missions], args.out)
+    methods = list(args.methods)
+    if args.extra_model:
+        label, _, path = args.extra_model.partition("=")
+        try:
+            extra_model = load_model(Path(path))
+        except AuvgraphError as exc:
+            print(f"experiments: error: {exc}", file=sys.stderr)
+            return 2
+        for method in ("graph", "thesis"):
+            name = f"{method} ({label})"
+            methods.append(name)
+            for mission in missions:
+                row = run_method(mission, extra_model, method, SmoothOptions())
+                row["method"] = row["label"] = name
+                print(f"{mission.name:16s} {name:12s} {row.get('error') or 'done'}", flush=True)
+                rows.append(row)
+    write_tables(rows, methods, [m.name for m in missions], args.out)
     if args.readme is not None:
-        update_readme(args.readme, rows, args.methods, [m.name for m in missions], " ".join(args.missions))
+        update_readme(args.readme, rows, methods, [m.name for m in missions], " ".join(args.missions))
     print(f"wrote {args.out / 'table.md'} and {args.out / 'table.json'}")
     return 0
 

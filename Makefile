@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 DEMO_MISSION := datasets/tamar-m5
 DEMO_OUT     := results/demo
 
-.PHONY: all venv demo test bench lint datasets table clean
+.PHONY: all venv demo test bench lint datasets table figures clean
 
 all: test
 
@@ -47,6 +47,14 @@ table: $(STAMP)
 	$(BIN)/auvgraph identify datasets/trevallyn-id --out results/models/trevallyn-id.json --force > results/models-identify.log 2>&1 || (cat results/models-identify.log; false)
 	$(BIN)/python -m auvgraph.experiments --missions $(TABLE_MISSIONS) --out results/table --readme README.md \
 	    --extra-model "trevallyn-id model=results/models/trevallyn-id.json"
+
+# The README's figures: every method on tamar-m5, plotted by `auvgraph evaluate --plot`.
+FIGURE_METHODS := graph thesis model-aided water-track unaided dvl
+figures: $(STAMP)
+	for m in $(FIGURE_METHODS); do \
+	    $(BIN)/auvgraph --quiet smooth datasets/tamar-m5 --out results/figures/tamar-m5/$$m --method $$m --force || exit 1; \
+	done
+	$(BIN)/auvgraph evaluate datasets/tamar-m5 $(addprefix results/figures/tamar-m5/,$(FIGURE_METHODS)) --plot docs/figures
 
 clean:
 	rm -rf $(VENV) results

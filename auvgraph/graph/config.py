@@ -97,7 +97,12 @@ class GraphConfig:
     current_prior_sigma: float = 2.0            # m/s, weak prior on each layer's horizontal current
     current_vertical_sigma: float = 0.01        # m/s, tight prior: no vertical mean current
     current_smoothness_per_sqrt_m: float = 0.05  # m/s/√m, random walk of the current with depth
-    current_time_walk_per_sqrt_s: float = 3.0e-3  # m/s/√s, random walk in time between visits
+    current_time_walk_per_sqrt_s: float = 1.0e-2  # m/s/√s, random walk in time between visits. Loose on
+                                                 # purpose: a tide changes every layer together, which
+                                                 # independent per-layer walks cannot express; at 3e-3 the
+                                                 # bluewater-1h bottom legs sat 5.6 m off at 3.9 σ (the
+                                                 # descent and ascent currents were forced to agree), at
+                                                 # 1e-2 1.7 m at 0.7 σ; tamar / bluewater-500 unchanged
     layer_revisit_gap_s: float = 300.0           # a layer visited again after this long gets a new state
     layer_epoch_max_s: float = 120.0             # and no layer state spans more than this (a current that changes in time)
 

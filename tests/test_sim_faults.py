@@ -54,11 +54,23 @@ def test_gps_outliers_are_tens_of_metres(mission):
     np.testing.assert_array_equal(np.sort(m.gps.t[moved]), _records(m)[0]["t"])
 
 
-def test_duplicated_timestamps_are_refused_by_the_loader(mission, tmp_path):
+def test_duplicated_imu_rows_are_dropped_and_noted_by_the_loader(mission, tmp_path):
     m = faults.duplicate_imu_timestamps(mission, count=2, rng=np.random.default_rng(2))
     assert len(m.imu) == len(mission.imu) + 2 and np.sum(np.diff(m.imu.t) == 0) == 2
     write_mission(m, tmp_path / "dup")
-    with pytest.raises(MissionFormatError, match="duplicated timestamp"):
+    loaded = load_mission(tmp_path / "dup")
+    assert len(loaded.imu) == len(mission.imu)
+    assert np.all(np.diff(loaded.imu.t) > 0)
+    notes = [n for n in loaded.load_notes if n["stream"] == "imu"]
+    assert notes and sum(n.get("rows", 1) for n in notes) == 2
+
+
+def test_a_repeated_time_with_other_values_is_still_refused(mission, tmp_path):
+    m = faults.duplicate_imu_timestamps(mission, count=1, rng=np.random.default_rng(2))
+    dup = np.flatnonzero(np.diff(m.imu.t) == 0)[0] + 1
+    m.imu["fx"][dup] += 0.5
+    write_mission(m, tmp_path / "dup")
+    with pytest.raises(MissionFormatError, match="imu.csv"):
         load_mission(tmp_path / "dup")
 
 

@@ -496,6 +496,8 @@ def base_summary(method: str, mission, data: DescentData, extra: dict | None = N
         "surface_window_s": list(data.surface_window),
         "filter_rate_hz": 1.0 / data.dt,
         "imu_rejected_fraction": float(np.mean(data.rejected)) if len(data.rejected) else 0.0,
+        # what the loader repaired (duplicated rows dropped): docs/conventions.md, "Time"
+        "rejected": [dict(note) for note in getattr(mission, "load_notes", [])],
     }
     summary.update(extra or {})
     return summary

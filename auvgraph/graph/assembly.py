@@ -31,10 +31,12 @@ factors in arrival order and residuals can be reported per type.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.config import GraphConfig
@@ -45,6 +47,46 @@ from factors.keys import B, C, V, X
 
 #: Layer-state index = epoch · EPOCH_STRIDE + layer index.
 EPOCH_STRIDE = 100_000
+
+
+@dataclass(frozen=True)
+class FaultChecks:
+    """Thresholds of the fault checks (docs/reliability.md), SI units.
+
+    ``imu_gap_s``: an IMU sample interval longer than this (and longer than 10
+    median intervals) is a gap; it is bridged by a zero-acceleration segment
+    preintegrated with ``gap_accel_noise_density`` (m/s/√s) and
+    ``gap_gyro_noise_density`` (rad/√s) instead of holding the last sample.
+    ``controls_stale_s``: a keyframe whose latest controls sample is older (and
+    older than 10 median intervals of the log) gets no model-velocity prior.
+    ``stuck_depth_min_s`` / ``stuck_depth_min_motion_m``: a run of identical depth
+    readings at least this long while the model says the vehicle moved at least
+    this far vertically is rejected. ``dvl_gate_chi2``: bottom-track
+    pings whose innovation against the smoother's prediction without DVL exceeds
+    this squared Mahalanobis distance (3 dof; 30.7 is p ≈ 1e-6) are rejected as a
+    false lock; None disables the pre-pass. ``dvl_gate_chi2_water`` (11.3, p ≈ 0.01)
+    and ``dvl_gate_separation`` (9, the hypotheses 3 σ apart): beyond the lower
+    bound a ping is also rejected when it fits the water-relative velocity
+    ``dvl_gate_water_ratio`` times better (in d²) than the ground velocity
+    (``auvgraph.graph.smoother.dvl_false_lock_gate``). ``dvl_gate_run_chi2`` /
+    ``dvl_gate_run_ratio`` / ``dvl_gate_run_separation``: a whole run of pings is
+    rejected when its mean d²_g exceeds the first, is that many times its mean d²_w,
+    and the hypotheses are on average that far apart (in d²).
+    """
+
+    imu_gap_s: float = 0.25
+    gap_accel_noise_density: float = 0.1
+    gap_gyro_noise_density: float = 1e-3
+    controls_stale_s: float = 2.0
+    stuck_depth_min_s: float = 3.0
+    stuck_depth_min_motion_m: float = 0.3
+    dvl_gate_chi2: float | None = 30.7
+    dvl_gate_chi2_water: float = 11.3
+    dvl_gate_separation: float = 9.0
+    dvl_gate_water_ratio: float = 4.0
+    dvl_gate_run_chi2: float = 4.0
+    dvl_gate_run_ratio: float = 2.0
+    dvl_gate_run_separation: float = 3.0
 
 
 @dataclass
@@ -121,6 +163,66 @@ def _runs(times: np.ndarray, mask: np.ndarray, max_gap: float) -> list[tuple[flo
     return [(float(tt[a]), float(tt[b])) for a, b in zip(starts, stops)]
 
 
+def controls_age(t_controls: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Seconds since the latest controls sample at each time ``t`` (inf before the first)."""
+    i = np.searchsorted(t_controls, t, side="right") - 1
+    age = np.full(len(t), np.inf)
+    seen = i >= 0
+    age[seen] = t[seen] - t_controls[i[seen]]
+    return age
+
+
+def stuck_depth_rows(depth_t: np.ndarray, depth: np.ndarray, t_kf: np.ndarray, v_down_kf: np.ndarray,
+                     checks: FaultChecks) -> np.ndarray:
+    """(N,) bool: depth readings of a stuck sensor.
+
+    A run of identical consecutive readings lasting at least ``stuck_depth_min_s``
+    is stuck when the predicted vertical motion over it, |∫ v_down dt| with v_down
+    the model's NED down velocity at the keyframes, is at least
+    ``stuck_depth_min_motion_m``. The run's first reading is genuine and kept.
+    """
+    n = len(depth)
+    out = np.zeros(n, bool)
+    if n < 3:
+        return out
+    same = np.r_[False, depth[1:] == depth[:-1]]      # reading equals the previous one
+    start = np.flatnonzero(~same)                      # each run begins at a False
+    stop = np.r_[start[1:], n] - 1
+    long = (depth_t[stop] - depth_t[start] >= checks.stuck_depth_min_s) & (stop - start >= 2)
+    if not long.any():
+        return out
+    # predicted vertical displacement over each long run (trapezoid of v_down at the keyframes)
+    cum = np.r_[0.0, np.cumsum(0.5 * (v_down_kf[1:] + v_down_kf[:-1]) * np.diff(t_kf))]
+    moved = np.abs(np.interp(depth_t[stop[long]], t_kf, cum) - np.interp(depth_t[start[long]], t_kf, cum))
+    for a, b in zip(start[long][moved >= checks.stuck_depth_min_motion_m],
+                    stop[long][moved >= checks.stuck_depth_min_motion_m]):
+        out[a + 1:b + 1] = True
+    return out
+
+
+def imu_gaps(t_imu: np.ndarray, min_gap_s: float) -> np.ndarray:
+    """(N,) bool: sample i is followed by a gap longer than ``min_gap_s`` (the last sample: False)."""
+    return np.r_[np.diff(t_imu) > min_gap_s, False]
+
+
+def gap_bridge(att, t0: np.ndarray, dt: np.ndarray, gravity: float) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic IMU samples (N,3) specific force and (N,3) angular rate, body axes, for gap segments.
+
+    Zero acceleration over each segment [t0, t0 + dt]: f_b = R_nbᵀ (0 − g) with
+    g = [0, 0, gravity] NED, R_nb the INS attitude at the segment's middle; the
+    angular rate is the attitude change, ω_b = log(R_nb(t0)ᵀ R_nb(t0 + dt)) / dt.
+    The unknown acceleration is carried by the inflated noise of the segment's
+    preintegration (:class:`FaultChecks`), the velocity by the model prior.
+    """
+    roll, pitch, yaw = att["roll"], att["pitch"], att["yaw"]
+    R0 = rotations_at(att.t, roll, pitch, yaw, t0)
+    R1 = rotations_at(att.t, roll, pitch, yaw, t0 + dt)
+    Rm = rotations_at(att.t, roll, pitch, yaw, t0 + 0.5 * dt)
+    f = np.einsum("kji,j->ki", Rm, np.array([0.0, 0.0, -gravity]))
+    w = Rotation.from_matrix(np.einsum("kji,kjl->kil", R0, R1)).as_rotvec() / dt[:, None]
+    return f, w
+
+
 def imu_noise(config: GraphConfig) -> imu.ImuNoise:
     return imu.ImuNoise(
         accel_noise_density=config.accel_noise_density, gyro_noise_density=config.gyro_noise_density,
@@ -141,13 +243,19 @@ def gate_imu(specific_force: np.ndarray, rate_hz: float, config: GraphConfig) ->
 
 
 def build_graph(mission, model, config: GraphConfig, *,
-                model_velocity_body: np.ndarray | None = None) -> GraphProblem:
+                model_velocity_body: np.ndarray | None = None,
+                checks: FaultChecks = FaultChecks(),
+                dvl_exclude: np.ndarray | None = None,
+                dvl_exclude_reports: list[dict] | None = None) -> GraphProblem:
     """Assemble the factor graph of ``mission`` (see the module docstring).
 
     ``model_velocity_body``, if given, replaces the model's prediction: a callable
     t -> (N,3) body-axes water-relative velocity (tests, or a model evaluated
     elsewhere) or a (K,3) array at the keyframe times; normally left None and
     computed from ``model`` and ``controls.csv``.
+    ``checks`` are the fault checks' thresholds; ``dvl_exclude`` (bool per
+    ``dvl.csv`` row) marks bottom-track pings already rejected (the false-lock
+    pre-pass of :mod:`auvgraph.graph.smoother`), reported by ``dvl_exclude_reports``.
     Raises InsufficientDataError when the data cannot support a solution.
     """
     _require(mission, "imu", "the graph needs the IMU to connect keyframes")
@@ -185,7 +293,11 @@ def build_graph(mission, model, config: GraphConfig, *,
         d = mission.dvl
         in_span = (d.t >= t_start) & (d.t <= t_end)
         finite = np.all(np.isfinite(d.as_array("vx", "vy", "vz")), axis=1)
-        dvl_rows = np.flatnonzero(in_span & (d["valid"] > 0.5) & finite)
+        usable = in_span & (d["valid"] > 0.5) & finite
+        if dvl_exclude is not None:
+            usable &= ~np.asarray(dvl_exclude, bool)
+            rejected.extend(dvl_exclude_reports or [])
+        dvl_rows = np.flatnonzero(usable)
     if gps_rows.size == 0 and dvl_rows.size == 0:
         raise InsufficientDataError(
             f"mission {mission.name!r} has no GPS fix at the surface and no valid DVL bottom track "
@@ -199,7 +311,6 @@ def build_graph(mission, model, config: GraphConfig, *,
     t_kf = keyframe_times(t_start, t_end, config.keyframe_rate_hz, anchor_t)
     K = len(t_kf)
     R_kf = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], t_kf)
-    depth_kf = np.interp(t_kf, depth_t, depth)
 
     # ---- bias states --------------------------------------------------------
     if config.bias_block_s > 0:
@@ -219,6 +330,34 @@ def build_graph(mission, model, config: GraphConfig, *,
     if not has_model:
         notes.append("no controls.csv (or no model): no model-velocity prior; currents only from "
                      "water track / ADCP where present")
+    model_ok = np.zeros(K, bool)
+    if has_model:
+        model_ok = np.all(np.isfinite(v_model), axis=1)
+        if mission.has("controls") and len(mission.controls):
+            t_ctl = mission.controls.t
+            # a log written only on change has long intervals by design: 10 of its own intervals
+            limit = max(checks.controls_stale_s, 10.0 * float(np.median(np.diff(t_ctl)))) if len(t_ctl) > 1 \
+                else checks.controls_stale_s
+            stale = controls_age(t_ctl, t_kf) > limit
+            for t0, t1 in _runs(t_kf, stale & model_ok, 2.0 / config.keyframe_rate_hz):
+                rejected.append({"stream": "controls", "t0": t0, "t1": t1,
+                                 "reason": f"controls (RPM) log stale for more than {limit:g} s: "
+                                           "no model-velocity prior there"})
+            model_ok &= ~stale
+
+    # ---- depth: a stuck sensor's repeated readings are rejected -------------------
+    if has_model:
+        v_down_kf = np.einsum("kj,kj->k", R_kf[:, 2, :], np.nan_to_num(v_model))
+        stuck = stuck_depth_rows(depth_t, depth, t_kf, v_down_kf, checks)
+        depth_step = float(np.median(np.diff(depth_t))) if len(depth_t) > 1 else 1.0
+        for t0, t1 in _runs(depth_t, stuck, 2.5 * depth_step):
+            rejected.append({"stream": "depth", "t0": t0, "t1": t1,
+                             "reason": f"depth sensor stuck (identical readings for at least "
+                                       f"{checks.stuck_depth_min_s:g} s while the model says the vehicle moved "
+                                       f"at least {checks.stuck_depth_min_motion_m:g} m vertically): rejected"})
+        if stuck.any():
+            depth_t, depth = depth_t[~stuck], depth[~stuck]
+    depth_kf = np.interp(t_kf, depth_t, depth)
 
     # ---- current-layer states (epochs for revisits) -------------------------
     thickness = config.layer_thickness_m
@@ -302,13 +441,31 @@ def build_graph(mission, model, config: GraphConfig, *,
             rejected.append({"stream": "imu", "t0": t0, "t1": t1,
                              "reason": f"specific-force outlier ({config.imu_gate} gate)"})
     split = split_imu(imu_t, t_kf)
+    f_seg, w_seg = f_clean[split.sample], w_raw[split.sample]
+    gap_after = imu_gaps(imu_t, max(checks.imu_gap_s, 10.0 / rate))
+    gap_seg = gap_after[split.sample]
+    if gap_seg.any():
+        f_seg, w_seg = f_seg.copy(), w_seg.copy()
+        seg_t0 = t_kf[0] + np.cumsum(split.dt) - split.dt
+        f_seg[gap_seg], w_seg[gap_seg] = gap_bridge(att, seg_t0[gap_seg], split.dt[gap_seg], config.gravity)
+        for i in np.flatnonzero(gap_after):
+            rejected.append({"stream": "imu", "t0": float(imu_t[i]), "t1": float(imu_t[i + 1]),
+                             "reason": f"IMU gap of {imu_t[i + 1] - imu_t[i]:.2f} s bridged by a zero-acceleration "
+                                       "segment (angular rate from the INS attitude, accelerometer noise "
+                                       f"{checks.gap_accel_noise_density:g} m/s/√s)"})
+        gap_params = imu.preintegration_params(dataclasses.replace(
+            noise, accel_noise_density=max(noise.accel_noise_density, checks.gap_accel_noise_density),
+            gyro_noise_density=max(noise.gyro_noise_density, checks.gap_gyro_noise_density)), config.gravity)
     zero_bias = gtsam.imuBias.ConstantBias()
     pims = []
     book.add(imu.bias_prior_factor(int(bias_of_kf[0]), noise), "bias_prior", t_kf[0], 0)
     for k in range(K - 1):
-        idx, dts = split.interval(k)
+        seg = slice(split.start[k], split.start[k + 1])
+        dts = split.dt[seg]
         keep = dts > 1e-9
-        pim = imu.preintegrate(params, zero_bias, f_clean[idx[keep]], w_raw[idx[keep]], dts[keep])
+        in_gap = bool(gap_seg[seg].any())
+        pim = imu.preintegrate(gap_params if in_gap else params, zero_bias, f_seg[seg][keep],
+                               w_seg[seg][keep], dts[keep])
         pims.append(pim)
         factor = gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(int(bias_of_kf[k])), pim)
         book.add(factor, "imu", t_kf[k + 1], k + 1)
@@ -353,7 +510,7 @@ def build_graph(mission, model, config: GraphConfig, *,
     # ---- DVL bottom track (valid pings only) ---------------------------------
     if mission.has("dvl") and len(mission.dvl):
         d = mission.dvl
-        invalid = (d.t >= t_start) & (d.t <= t_end) & ~np.isin(np.arange(len(d)), dvl_rows)
+        invalid = (d.t >= t_start) & (d.t <= t_end) & (d["valid"] <= 0.5)
         if invalid.any() and dvl_rows.size:
             notes.append(f"DVL bottom track: {int(invalid.sum())} pings flagged invalid (no lock) not used")
         if dvl_rows.size:
@@ -371,12 +528,12 @@ def build_graph(mission, model, config: GraphConfig, *,
         dt_kf = float(np.median(np.diff(t_kf)))
         sig_model = model_velocity.correlated_sigma(np.asarray(config.model_velocity_rms, dtype=float),
                                                     config.model_error_correlation_s, dt_kf)
-        ok = np.all(np.isfinite(v_model), axis=1)
-        if (~ok).any():
-            for t0, t1 in _runs(t_kf, ~ok, 2.0 / config.keyframe_rate_hz):
+        finite = np.all(np.isfinite(v_model), axis=1)
+        if (~finite).any():
+            for t0, t1 in _runs(t_kf, ~finite, 2.0 / config.keyframe_rate_hz):
                 rejected.append({"stream": "controls", "t0": t0, "t1": t1,
                                  "reason": "model velocity not finite (inputs missing)"})
-        for k in np.flatnonzero(ok):
+        for k in np.flatnonzero(model_ok):
             s = int(layer_state_kf[k])
             usage[st_pos[s]] += 1
             book.add(model_velocity.model_velocity_factor(V(int(k)), C(s), R_kf[k], v_model[k], sig_model),

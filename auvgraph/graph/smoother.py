@@ -15,15 +15,19 @@ keyframe time.
 
 from __future__ import annotations
 
+import dataclasses
+
 import gtsam
 import numpy as np
 
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import GraphProblem, build_graph
+from auvgraph.errors import InsufficientDataError
+from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
 from auvgraph.io.results import Result
-from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
+from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
 from factors.keys import C, V, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
@@ -32,11 +36,156 @@ MEASUREMENT_TYPES = ("gps", "depth", "dvl", "water_track", "adcp", "model_veloci
 DOWNWEIGHT_REPORT_SIGMAS = 3.0
 
 
-def solve(mission, model, options) -> Result:
-    """Smooth ``mission`` with the factor graph; batch unless ``options.online``."""
+def solve(mission, model, options, checks: FaultChecks = FaultChecks()) -> Result:
+    """Smooth ``mission`` with the factor graph; batch unless ``options.online``.
+
+    Valid DVL bottom-track pings first pass the false-lock test
+    (:func:`dvl_false_lock_gate`); the rejected ones stay out of the graph and are
+    reported. Raises InsufficientDataError when the data cannot determine a solution.
+    """
     config = GraphConfig.from_mission(mission, options, model)
-    problem = build_graph(mission, model, config)
+    exclude, reports = dvl_false_lock_gate(mission, model, config, checks)
+    problem = build_graph(mission, model, config, checks=checks, dvl_exclude=exclude,
+                          dvl_exclude_reports=reports)
     return solve_problem(mission, problem, options)
+
+
+def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks = FaultChecks()
+                        ) -> tuple[np.ndarray | None, list[dict]]:
+    """Reject DVL pings that are valid = 1 but read the water, not the ground (a false lock).
+
+    Pre-pass: the same graph without the DVL factors is solved (batch); each valid
+    ping is compared with that prediction under two hypotheses, ground (a true
+    bottom lock) and water (a lock on a water layer, which reads the
+    water-relative velocity, thesis eq 5.6):
+
+        e_g = R_nb v_dvl − V̂_k,   e_w = R_nb v_dvl − (V̂_k − Ĉ_k),   S = P_V(k) + R_nb Σ_dvl R_nbᵀ,
+        d²_g = e_gᵀ S⁻¹ e_g,      d²_w = e_wᵀ S⁻¹ e_w
+
+    with V̂_k, Ĉ_k the predicted NED velocity and current of the nearest keyframe,
+    P_V the marginal covariance of V̂_k and Σ_dvl the DVL noise (inflated for the
+    time shift as the assembler does). A ping is rejected when d²_g exceeds
+    ``checks.dvl_gate_chi2`` (inconsistent with anything), or when it exceeds
+    ``checks.dvl_gate_chi2_water`` and the water hypothesis fits clearly better
+    (d²_w · ``checks.dvl_gate_water_ratio`` < d²_g) while the two are
+    distinguishable (ĈᵀS⁻¹Ĉ ≥ ``checks.dvl_gate_separation``), or when its whole
+    run of pings fits the water better on average (:func:`_water_runs`). Measured (seeded
+    scenarios; tamar with a 10 s level run): false locks on tamar-m5 (0.7 m/s current) d²_g
+    230–300, d²_w ≤ 4; tamar-m3 (0.3 m/s) d²_g 28–53, d²_w ≤ 4; bluewater-500 at
+    210 m depth (0.18 m/s) d²_g 18–27, d²_w ≤ 4; true pings d²_g ≤ 13 (tamar-m5),
+    ≤ 18 with d²_w ≥ 6 where d²_g > 11.3 (bluewater-500). On tamar-m1 (0.08 m/s)
+    one ping cannot tell the hypotheses apart (ĈᵀS⁻¹Ĉ ≈ 5); the run test can.
+
+    Returns (bool per dvl.csv row: rejected; None when nothing was tested) and the
+    ``rejected`` records (runs of rejected pings). The online smoother uses the same
+    batch pre-pass, so for it the test is not causal.
+    """
+    if checks.dvl_gate_chi2 is None or not mission.has("dvl") or len(mission.dvl) == 0:
+        return None, []
+    d = mission.dvl
+    vb_all = d.as_array("vx", "vy", "vz")
+    rows = np.flatnonzero((d["valid"] > 0.5) & np.all(np.isfinite(vb_all), axis=1))
+    if rows.size == 0:
+        return None, []
+    without = Mission(mission.manifest, {k: v for k, v in mission.streams.items() if k != "dvl"}, mission.root)
+    try:
+        prior = build_graph(without, model, config, checks=dataclasses.replace(checks, dvl_gate_chi2=None))
+    except InsufficientDataError:
+        return None, []   # no prediction without the DVL (no GPS): nothing to test against
+    rows = rows[(d.t[rows] >= prior.t_kf[0]) & (d.t[rows] <= prior.t_kf[-1])]
+    if rows.size == 0:
+        return None, []
+    values = _optimise(mission, prior).values
+    tree = batch_solver.bayes_tree(prior.graph, values)
+    k_of, shift = nearest_keyframe(prior.t_kf, d.t[rows])
+    keys, where = np.unique(k_of, return_inverse=True)
+    P = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
+    v_hat = np.array([values.atVector(V(int(k))) for k in keys])[where]
+    states = prior.layer_state_of_keyframe[keys]
+    c_hat = np.array([values.atVector(C(int(s))) if s >= 0 and values.exists(C(int(s))) else np.zeros(3)
+                      for s in states])[where]
+    att = mission.attitude
+    R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
+    vb = vb_all[rows]
+    v_dvl = np.einsum("kij,kj->ki", R, vb)
+    sig = np.hypot(config.dvl_sigma_body(vb), config.alignment_accel_mps2 * np.abs(shift)[:, None])
+    S = P + np.einsum("kij,kj,klj->kil", R, sig ** 2, R)
+    ok = np.all(np.isfinite(S), axis=(1, 2))
+    d2_g, d2_w, sep = (np.full(rows.size, np.nan) for _ in range(3))
+    S_ok = S[ok]
+    d2_g[ok] = _mahalanobis2(v_dvl[ok] - v_hat[ok], S_ok)
+    d2_w[ok] = _mahalanobis2(v_dvl[ok] - (v_hat[ok] - c_hat[ok]), S_ok)
+    sep[ok] = _mahalanobis2(c_hat[ok], S_ok)
+    bad = ok & ((d2_g > checks.dvl_gate_chi2)
+                | ((d2_g > checks.dvl_gate_chi2_water) & (d2_w * checks.dvl_gate_water_ratio < d2_g)
+                   & (sep >= checks.dvl_gate_separation)))
+    bad |= _water_runs(d.t[rows], d2_g, d2_w, sep, ok, checks)
+    exclude = np.zeros(len(d), bool)
+    exclude[rows[bad]] = True
+    reports = []
+    for t0, t1 in _group_times(d.t[rows[bad]], 5.0):
+        sel = bad & (d.t[rows] >= t0) & (d.t[rows] <= t1)
+        reports.append({"stream": "dvl", "t0": t0, "t1": t1,
+                        "reason": f"bottom track rejected as a false lock: {int(sel.sum())} valid ping(s) "
+                                  f"disagree with the smoother's prediction without DVL (median d² "
+                                  f"{float(np.median(d2_g[sel])):.0f} as ground velocity, "
+                                  f"{float(np.median(d2_w[sel])):.0f} as water-relative velocity)"})
+    return exclude, reports
+
+
+def _water_runs(t: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarray, ok: np.ndarray,
+                checks: FaultChecks) -> np.ndarray:
+    """(N,) bool: pings of lock runs that read the water on average (the weak-current case).
+
+    A run is a sequence of tested pings without a gap over 3 median ping intervals.
+    Its pings are rejected when, over the run's testable pings (at least 3), mean d²_g
+    exceeds ``checks.dvl_gate_run_chi2``, mean d²_w · ``checks.dvl_gate_run_ratio``
+    is below mean d²_g and the mean separation ĈᵀS⁻¹Ĉ is at least
+    ``checks.dvl_gate_run_separation``: one ping says little when the current is
+    weak, a run of them says which hypothesis fits (tamar-m1, 0.08 m/s: a false run
+    had means 6.9 vs 1.9, separation 5.6; the true lock 3.7 vs 5.5; bluewater-500's
+    true lock 5.5 vs 7.9). Where the current is within the prediction's own
+    uncertainty (tamar-m2, 0.10 m/s: separation ≈ 2) nothing can be told apart.
+    """
+    out = np.zeros(t.size, bool)
+    if t.size < 3:
+        return out
+    step = float(np.median(np.diff(t)))
+    run = np.concatenate([[0], np.cumsum(np.diff(t) > 3.0 * step)])
+    for r in np.unique(run):
+        sel = (run == r) & ok
+        if sel.sum() < 3:
+            continue
+        g, w = float(np.mean(d2_g[sel])), float(np.mean(d2_w[sel]))
+        if (g > checks.dvl_gate_run_chi2 and w * checks.dvl_gate_run_ratio < g
+                and float(np.mean(sep[sel])) >= checks.dvl_gate_run_separation):
+            out[run == r] = True
+    return out
+
+
+def _mahalanobis2(e: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """eᵀ S⁻¹ e per row of (N,3) ``e`` with (N,3,3) ``S``."""
+    return np.einsum("ki,ki->k", e, np.linalg.solve(S, e[..., None])[..., 0])
+
+
+def _optimise(mission, problem: GraphProblem) -> batch_solver.BatchSolution:
+    """Batch LM; an indeterminate system becomes InsufficientDataError (one sentence)."""
+    try:
+        return batch_solver.solve_batch(problem.graph, problem.initial)
+    except RuntimeError as exc:
+        if "ndeterminant" not in str(exc) and "ndeterminate" not in str(exc):
+            raise
+        raise InsufficientDataError(
+            f"mission {mission.name!r}: the measurements do not determine the trajectory "
+            f"(GTSAM found the linear system indeterminate near {_variable_in(str(exc))})") from None
+
+
+def _variable_in(message: str) -> str:
+    """The variable a GTSAM indeterminate-system message names, or 'an unobserved state'."""
+    import re
+
+    found = re.search(r"variable\s+(\w+)", message)
+    return f"variable {found.group(1)}" if found else "an unobserved state"
 
 
 def solve_problem(mission, problem: GraphProblem, options=None) -> Result:
@@ -47,7 +196,7 @@ def solve_problem(mission, problem: GraphProblem, options=None) -> Result:
 
 
 def _solve_batch(mission, problem: GraphProblem) -> Result:
-    sol = batch_solver.solve_batch(problem.graph, problem.initial)
+    sol = _optimise(mission, problem)
     values = sol.values
     tree = batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
@@ -55,7 +204,7 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
     cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
     position, velocity = _states(values, problem.n_keyframes)
     residuals, downweighted = residual_report(problem, values)
-    rejected = problem.rejected + downweighted
+    rejected = _load_notes(mission) + problem.rejected + downweighted
     summary = _summary(problem, "graph", rejected)
     summary.update({"iterations": sol.iterations, "initial_graph_error": sol.initial_error,
                     "final_graph_error": sol.final_error})
@@ -85,7 +234,9 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
         pos_cov[:, [0, 1, 2], [0, 1, 2]] = sol.causal_sigma ** 2
         cur_cov = np.full((len(reported_layer_states(problem)), 3, 3), np.nan)
         residuals, downweighted, final_error = {}, [], float("nan")
-    rejected = problem.rejected + downweighted
+    # iSAM2 updates that threw and were retried, when online.py reports them (docs/reliability.md)
+    failed_updates = list(getattr(sol, "failed_updates", []))
+    rejected = _load_notes(mission) + problem.rejected + failed_updates + downweighted
     summary = _summary(problem, "graph-online", rejected)
     if lag is None:
         _note_missing_sigmas(summary, pos_cov, cur_cov)
@@ -107,6 +258,11 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
     return Result(trajectory=trajectory_table(problem.t_kf, sol.final_position, sol.final_velocity, pos_cov),
                   currents=currents, summary=summary, extra_tables={"causal.csv": causal},
                   diagnostics=diagnostics)
+
+
+def _load_notes(mission) -> list[dict]:
+    """What the loader repaired (``Mission.load_notes``, e.g. duplicated rows dropped)."""
+    return [dict(note) for note in getattr(mission, "load_notes", [])]
 
 
 def _note_missing_sigmas(summary: dict, pos_cov: np.ndarray, cur_cov: np.ndarray) -> None:

@@ -245,7 +245,10 @@ def load_mission(path: str | Path) -> Mission:
     checks are listed in :mod:`auvgraph.io.validation`. Streams absent from the
     manifest are absent from ``Mission.streams`` (``controls`` may be absent: the
     model-aided methods complain, not the loader). ``path`` may also name the
-    mission's ``mission.json``. Never writes.
+    mission's ``mission.json``. Rows that repeat the previous row exactly (a logger
+    writing one sample twice) are dropped and listed in ``Mission.load_notes``
+    (:func:`drop_exact_duplicates`); a repeated ``t`` with different values is an
+    error naming its line. Never writes.
     """
     root = Path(path)
     if root.name == MANIFEST_FILE and root.is_file():
@@ -258,6 +261,7 @@ def load_mission(path: str | Path) -> Mission:
     manifest_label = str(root / MANIFEST_FILE)
     validation.check_manifest(obj, manifest_label)
     streams: dict[str, Table] = {}
+    load_notes: list[dict] = []
     for stream in STREAM_NAMES:
         rel = obj["streams"].get(stream)
         if rel is None:
@@ -265,7 +269,10 @@ def load_mission(path: str | Path) -> Mission:
         file = validation.check_stream_path(root, rel, stream, manifest_label)
         label = str(root / rel)
         table = read_csv_table(file, stream, STREAM_COLUMNS[stream], allow_nan=True, label=label)
-        validation.check_stream(stream, table, label)
+        validation.check_stream(stream, table, label, allow_exact_duplicates=stream != "current_truth")
+        table, note = drop_exact_duplicates(table, stream)
+        if note is not None:
+            load_notes.append(note)
         streams[stream] = table
     origin = obj.get("origin")
     manifest = Manifest(
@@ -276,7 +283,33 @@ def load_mission(path: str | Path) -> Mission:
         format=obj["format"],
         extra={k: v for k, v in obj.items() if k not in validation.MANIFEST_KEYS},
     )
-    return Mission(manifest, streams, root)
+    return Mission(manifest, streams, root, load_notes=load_notes)
+
+
+#: At most this many line numbers are listed in a duplicate-row note.
+MAX_NOTED_LINES = 20
+
+
+def drop_exact_duplicates(table: Table, stream: str) -> tuple[Table, dict | None]:
+    """``table`` without the rows that repeat the previous row exactly, and a note.
+
+    Such rows (same ``t`` and every value equal) are a logger writing one sample
+    twice; they carry no information and FORMAT.md wants ``t`` strictly increasing,
+    so the loader drops them (docs/conventions.md, "Time"). The note is a
+    ``rejected``-list record ``{"stream", "t0", "t1", "reason", "rows", "lines"}``
+    (file lines, header = line 1, the first :data:`MAX_NOTED_LINES`), or None when
+    nothing was dropped.
+    """
+    dup = validation.exact_duplicate_rows(table)
+    if not dup.any():
+        return table, None
+    rows = np.flatnonzero(dup)
+    note = {"stream": stream, "t0": float(table.t[rows[0]]), "t1": float(table.t[rows[-1]]),
+            "reason": f"{rows.size} row(s) repeating the previous row exactly (duplicated timestamp) "
+                      "dropped at load",
+            "rows": int(rows.size),
+            "lines": [validation.row_line(r) for r in rows[:MAX_NOTED_LINES].tolist()]}
+    return table.select(~dup), note
 
 
 # --------------------------------------------------------------------------- writing

@@ -119,6 +119,10 @@ class Mission:
     manifest: Manifest
     streams: dict[str, Table]
     root: Path | None = None
+    #: What the loader repaired, as ``{"stream", "t0", "t1", "reason", ...}`` records
+    #: (e.g. exactly duplicated rows dropped); the smoothers copy them into the
+    #: result's ``rejected`` list. Empty for a mission built in memory.
+    load_notes: list[dict] = field(default_factory=list)
 
     @property
     def name(self) -> str:

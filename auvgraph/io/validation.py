@@ -10,7 +10,8 @@ What is checked (see docs/conventions.md, "Validation"):
 - the manifest: format version, required keys, stream names, file paths that stay
   inside the mission directory, the optional additions (``sensors``, ``segments``,
   ``simulation``);
-- per stream: time strictly increasing (``current_truth`` in long form: sorted by
+- per stream: time strictly increasing, except rows that repeat the previous row
+  exactly (a logger artifact: the loader drops and reports them) (``current_truth`` in long form: sorted by
   ``t`` and then ``depth``; without ``t``: ``depth`` strictly increasing), at least
   one row, ``valid`` is 0 or 1, no NaN and no infinite value, every value within
   :data:`PLAUSIBLE_LIMITS`, and two sign/unit conventions of the IMU. The rows of
@@ -228,12 +229,18 @@ def check_stream_path(root: Path, rel: str, stream: str, manifest_file: str | Pa
 
 # --------------------------------------------------------------------------- streams
 
-def check_stream(stream: str, table: Table, file: str | Path) -> None:
-    """All row checks of one loaded stream (FORMAT.md conventions and plausibility)."""
+def check_stream(stream: str, table: Table, file: str | Path, *,
+                 allow_exact_duplicates: bool = False) -> None:
+    """All row checks of one loaded stream (FORMAT.md conventions and plausibility).
+
+    With ``allow_exact_duplicates`` a row that repeats the previous row in every
+    column (:func:`exact_duplicate_rows`) passes the time-order check; the loader
+    then drops it (docs/conventions.md, "Time").
+    """
     if len(table) == 0:
         raise MissionFormatError(file, f"stream {stream!r} has no rows")
     check_values(stream, table, file)
-    check_order(stream, table, file)
+    check_order(stream, table, file, allow_exact_duplicates=allow_exact_duplicates)
     if stream == "imu":
         check_imu_conventions(table, file)
 
@@ -282,8 +289,32 @@ def check_values(stream: str, table: Table, file: str | Path) -> None:
         raise MissionFormatError(file, problem, row_line(row))
 
 
-def check_order(stream: str, table: Table, file: str | Path) -> None:
-    """Time strictly increasing; ``current_truth`` sorted by (``t``, ``depth``) or by depth."""
+def exact_duplicate_rows(table: Table) -> np.ndarray:
+    """(N,) bool: row i repeats row i − 1 in every column, ``t`` included (NaN equals NaN).
+
+    A logger that writes one sample twice produces such rows; a repeated ``t`` with
+    any other value different is not one of them.
+    """
+    n = len(table)
+    dup = np.zeros(n, dtype=bool)
+    if n < 2 or "t" not in table:
+        return dup
+    same = np.ones(n - 1, dtype=bool)
+    for col in table.columns.values():
+        a, b = col[1:], col[:-1]
+        same &= (a == b) | (np.isnan(a) & np.isnan(b))
+    dup[1:] = same
+    return dup
+
+
+def check_order(stream: str, table: Table, file: str | Path, *,
+                allow_exact_duplicates: bool = False) -> None:
+    """Time strictly increasing; ``current_truth`` sorted by (``t``, ``depth``) or by depth.
+
+    With ``allow_exact_duplicates``, a row identical to the previous one in every
+    column is exempt (the loader drops it); a repeated ``t`` with different values
+    stays an error naming its line.
+    """
     if stream == "current_truth":
         depth = table["depth"]
         if "t" in table:
@@ -300,7 +331,10 @@ def check_order(stream: str, table: Table, file: str | Path) -> None:
         return
     t = table["t"]
     dt = np.diff(t)
-    row = _first(dt <= 0)
+    bad = dt <= 0
+    if allow_exact_duplicates:
+        bad &= ~exact_duplicate_rows(table)[1:]
+    row = _first(bad)
     if row is not None:
         what = "repeats the previous time (duplicated timestamp)" if dt[row] == 0 else f"goes back in time from {_fmt(t[row])} s"
         raise MissionFormatError(file, f"time t {_fmt(t[row + 1])} s {what}; t must be strictly increasing", row_line(row + 1))

@@ -3,8 +3,8 @@
 Each function returns a new :class:`~auvgraph.io.tables.Mission` (the input is not
 changed) and appends what it did to ``manifest.extra["simulation"]["faults"]`` as
 ``{"fault": name, ...parameters, ...what was affected}``. Some faults produce files
-the loader refuses on purpose (duplicated IMU timestamps): they test that the
-format checks and the estimators' input handling catch them. Randomness comes only
+that break the format on purpose (duplicated IMU rows): they test that the loader
+and the estimators' input handling catch them. Randomness comes only
 from the ``numpy.random.Generator`` passed in.
 
     from auvgraph.sim import faults
@@ -101,7 +101,8 @@ def imu_gaps(mission: Mission, gaps: list[tuple[float, float]]) -> Mission:
 
 def duplicate_imu_timestamps(mission: Mission, count: int, rng: np.random.Generator) -> Mission:
     """Repeat ``count`` random IMU rows (same t, same values), as a logger that writes a
-    sample twice. The loader refuses the result (t must be strictly increasing)."""
+    sample twice. The loader drops such exact repeats and lists them in
+    ``Mission.load_notes`` (docs/conventions.md, "Units and time")."""
     _require(mission, "imu")
     imu = mission.imu
     rows = np.sort(rng.choice(np.arange(1, len(imu)), size=min(count, len(imu) - 1), replace=False))

@@ -72,3 +72,67 @@ class Progress:
             self._draw(force=True)
             sys.stderr.write("\n")
             sys.stderr.flush()
+
+
+class Stages:
+    """Progress through the named stages of one command, with a live elapsed time.
+
+    A background thread redraws the line every 0.2 s, so a long stage spent inside
+    C++ (a GTSAM solve) still shows that work is going on. Silent, and no thread
+    started, when progress is disabled (``--quiet`` or stderr not a terminal)::
+
+        with Stages("smooth", ("load", "solve", "write")) as stages:
+            stages.start("load"); ...
+            stages.start("solve"); ...
+    """
+
+    def __init__(self, label: str, names: tuple[str, ...]):
+        import threading
+
+        self.label = label
+        self.names = tuple(names)
+        self.current = ""
+        self._on = enabled()
+        self._start = time.perf_counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._tick, daemon=True) if self._on else None
+
+    def __enter__(self) -> "Stages":
+        if self._thread is not None:
+            import contextlib
+            import io
+
+            # What the command prints while the bar is live is held back and shown
+            # after the bar's last line, so the two never interleave on a terminal.
+            self._held = io.StringIO()
+            self._redirect = contextlib.redirect_stdout(self._held)
+            self._redirect.__enter__()
+            self._thread.start()
+        return self
+
+    def start(self, name: str) -> None:
+        self.current = name
+        self._draw()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(0.2):
+            self._draw()
+
+    def _draw(self) -> None:
+        if not self._on:
+            return
+        i = self.names.index(self.current) + 1 if self.current in self.names else 0
+        elapsed = time.perf_counter() - self._start
+        sys.stderr.write(f"\r{self.label:<10} [{i}/{len(self.names)} {self.current:<10}] {elapsed:7.1f} s ")
+        sys.stderr.flush()
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._draw()
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self._redirect.__exit__(*exc)
+            sys.stdout.write(self._held.getvalue())
+            sys.stdout.flush()

@@ -23,5 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from auvgraph.evaluate import run_evaluate
+    from auvgraph.progress import Stages
 
-    return run_evaluate(args)
+    with Stages("evaluate", ("evaluate",)) as stages:
+        stages.start("evaluate")
+        return run_evaluate(args)

@@ -32,5 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from auvgraph.model.identification import run_identify
+    from auvgraph.progress import Stages
 
-    return run_identify(args)
+    with Stages("identify", ("identify",)) as stages:
+        stages.start("identify")
+        return run_identify(args)

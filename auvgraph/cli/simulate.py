@@ -32,7 +32,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario or not args.out:
         raise SystemExit("auvgraph simulate: error: SCENARIO and --out are required")
-    mission = simulate_scenario(args.scenario, seed=args.seed)
-    write_mission(mission, args.out, overwrite=args.force)
+    from auvgraph.progress import Stages
+
+    with Stages("simulate", ("simulate", "write")) as stages:
+        stages.start("simulate")
+        mission = simulate_scenario(args.scenario, seed=args.seed)
+        stages.start("write")
+        write_mission(mission, args.out, overwrite=args.force)
     print(f"simulated {args.scenario}: wrote {args.out}")
     return 0

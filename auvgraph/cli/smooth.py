@@ -41,14 +41,22 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from auvgraph.progress import Stages
+
+    if args.out.exists() and not args.force:
+        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
+    with Stages("smooth", ("load", "solve", "write")) as stages:
+        stages.start("load")
+        return _run(args, stages)
+
+
+def _run(args: argparse.Namespace, stages) -> int:
     from auvgraph.evaluate import solution_metrics
     from auvgraph.io.mission import load_mission
     from auvgraph.io.results import write_result
     from auvgraph.methods import method_function
     from auvgraph.model.modelfile import gavia_baseline, load_model
 
-    if args.out.exists() and not args.force:
-        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
     mission = load_mission(args.mission)
     if getattr(args, "geojson", None) is not None:
         from auvgraph.viz.geojson import mission_origin
@@ -63,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         imu_gate=args.imu_gate,
     )
     solve = method_function(args.method)
+    stages.start("solve")
     start = time.perf_counter()
     result = solve(mission, model, options)
     runtime = time.perf_counter() - start
@@ -78,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         def recording(path: Path) -> None:
             write_recording(path, mission, [result])
 
+    stages.start("write")
     write_result(result, args.out, recording=recording, overwrite=args.force)
     if getattr(args, "geojson", None) is not None:
         from auvgraph.viz.geojson import write_geojson

@@ -31,14 +31,20 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from factors import custom
 from factors.anchors import attitude_factor, depth_factor, gps_factor
 from factors.current_layers import current_prior_factor, layer_of_depth, layer_smoothness_factor
-from factors.imu import (ImuNoise, bias_prior_factor, bias_random_walk_factor, imu_factor, preintegrate,
-                         preintegration_params)
+from factors.imu import (
+    ImuNoise,
+    bias_prior_factor,
+    bias_random_walk_factor,
+    imu_factor,
+    preintegrate,
+    preintegration_params,
+)
 from factors.keys import B, C, V, X
 from factors.model_velocity import model_velocity_factor
 

@@ -15,15 +15,27 @@ One relation per module, each a documented constructor over a GTSAM C++ built-in
 Frames: NED navigation frame, FRD body axes, SI units, time in seconds.
 """
 
+from .anchors import attitude_factor, depth_factor, dvl_velocity_factor, gps_factor, position_prior_factor
+from .current_layers import (
+                  current_prior_factor,
+                  current_time_walk_factor,
+                  layer_centre_depth,
+                  layer_of_depth,
+                  layer_smoothness_factor,
+)
+from .imu import (
+                  ImuNoise,
+                  bias_prior_factor,
+                  bias_random_walk_factor,
+                  hampel_gate,
+                  imu_factor,
+                  or_gate,
+                  preintegrate,
+                  preintegration_params,
+)
 from .keys import B, C, V, X
-from .robust import gaussian_ned, robust
-from .imu import (ImuNoise, bias_prior_factor, bias_random_walk_factor, hampel_gate, imu_factor,
-                  or_gate, preintegrate, preintegration_params)
 from .model_velocity import correlated_sigma, model_sigma, model_velocity_factor
-from .current_layers import (current_prior_factor, current_time_walk_factor, layer_centre_depth,
-                             layer_of_depth, layer_smoothness_factor)
-from .anchors import (attitude_factor, depth_factor, dvl_velocity_factor, gps_factor,
-                      position_prior_factor)
+from .robust import gaussian_ned, robust
 from .water import adcp_bin_depth, adcp_bin_factor, water_track_factor
 
 __all__ = [

@@ -12,8 +12,8 @@ loss (checked in tests/test_factors_anchors.py).
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from .robust import gaussian_ned, robust, sqrt_information
 

@@ -14,8 +14,8 @@ re-visited later (tide), C_new − C_old ~ N(0, σ_t² Δt).
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from .robust import robust
 

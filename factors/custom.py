@@ -15,8 +15,8 @@ Pose3 perturbations are on the right, in GTSAM's tangent order
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from .robust import gaussian_ned
 

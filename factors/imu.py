@@ -27,9 +27,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-import gtsam
 
 from .keys import B, V, X
 

@@ -19,8 +19,8 @@ keeps the factor linear so it can be a C++ built-in (no Python callback).
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from .robust import gaussian_ned, robust
 

@@ -9,8 +9,8 @@ almost no weight), which is stronger but needs a good initial estimate.
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 _KERNELS = {
     "huber": (gtsam.noiseModel.mEstimator.Huber, 1.345),

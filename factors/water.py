@@ -20,8 +20,8 @@ model_velocity.py).
 
 from __future__ import annotations
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from .robust import gaussian_ned, robust
 

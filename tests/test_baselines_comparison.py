@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from auvgraph.baselines import comparison
-from auvgraph.baselines.common import BaselineConfig, prepare_descent, rotation_body_to_ned
+from auvgraph.baselines.common import rotation_body_to_ned
 from auvgraph.errors import InsufficientDataError
 from auvgraph.evaluate import solution_metrics
 from auvgraph.io.tables import CURRENT_COLUMNS, Mission

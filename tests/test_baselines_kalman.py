@@ -9,7 +9,11 @@ import pytest
 import scipy.linalg
 
 from auvgraph.baselines.kalman import (
-    THESIS_PROCESS_NOISE, fuse, fuse_steady, steady_state_gain, transition_matrix,
+    THESIS_PROCESS_NOISE,
+    fuse,
+    fuse_steady,
+    steady_state_gain,
+    transition_matrix,
 )
 
 

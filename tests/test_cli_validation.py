@@ -17,10 +17,9 @@ import os
 from pathlib import Path
 
 import pytest
-
-from auvgraph.cli.main import EXIT_BAD_INPUT, main
 from test_io_validation import edit_manifest, lines_of, set_cell, write_lines
 
+from auvgraph.cli.main import EXIT_BAD_INPUT, main
 
 # --------------------------------------------------------------------------- corruptions
 

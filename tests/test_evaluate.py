@@ -9,7 +9,11 @@ import pytest
 
 from auvgraph.baselines.common import empty_currents
 from auvgraph.evaluate import (
-    current_truth_at, evaluate_results, markdown_table, path_length, solution_metrics,
+    current_truth_at,
+    evaluate_results,
+    markdown_table,
+    path_length,
+    solution_metrics,
 )
 from auvgraph.io.results import Result
 from auvgraph.io.tables import Manifest, Mission, Table

@@ -1,12 +1,18 @@
 """Tests of factors.anchors (GPS, depth, DVL, attitude, position priors) and custom Jacobians."""
 
+import gtsam
 import numpy as np
 import pytest
-import gtsam
 
 from factors import custom
-from factors.anchors import (attitude_factor, depth_factor, dvl_velocity_factor, euler_rate_matrix,
-                             gps_factor, position_prior_factor)
+from factors.anchors import (
+    attitude_factor,
+    depth_factor,
+    dvl_velocity_factor,
+    euler_rate_matrix,
+    gps_factor,
+    position_prior_factor,
+)
 from factors.keys import C, V, X
 
 ROLL, PITCH, YAW = 0.03, -0.44, 1.2

@@ -1,11 +1,16 @@
 """Tests of factors.current_layers: layer indexing and the smoothness/time/prior factors."""
 
+import gtsam
 import numpy as np
 import pytest
-import gtsam
 
-from factors.current_layers import (current_prior_factor, current_time_walk_factor, layer_centre_depth,
-                                    layer_of_depth, layer_smoothness_factor)
+from factors.current_layers import (
+    current_prior_factor,
+    current_time_walk_factor,
+    layer_centre_depth,
+    layer_of_depth,
+    layer_smoothness_factor,
+)
 from factors.keys import C
 
 

@@ -4,8 +4,8 @@ With noise-free measurements the smoother must recover the two layer currents
 exactly (to ~1e-6 m/s).
 """
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from factors.anchors import attitude_factor, depth_factor, dvl_velocity_factor, gps_factor
 from factors.current_layers import current_prior_factor, layer_of_depth, layer_smoothness_factor

@@ -2,12 +2,20 @@
 
 import time
 
+import gtsam
 import numpy as np
 import pytest
-import gtsam
 
-from factors.imu import (ImuNoise, bias_prior_factor, bias_random_walk_factor, hampel_gate,
-                         imu_factor, or_gate, preintegrate, preintegration_params)
+from factors.imu import (
+    ImuNoise,
+    bias_prior_factor,
+    bias_random_walk_factor,
+    hampel_gate,
+    imu_factor,
+    or_gate,
+    preintegrate,
+    preintegration_params,
+)
 from factors.keys import B, V, X
 
 G_NED = np.array([0.0, 0.0, 9.81])
@@ -217,7 +225,7 @@ def test_hampel_beats_or_gate_on_spiky_data(fraction):
 def test_gates_tie_with_few_spikes():
     # At the thesis' lowest outlier rate (2 %) both gates reach the noise floor.
     scores = mean_scores(0.02)
-    for name, (precision, recall, verr) in scores.items():
+    for name, (_precision, recall, verr) in scores.items():
         assert recall > 0.97 and verr < NOISE_FLOOR_VELOCITY, (name, scores)
 
 

@@ -1,13 +1,12 @@
 """Tests of factors.model_velocity: V − C − R v_model at truth, signs, noise, correlation."""
 
+import gtsam
 import numpy as np
 import pytest
-import gtsam
 
 from factors import custom
 from factors.keys import C, V
-from factors.model_velocity import (BASELINE_MODEL_RMS, correlated_sigma, model_sigma,
-                                    model_velocity_factor)
+from factors.model_velocity import BASELINE_MODEL_RMS, correlated_sigma, model_sigma, model_velocity_factor
 
 R_NB = gtsam.Rot3.Ypr(1.2, -0.44, 0.03).matrix()  # heading 69°, pitch −25° (nose down), roll 2°
 V_MODEL = np.array([2.0, 0.05, 0.1])               # body axes, relative to water

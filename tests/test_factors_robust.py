@@ -1,8 +1,8 @@
 """Tests of factors.robust: kernel wrapping, NED Gaussian noise, outlier down-weighting."""
 
+import gtsam
 import numpy as np
 import pytest
-import gtsam
 
 from factors.anchors import gps_factor
 from factors.keys import X

@@ -1,7 +1,7 @@
 """Tests of factors.water: DVL water track and ADCP bin relations, signs and noise."""
 
-import numpy as np
 import gtsam
+import numpy as np
 
 from factors.keys import C, V
 from factors.water import adcp_bin_depth, adcp_bin_factor, water_track_factor

@@ -66,7 +66,7 @@ def test_loaded_tables_have_the_format_columns(tiny_mission):
     assert mission.manifest.extra["segments"] == [{"name": "all", "t0": 0.0, "t1": 4.0}]
     assert mission.root == tiny_mission
     with pytest.raises(AttributeError):
-        mission.sonar
+        _ = mission.sonar
 
 
 def test_round_trip_is_bit_exact_and_byte_stable(tiny_mission, tmp_path):

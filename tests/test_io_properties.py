@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_tiny_mission
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -23,8 +24,6 @@ from auvgraph.errors import MissionFormatError
 from auvgraph.io.mission import format_csv, load_mission, read_csv_table, write_mission
 from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Mission, Table
 from auvgraph.io.validation import PLAUSIBLE_LIMITS, STREAMS_WITH_VALIDITY
-
-from conftest import make_tiny_mission
 
 SETTINGS = dict(deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

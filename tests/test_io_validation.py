@@ -18,7 +18,6 @@ from auvgraph.errors import MissionFormatError
 from auvgraph.io import validation
 from auvgraph.io.mission import load_mission, read_csv_table
 
-
 # --------------------------------------------------------------------------- helpers
 
 def lines_of(path: Path) -> list[str]:

@@ -7,9 +7,9 @@ import pytest
 
 from auvgraph.errors import MissionFormatError
 from auvgraph.io.mission import load_mission, write_mission
+from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import faults
 from auvgraph.sim.scenarios import simulate_scenario
-from auvgraph.model.parameters import HydroModel
 from auvgraph.sim.vehicle import rotation_nb, steady_surge
 
 

@@ -7,9 +7,21 @@ import pytest
 
 from auvgraph.sim import currents as cur
 from auvgraph.sim.scenarios import true_vehicle
-from auvgraph.sim.sensors import (AdcpConfig, DepthConfig, DvlConfig, GpsConfig, ImuConfig,
-                                  SensorSuite, altitude_at, simulate_adcp, simulate_depth,
-                                  simulate_dvl, simulate_gps, simulate_imu, simulate_sensors)
+from auvgraph.sim.sensors import (
+    AdcpConfig,
+    DepthConfig,
+    DvlConfig,
+    GpsConfig,
+    ImuConfig,
+    SensorSuite,
+    altitude_at,
+    simulate_adcp,
+    simulate_depth,
+    simulate_dvl,
+    simulate_gps,
+    simulate_imu,
+    simulate_sensors,
+)
 from auvgraph.sim.vehicle import InitialState, Leg, VehicleTruth, rotation_nb, simulate_vehicle
 
 G = 9.81

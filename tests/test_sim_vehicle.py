@@ -9,8 +9,16 @@ from auvgraph.model.hydrodynamics import accelerations
 from auvgraph.model.modelfile import gavia_baseline
 from auvgraph.sim import currents as cur
 from auvgraph.sim.scenarios import ohau_vehicle, true_vehicle
-from auvgraph.sim.vehicle import (InitialState, Leg, body_rate_derivatives, body_rates, rotation_nb,
-                                  simulate_vehicle, steady_surge, water_acceleration)
+from auvgraph.sim.vehicle import (
+    InitialState,
+    Leg,
+    body_rate_derivatives,
+    body_rates,
+    rotation_nb,
+    simulate_vehicle,
+    steady_surge,
+    water_acceleration,
+)
 
 
 def _plan():

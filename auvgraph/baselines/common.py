@@ -426,7 +426,6 @@ def initial_covariance(data: DescentData, config: BaselineConfig, first_sigma: f
         from auvgraph.baselines.kalman import steady_state_gain
 
         K = steady_state_gain(data.dt, config.sigma_ins, float(first_sigma), config.process_noise)
-        F = np.array([[1.0, 0.0], [data.dt, 1.0]])
         R = np.diag([config.sigma_ins ** 2, float(first_sigma) ** 2])
         # updated covariance: with H = I, K = P⁻ (P⁻ + R)⁻¹, so P = (I − K) P⁻ = K R
         P = K @ R

@@ -39,13 +39,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from auvgraph.baselines.common import (
+    BaselineConfig,
+    DescentData,
+    base_summary,
+    config_for_mission,
+    dvl_sigma,
+    empty_currents,
+    gate_for,
+    model_sigma,
+    model_velocity_ned,
+    prepare_descent,
+    run_filter,
+    stream_velocity_ned,
+    trajectory_table,
+    water_relative_sigma,
+)
 from auvgraph.errors import InsufficientDataError
 from auvgraph.io.results import Result
-from auvgraph.baselines.common import (
-    BaselineConfig, DescentData, base_summary, config_for_mission, dvl_sigma, empty_currents,
-    gate_for, model_sigma, model_velocity_ned, prepare_descent, run_filter, stream_velocity_ned,
-    trajectory_table, water_relative_sigma,
-)
 
 
 def bottom_track_aiding(mission, data: DescentData, config: BaselineConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -72,12 +72,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from auvgraph.io.results import Result
 from auvgraph.baselines.common import (
-    BaselineConfig, base_summary, config_for_mission, currents_by_depth, gate_for, model_sigma,
-    model_velocity_ned, prepare_descent, run_filter, trajectory_table, water_relative_sigma,
+    BaselineConfig,
+    base_summary,
+    config_for_mission,
+    currents_by_depth,
+    gate_for,
+    model_sigma,
+    model_velocity_ned,
+    prepare_descent,
+    run_filter,
+    trajectory_table,
+    water_relative_sigma,
 )
 from auvgraph.baselines.comparison import bottom_track_aiding, with_bottom_lock
+from auvgraph.io.results import Result
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,9 @@ import dataclasses
 import gtsam
 import numpy as np
 
+from auvgraph.errors import InsufficientDataError
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import online as online_solver
-from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at

@@ -6,6 +6,7 @@ files), ``simulate_water_velocity``/``model_velocity`` (the water-relative body 
 of a mission), ``identify`` and ``calibrate`` (see their modules).
 """
 
+from auvgraph.model.calibration import CalibrationReport, RealTimeCalibration, calibrate
 from auvgraph.model.hydrodynamics import (
     ModelInputs,
     accelerations,
@@ -16,10 +17,9 @@ from auvgraph.model.hydrodynamics import (
     steady_surge,
     step_water_velocity,
 )
+from auvgraph.model.identification import IdentificationReport, RecursiveLeastSquares, identify
 from auvgraph.model.modelfile import gavia_baseline, load_model, save_model
 from auvgraph.model.parameters import HydroModel
-from auvgraph.model.identification import IdentificationReport, RecursiveLeastSquares, identify
-from auvgraph.model.calibration import CalibrationReport, RealTimeCalibration, calibrate
 
 __all__ = [
     "CalibrationReport", "HydroModel", "IdentificationReport", "ModelInputs", "RealTimeCalibration",

@@ -593,7 +593,7 @@ def _pem(model: HydroModel, data: IdentificationData, current_terms: bool,
         se = np.array([standard_errors.get(n, np.nan) for n in names_x])
         se = np.where(np.isfinite(se) & (se > 0), se, np.maximum(np.abs(x0), 1e-6))
 
-        def build(x, axis=axis, free=free, thrust=thrust):
+        def build(x, axis=axis, free=free, thrust=thrust, model=model):
             theta = np.array(model.axis_parameters(axis))
             theta[free] = x[: len(free)]
             m = model.with_axis(axis, theta)

@@ -40,8 +40,15 @@ import numpy as np
 
 from auvgraph.errors import AuvgraphError
 from auvgraph.io.tables import Manifest, Mission, Origin, Table
-from auvgraph.model.modelfile import BASELINE_ALPHA, BASELINE_BETA, BASELINE_GAMMA, gavia_baseline
-from auvgraph.model.modelfile import OHAU_CALIBRATED_ALPHA, OHAU_CALIBRATED_BETA, OHAU_CALIBRATED_GAMMA
+from auvgraph.model.modelfile import (
+    BASELINE_ALPHA,
+    BASELINE_BETA,
+    BASELINE_GAMMA,
+    OHAU_CALIBRATED_ALPHA,
+    OHAU_CALIBRATED_BETA,
+    OHAU_CALIBRATED_GAMMA,
+    gavia_baseline,
+)
 from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import currents as cur
 from auvgraph.sim.sensors import ControlsConfig, DvlConfig, ImuConfig, SensorSuite, simulate_sensors
@@ -168,7 +175,7 @@ def build_trevallyn_id(rng: np.random.Generator, **opts) -> Setup:
     for k in range(16):
         plan.append(Leg(25 * scale, 700, base, depth=7.5 if k % 2 == 0 else 2.5,
                         pitch_max=math.radians(15), name="pitch-zigzag"))
-    for k, rpm in enumerate(range(450, 976, 75)):
+    for rpm in range(450, 976, 75):
         plan.append(Leg(30 * scale, float(rpm), base, depth=5.0, name="rpm-steps"))
     return _trevallyn_setup(rng, plan, base, opts,
                             "Lake Trevallyn identification manoeuvre (calm water): yaw zig-zag, "

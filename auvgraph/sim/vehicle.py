@@ -53,7 +53,6 @@ from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from auvgraph.sim.currents import CurrentField, Seabed, UniformCurrent
 
-
 # --- frames ----------------------------------------------------------------------
 
 def rotation_nb(euler: np.ndarray) -> np.ndarray:

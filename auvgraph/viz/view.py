@@ -18,8 +18,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import signal
 import shutil
+import signal
 import socket
 import subprocess
 import sys

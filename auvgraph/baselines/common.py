@@ -64,6 +64,7 @@ import numpy as np
 
 from auvgraph.baselines.kalman import THESIS_PROCESS_NOISE, fuse
 from auvgraph.errors import InsufficientDataError
+from auvgraph.frames import rotation_nb
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
 from factors.imu import or_gate as thesis_or_gate
 
@@ -128,22 +129,7 @@ def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineC
 
 
 # --- rotations ---------------------------------------------------------------------------
-def rotation_body_to_ned(roll, pitch, yaw) -> np.ndarray:
-    """R_nb (N, 3, 3) of Z-Y-X Euler angles (NED to body): v_ned = R_nb v_body."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    R = np.empty(np.shape(roll) + (3, 3))
-    R[..., 0, 0] = cp * cy
-    R[..., 0, 1] = sr * sp * cy - cr * sy
-    R[..., 0, 2] = cr * sp * cy + sr * sy
-    R[..., 1, 0] = cp * sy
-    R[..., 1, 1] = sr * sp * sy + cr * cy
-    R[..., 1, 2] = cr * sp * sy - sr * cy
-    R[..., 2, 0] = -sp
-    R[..., 2, 1] = sr * cp
-    R[..., 2, 2] = cr * cp
-    return R
+rotation_body_to_ned = rotation_nb  # R_nb (N, 3, 3) of Z-Y-X Euler angles: v_ned = R_nb v_body
 
 
 def body_to_ned(R_nb: np.ndarray, v_body: np.ndarray) -> np.ndarray:

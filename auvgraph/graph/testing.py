@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvgraph.frames import rotation_nb
 from auvgraph.io.tables import Manifest, Mission, Table
 
 
@@ -81,19 +82,13 @@ def synthetic_descent(params: SyntheticDescent = SyntheticDescent(), seed: int =
     pos[:, 2] = depth
     acc = np.gradient(v, fine_dt, axis=0)
 
-    def R_nb(i):
-        R = np.zeros((len(i), 3, 3))
-        R[:, 0, 0] = cy[i] * cp[i]; R[:, 0, 1] = -sy[i]; R[:, 0, 2] = cy[i] * sp[i]
-        R[:, 1, 0] = sy[i] * cp[i]; R[:, 1, 1] = cy[i]; R[:, 1, 2] = sy[i] * sp[i]
-        R[:, 2, 0] = -sp[i]; R[:, 2, 1] = 0.0; R[:, 2, 2] = cp[i]
-        return R
 
     def at(rate):
         return np.arange(0, len(t), int(round(1.0 / (rate * fine_dt))))
 
     g = np.array([0.0, 0.0, 9.81])
     i_imu = at(p.imu_rate_hz)
-    Ri = R_nb(i_imu)
+    Ri = rotation_nb(0.0, pitch[i_imu], yaw[i_imu])
     f_b = np.einsum("kji,kj->ki", Ri, acc[i_imu] - g)
     f_b += np.asarray(p.accel_bias) + rng.normal(0, p.accel_noise_density * np.sqrt(p.imu_rate_hz), f_b.shape)
     w_b = np.column_stack([np.zeros(len(i_imu)), pitch_rate[i_imu], np.zeros(len(i_imu))])
@@ -106,7 +101,7 @@ def synthetic_descent(params: SyntheticDescent = SyntheticDescent(), seed: int =
     i_dvl = at(p.dvl_rate_hz)
     altitude = p.bottom_depth_m - depth[i_dvl]
     valid = (altitude < p.dvl_altitude_m).astype(float)
-    Rd = R_nb(i_dvl)
+    Rd = rotation_nb(0.0, pitch[i_dvl], yaw[i_dvl])
     v_dvl_b = np.einsum("kji,kj->ki", Rd, v[i_dvl]) + rng.normal(0, p.dvl_sigma, (len(i_dvl), 3))
 
     streams = {

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from auvgraph.frames import rotation_nb_from_euler
 from auvgraph.io.tables import Manifest, Mission, Table
 from auvgraph.model.hydrodynamics import ModelInputs, accelerations, simulate_water_velocity
 from auvgraph.model.parameters import HydroModel
@@ -103,16 +104,6 @@ def _body_rates(euler, rate, acc):
     return w, wd
 
 
-def _rotation_nb(euler):
-    cr, cp, cy = np.cos(euler.T)
-    sr, sp, sy = np.sin(euler.T)
-    R = np.empty((len(euler), 3, 3))
-    R[:, 0] = np.column_stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr])
-    R[:, 1] = np.column_stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr])
-    R[:, 2] = np.column_stack([-sp, cp * sr, cp * cr])
-    return R
-
-
 def synthetic_id_mission(model: HydroModel, duration: float = 240.0, seed: int = 0,
                          imu_hz: float = 100.0, dvl_hz: float = 1.0,
                          accel_noise: float = 0.02, gyro_noise: float = 2e-4,
@@ -132,7 +123,7 @@ def synthetic_id_mission(model: HydroModel, duration: float = 240.0, seed: int =
                          q_dot=omega_dot[:, 1], r_dot=omega_dot[:, 2])
     uvw = simulate_water_velocity(model, inputs)
     uvw_dot = accelerations(model, uvw, inputs)
-    R = _rotation_nb(euler)
+    R = rotation_nb_from_euler(euler)
     current_body = np.einsum("nji,j->ni", R, np.asarray(current_ned, dtype=float))
     # d/dt of R_nbᵀ c for a constant NED current c is −ω × (R_nbᵀ c).
     ground = uvw + current_body

@@ -51,26 +51,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
+from auvgraph.frames import rotation_nb_from_euler
 from auvgraph.sim.currents import CurrentField, Seabed, UniformCurrent
 
 # --- frames ----------------------------------------------------------------------
 
-def rotation_nb(euler: np.ndarray) -> np.ndarray:
-    """R_nb (body → NED) for Z-Y-X Euler angles, (N, 3) → (N, 3, 3)."""
-    euler = np.atleast_2d(euler)
-    cr, cp, cy = np.cos(euler.T)
-    sr, sp, sy = np.sin(euler.T)
-    R = np.empty((euler.shape[0], 3, 3))
-    R[:, 0, 0] = cy * cp
-    R[:, 0, 1] = cy * sp * sr - sy * cr
-    R[:, 0, 2] = cy * sp * cr + sy * sr
-    R[:, 1, 0] = sy * cp
-    R[:, 1, 1] = sy * sp * sr + cy * cr
-    R[:, 1, 2] = sy * sp * cr - cy * sr
-    R[:, 2, 0] = -sp
-    R[:, 2, 1] = cp * sr
-    R[:, 2, 2] = cp * cr
-    return R
+rotation_nb = rotation_nb_from_euler  # R_nb (body → NED), (N, 3) Euler rows → (N, 3, 3)
 
 
 def body_rates(euler: np.ndarray, euler_rate: np.ndarray) -> np.ndarray:

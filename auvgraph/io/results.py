@@ -100,10 +100,9 @@ def _ordered(table: Table, columns: tuple[str, ...]) -> Table:
 _jsonable = jsonable  # the old private name
 
 
-def load_result(path: str | Path) -> Result:
-    """Load a result directory written by :func:`write_result`."""
-    path = Path(path)
-    summary_file = path / "summary.json"
+def read_summary(path: str | Path) -> dict:
+    """The summary.json of the result directory ``path``, checked (format auvgraph-result/1)."""
+    summary_file = Path(path) / "summary.json"
     if not summary_file.is_file():
         raise MissionFormatError(summary_file, "result has no summary.json")
     try:
@@ -115,6 +114,13 @@ def load_result(path: str | Path) -> Result:
     if not isinstance(summary, dict) or summary.get("format") != RESULT_FORMAT:
         found = summary.get("format") if isinstance(summary, dict) else None
         raise MissionFormatError(summary_file, f"unknown result format {found!r}, expected {RESULT_FORMAT!r}")
+    return summary
+
+
+def load_result(path: str | Path) -> Result:
+    """Load a result directory written by :func:`write_result`."""
+    path = Path(path)
+    summary = read_summary(path)
     trajectory = read_csv_table(path / "trajectory.csv", "trajectory", TRAJECTORY_COLUMNS, allow_nan=True)
     currents = read_csv_table(path / "currents.csv", "currents", CURRENT_COLUMNS, allow_nan=True)
     extra = {}

@@ -16,7 +16,6 @@ viewer opens is bound to 127.0.0.1 (``--bind 127.0.0.1``: the binary's default i
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import shutil
 import signal
@@ -32,6 +31,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from auvgraph.errors import AuvgraphError, MissionFormatError
+from auvgraph.io.results import read_summary
 
 LOOPBACK = "127.0.0.1"
 
@@ -173,16 +173,7 @@ def result_recordings(results: Sequence[str | Path]) -> tuple[list[Path], list[s
     files, labels, missions = [], [], []
     for directory in map(Path, results):
         summary_file = directory / "summary.json"
-        if not summary_file.is_file():
-            raise MissionFormatError(summary_file, "result has no summary.json")
-        try:
-            summary = json.loads(summary_file.read_bytes().decode("utf-8"))
-        except UnicodeDecodeError:
-            raise MissionFormatError(summary_file, "is not UTF-8 text") from None
-        except json.JSONDecodeError as exc:
-            raise MissionFormatError(summary_file, f"is not valid JSON ({exc.msg})", exc.lineno) from None
-        if not isinstance(summary, dict):
-            raise MissionFormatError(summary_file, "is not a JSON object")
+        summary = read_summary(directory)
         rrd = directory / "recording.rrd"
         if not rrd.is_file():
             raise MissionFormatError(rrd, "does not exist; run `auvgraph smooth ... --rrd` to write it")

@@ -80,11 +80,21 @@ def metric_table(rows: Sequence[Mapping], key: str) -> tuple[list[str], list[str
 
 
 def mean_flow(mission: Mission) -> float:
-    """Mean horizontal speed of the true current profile (m/s), NaN without one."""
+    """Mean horizontal speed of the true current over the depths the vehicle reached (m/s).
+
+    The thesis' Table 5.2 definition: the profile averaged from the surface down to the
+    descent depth (not to the seabed). Without truth.csv the whole profile is used; NaN
+    without current_truth.csv.
+    """
     if not mission.has("current_truth") or len(mission.current_truth) == 0:
         return float("nan")
     ct = mission.current_truth
-    return float(np.mean(np.hypot(ct["cn"], ct["ce"])))
+    keep = np.ones(len(ct), dtype=bool)
+    if mission.has("truth") and len(mission.truth):
+        keep = ct["depth"] <= float(np.max(mission.truth["down"])) + 0.5
+        if not keep.any():
+            keep[:] = True
+    return float(np.mean(np.hypot(ct["cn"][keep], ct["ce"][keep])))
 
 
 def grouped_bar_figure(rows: Sequence[Mapping], key: str, ylabel: str, title: str,

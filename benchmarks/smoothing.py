@@ -1,22 +1,34 @@
-"""Smoothing benchmark: bluewater-1h end to end, against bare GTSAM, and the online latencies.
+"""Smoothing benchmark: bluewater-1h end to end, against bare GTSAM and the thesis
+pipeline, and the online smoothers over the whole hour.
 
-Figures (``main() -> dict``):
+Figures (``main() -> dict``), each with its target:
 
-* ``end_to_end_s``: load the mission directory, build the graph, solve (LM, QR),
-  marginal sigmas, write the result directory (target ≤ 20 s);
-* ``bare_gtsam_s``: the same already-built graph and initial values solved by a bare
-  LM with MULTIFRONTAL_QR (no auvgraph code around it), and the ratio
-  ``end_to_end_over_bare`` (target ≤ 2);
+* ``end_to_end_s``: load the mission directory, ``--method graph`` exactly as the
+  command line runs it (DVL false-lock pre-pass, graph, solve, sigmas), write the
+  result directory (target ≤ 20 s). ``phases``: the same without the false-lock
+  pre-pass, split into load / build / solve (Gauss–Newton) / marginal sigmas
+  (one pass over the Bayes tree) / residual report.
+* ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
+  optimizers with MULTIFRONTAL_QR and no auvgraph code around them — LM (relative
+  tolerance 1e-7, as the project used before) and Gauss–Newton (same tolerance) —
+  and ``end_to_end_over_bare`` against the faster of the two (target ≤ 2).
+* ``thesis``: the thesis pipeline (``--method thesis``) on the same mission, its
+  time and final error beside ours.
 * ``isam2`` / ``fixed_lag``: per-keyframe update latency median / p99 / max (ms)
-  over the first ``online_prefix_s`` seconds of the mission (the full iSAM2 grows
-  with the chain; the fixed-lag smoother is flat) and the real-time factor
-  (mission seconds processed per wall-clock second).
+  over the whole hour (target p99 ≤ 10 ms), the real-time factor (mission seconds
+  per wall-clock second), and the resident memory at 10 % and at 100 % of the
+  hour (fixed lag: growth within 10 %). Each runs in its own subprocess (graph
+  built there, then fed keyframe by keyframe), so its memory figures are its own.
 
-Run: ``python -m benchmarks smoothing`` or ``python benchmarks/smoothing.py``.
+Run: ``python -m benchmarks smoothing`` or ``python -m benchmarks.smoothing``.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,86 +37,164 @@ import gtsam
 import numpy as np
 
 from auvgraph.graph.assembly import build_graph
+from auvgraph.graph import batch as batch_solver
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.online import solve_online
-from auvgraph.graph.smoother import solve_problem
+from auvgraph.graph.smoother import reported_layer_states, residual_report
 from auvgraph.io.mission import load_mission, write_mission
 from auvgraph.io.results import write_result
-from auvgraph.io.tables import Mission
-from auvgraph.methods import SmoothOptions
+from auvgraph.methods import SmoothOptions, method_function
 from auvgraph.model.modelfile import gavia_baseline
 
 SCENARIO = "bluewater-1h"
+TARGETS = {"end_to_end_s": 20.0, "end_to_end_over_bare": 2.0, "online_p99_ms": 10.0,
+           "fixed_lag_rss_growth_pct": 10.0}
 
 
 def _latency(ms: np.ndarray) -> dict:
     return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
 
 
-def _prefix(mission: Mission, t_end: float) -> Mission:
-    streams = {k: (v.select(v.t <= t_end) if "t" in v and k != "current_truth" else v)
-               for k, v in mission.streams.items()}
-    return Mission(mission.manifest, streams, mission.root)
+def _final_error_pct(mission, result):
+    if not mission.has("truth"):
+        return None
+    from auvgraph.evaluate import solution_metrics
+
+    return solution_metrics(mission, result).get("final_error_pct_distance")
 
 
-def main(online_prefix_s: float = 900.0, fixed_lag_s: float = 30.0) -> dict:
+def _end_to_end(mission_dir: Path, out_dir: Path, model, options) -> dict:
+    """Load, ``--method graph`` through the methods registry, write: the user's path."""
+    t0 = time.perf_counter()
+    mission = load_mission(mission_dir)
+    result = method_function("graph")(mission, model, options)
+    write_result(result, out_dir)
+    wall = time.perf_counter() - t0
+    return {"end_to_end_s": wall, "target_end_to_end_s": TARGETS["end_to_end_s"],
+            "iterations": result.summary.get("iterations"),
+            "final_error_pct_distance": _final_error_pct(mission, result)}
+
+
+def _phases(mission_dir: Path, model, options) -> tuple[dict, object, object]:
+    """The batch pipeline without the false-lock pre-pass, phase by phase."""
+    t = [time.perf_counter()]
+    mission = load_mission(mission_dir)
+    t.append(time.perf_counter())
+    problem = build_graph(mission, model, GraphConfig.from_mission(mission, options, model))
+    t.append(time.perf_counter())
+    sol = batch_solver.solve_batch(problem.graph, problem.initial)
+    t.append(time.perf_counter())
+    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, sol.values)
+    batch_solver.position_covariances(tree, sol.values, problem.n_keyframes)
+    batch_solver.current_covariances(tree, problem.layer_states[reported_layer_states(problem)])
+    t.append(time.perf_counter())
+    residual_report(problem, sol.values)
+    t.append(time.perf_counter())
+    names = ("load_s", "build_s", "solve_s", "sigmas_s", "residuals_s")
+    phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
+    phases["total_s"] = t[-1] - t[0]
+    phases.update({"iterations": sol.iterations, "solver": sol.method, "keyframes": problem.n_keyframes,
+                   "factors": int(problem.graph.size()), "layer_states": int(len(problem.layer_states))})
+    return phases, mission, problem
+
+
+def _bare(problem) -> dict:
+    """The same graph solved by bare GTSAM optimizers (no auvgraph code)."""
+    out = {}
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setLinearSolverType("MULTIFRONTAL_QR")
+    lm.setRelativeErrorTol(1e-7)
+    t0 = time.perf_counter()
+    gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.initial, lm).optimize()
+    out["lm_s"] = time.perf_counter() - t0
+    gn = gtsam.GaussNewtonParams()
+    gn.setLinearSolverType("MULTIFRONTAL_QR")
+    gn.setRelativeErrorTol(1e-7)
+    t0 = time.perf_counter()
+    gtsam.GaussNewtonOptimizer(problem.graph, problem.initial, gn).optimize()
+    out["gauss_newton_s"] = time.perf_counter() - t0
+    return out
+
+
+def _online(mission_dir: Path, lag_s: float | None) -> dict:
+    """One online run in a fresh subprocess, so that its resident memory is its own."""
+    args = [sys.executable, "-m", "benchmarks.smoothing", "--online", str(mission_dir), str(lag_s or 0.0)]
+    done = subprocess.run(args, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def online_run(mission_dir: str, lag_s: float | None) -> dict:
+    """In this process: build the graph of the mission, feed it keyframe by keyframe."""
+    model = gavia_baseline()
+    options = SmoothOptions()
+    mission = load_mission(mission_dir)
+    problem = build_graph(mission, model, GraphConfig.from_mission(mission, options, model))
+    span = float(problem.t_kf[-1] - problem.t_kf[0])
+    rss_before = _rss_now_mb()
+    t0 = time.perf_counter()
+    sol = solve_online(problem, lag_s=lag_s, sigma_every=0, memory_every=50)
+    wall = time.perf_counter() - t0
+    rss = sol.rss_mb
+    sampled = np.flatnonzero(np.isfinite(rss))
+    early = sampled[np.searchsorted(sampled, len(rss) // 10)]
+    late = sampled[-1]
+    lat = sol.latency_ms
+    out = {**_latency(lat), "target_p99_ms": TARGETS["online_p99_ms"],
+           "real_time_factor": span / wall, "wall_s": wall, "keyframes": problem.n_keyframes,
+           "lag_s": lag_s, "adcp": sol.adcp, "rejected": len(sol.rejected),
+           "rss_before_online_mb": rss_before, "rss_at_10pct_mb": float(rss[early]),
+           "rss_at_end_mb": float(rss[late]),
+           "rss_growth_10pct_to_end_mb": float(rss[late] - rss[early]),
+           "rss_growth_pct": float(100.0 * (rss[late] - rss[early]) / rss[early])}
+    if sol.handover_keyframes:
+        rest = np.ones(lat.size, bool)
+        rest[sol.handover_keyframes] = False
+        out.update({"handovers": len(sol.handover_keyframes),
+                    "handover_latency_ms_max": float(lat[sol.handover_keyframes].max()),
+                    "p99_ms_without_handovers": float(np.percentile(lat[rest], 99))})
+    return out
+
+
+def _rss_now_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def main(fixed_lag_s: float = 30.0) -> dict:
     from auvgraph.sim.scenarios import simulate_scenario
 
     out: dict = {"scenario": SCENARIO}
+    model = gavia_baseline()
+    options = SmoothOptions()
     with tempfile.TemporaryDirectory(prefix="auvgraph-bench-") as tmp:
         mission_dir = Path(tmp) / SCENARIO
         write_mission(simulate_scenario(SCENARIO), mission_dir)
-        model = gavia_baseline()
-        options = SmoothOptions()
 
-        # --- end to end -------------------------------------------------------
+        out.update(_end_to_end(mission_dir, Path(tmp) / "result", model, options))
+        phases, mission, problem = _phases(mission_dir, model, options)
+        out["phases"] = phases
+
+        bare = _bare(problem)
+        out["bare_gtsam"] = bare
+        out["end_to_end_over_bare"] = out["end_to_end_s"] / min(bare.values())
+        out["end_to_end_over_bare_lm"] = out["end_to_end_s"] / bare["lm_s"]
+        out["target_ratio"] = TARGETS["end_to_end_over_bare"]
+
         t0 = time.perf_counter()
-        mission = load_mission(mission_dir)
-        t_load = time.perf_counter()
-        problem = build_graph(mission, model, GraphConfig.from_mission(mission, options, model))
-        t_build = time.perf_counter()
-        result = solve_problem(mission, problem, options)
-        t_solve = time.perf_counter()
-        write_result(result, Path(tmp) / "result")
-        t_end = time.perf_counter()
-        out.update({
-            "keyframes": problem.n_keyframes, "factors": int(problem.graph.size()),
-            "load_s": t_load - t0, "build_s": t_build - t_load, "solve_and_sigmas_s": t_solve - t_build,
-            "write_s": t_end - t_solve, "end_to_end_s": t_end - t0, "target_end_to_end_s": 20.0,
-            "iterations": result.summary["iterations"],
-        })
-        if mission.has("truth"):
-            from auvgraph.evaluate import solution_metrics
-            m = solution_metrics(mission, result)
-            out["final_error_pct_distance"] = m.get("final_error_pct_distance")
+        thesis = method_function("thesis")(mission, model, options)
+        out["thesis"] = {"wall_s": time.perf_counter() - t0,
+                         "final_error_pct_distance": _final_error_pct(mission, thesis)}
 
-        # --- bare GTSAM on the same graph ---------------------------------------
-        params = gtsam.LevenbergMarquardtParams()
-        params.setLinearSolverType("MULTIFRONTAL_QR")
-        params.setRelativeErrorTol(1e-7)  # as auvgraph.graph.batch.lm_params
-        t0 = time.perf_counter()
-        gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.initial, params).optimize()
-        bare = time.perf_counter() - t0
-        out["bare_gtsam_s"] = bare
-        out["end_to_end_over_bare"] = out["end_to_end_s"] / bare
-        out["target_ratio"] = 2.0
-
-        # --- online on a prefix ---------------------------------------------------
-        short = _prefix(mission, mission.imu.t[0] + online_prefix_s)
-        short_problem = build_graph(short, model, GraphConfig.from_mission(short, options, model))
-        span = float(short_problem.t_kf[-1] - short_problem.t_kf[0])
-        out["online_prefix_s"] = span
-        for name, lag in (("isam2", None), ("fixed_lag", fixed_lag_s)):
-            t0 = time.perf_counter()
-            sol = solve_online(short_problem, lag_s=lag, sigma_every=0)
-            wall = time.perf_counter() - t0
-            out[name] = {**_latency(sol.latency_ms), "real_time_factor": span / wall,
-                         "keyframes": short_problem.n_keyframes, "lag_s": lag}
-        out["target_p99_ms"] = 10.0
+        out["isam2"] = _online(mission_dir, None)
+        out["fixed_lag"] = _online(mission_dir, fixed_lag_s)
+        out["fixed_lag"]["target_rss_growth_pct"] = TARGETS["fixed_lag_rss_growth_pct"]
     for key, value in out.items():
         print(f"{key}: {value}")
     return out
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 4 and sys.argv[1] == "--online":
+        print(json.dumps(online_run(sys.argv[2], float(sys.argv[3]) or None)))
+    else:
+        main()

@@ -208,13 +208,12 @@ def test_online_smoother_survives_and_reports_the_fault(name, clean, workdir, cl
     check_fault_run(name, summary, clean_online[0])
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="needs the retry of a failed update in auvgraph/graph/online.py (docs/reliability.md); "
-                          "remove this mark when it lands")
-@pytest.mark.parametrize("smoother_class, lag", [("ISAM2", None), ("IncrementalFixedLagSmoother", 20.0)])
+@pytest.mark.parametrize("smoother_class, lag", [("ISAM2", None), ("ISAM2", 20.0)])
 def test_online_smoother_survives_a_failing_update(clean, monkeypatch, smoother_class, lag):
-    """One update that throws (as an indeterminate system does) is retried at the next
-    keyframe and reported; the run goes on and ends where the clean run ends."""
+    """One update that throws (as an indeterminate system does) does not end the run: the
+    smoother is rebuilt without it, that keyframe's measurements are left out and
+    reported, and the run ends where the clean run ends. (The fixed-lag smoother's
+    default engine is an iSAM2 handed over every 120 s, so ISAM2 is patched for both.)"""
     import gtsam
 
     from auvgraph.graph import online as online_module
@@ -242,8 +241,10 @@ def test_online_smoother_survives_a_failing_update(clean, monkeypatch, smoother_
     monkeypatch.setattr(online_module.gtsam, smoother_class, Flaky)
     result = solve(clean, gavia_baseline(), options)
     assert Flaky.calls > 20
-    retried = [r for r in result.summary["rejected"] if r["stream"] == "online"]
-    assert len(retried) == 1 and "retried" in retried[0]["reason"]
+    failed = [r for r in result.summary["rejected"] if "online update failed" in r["reason"]]
+    assert failed and "Indeterminant" in failed[0]["reason"]
+    # only the measurements of the one failed keyframe (2 Hz keyframes) are left out
+    assert max(r["t1"] for r in failed) - min(r["t0"] for r in failed) <= 0.5 + 1e-6
     for c in ("north", "east"):
         assert result.trajectory[c][-1] == pytest.approx(reference.trajectory[c][-1], abs=0.05)
 

@@ -96,3 +96,85 @@ def test_a_gps_outlier_is_down_weighted_and_reported():
     tr = result.trajectory
     err = tr["north"][-1] - np.interp(tr["t"][-1], truth["t"], truth["position"][:, 0])
     assert abs(err) <= 3 * tr["sigma_north"][-1]
+
+
+# --- Gauss-Newton solver and one-pass marginals ---------------------------------------
+
+import gtsam  # noqa: E402
+
+from auvgraph.graph import batch as batch_solver  # noqa: E402
+from factors.keys import B, C, V, X  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def solved():
+    mission, model_velocity, truth = synthetic_descent(SHORT, seed=3)
+    problem = build_graph(mission, None, GraphConfig.from_mission(mission), model_velocity_body=model_velocity)
+    gn = batch_solver.solve_batch(problem.graph, problem.initial)
+    lm = batch_solver.solve_batch(problem.graph, problem.initial, method="lm")
+    return problem, gn, lm
+
+
+def _positions(values, K):
+    return np.array([values.atPose3(X(k)).translation() for k in range(K)])
+
+
+def test_gauss_newton_reaches_the_lm_solution(solved):
+    problem, gn, lm = solved
+    assert gn.method == "gauss-newton" and lm.method == "levenberg-marquardt"
+    assert gn.tree is not None
+    K = problem.n_keyframes
+    # both stop within a fraction of the 2 cm step tolerance of the optimum
+    assert np.max(np.abs(_positions(gn.values, K) - _positions(lm.values, K))) < 0.02
+    assert gn.final_error <= lm.final_error * (1 + 1e-5)  # the cost is flat to 1e-6 near the optimum
+    assert gn.final_error < gn.initial_error
+
+
+def test_one_pass_marginals_equal_the_bayes_tree_per_key(solved):
+    problem, gn, _ = solved
+    tree = batch_solver.bayes_tree(problem.graph, gn.values)
+    keys = ([X(k) for k in range(problem.n_keyframes)] + [V(k) for k in range(problem.n_keyframes)]
+            + [C(int(s)) for s in problem.layer_states] + [B(int(b)) for b in np.unique(problem.bias_of_keyframe)])
+    cov = batch_solver.marginal_covariances(tree, keys)
+    assert set(cov) == set(keys)
+    for key in keys:
+        ref = tree.marginalCovariance(key)
+        assert np.allclose(cov[key], ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())
+
+
+def test_covariances_from_the_solver_tree_match_a_fresh_linearisation(solved):
+    """The kept tree is linearised one (sub-2 cm) step before the returned values."""
+    problem, gn, _ = solved
+    K = problem.n_keyframes
+    kept = batch_solver.position_covariances(gn.tree, gn.values, K)
+    fresh = batch_solver.position_covariances(batch_solver.bayes_tree(problem.graph, gn.values), gn.values, K)
+    sig_kept = np.sqrt(np.diagonal(kept, axis1=1, axis2=2))
+    sig_fresh = np.sqrt(np.diagonal(fresh, axis1=1, axis2=2))
+    assert np.max(np.abs(sig_kept / sig_fresh - 1)) < 0.01
+
+
+def test_a_step_that_raises_the_cost_hands_over_to_lm():
+    """A factor with a wrong-signed Jacobian makes the Gauss-Newton step go uphill."""
+    target = np.array([1.0, -2.0, 0.5])
+
+    def wrong_jacobian(this, values, jacobians):
+        e = values.atVector(this.keys()[0]) - target
+        if jacobians is not None:
+            jacobians[0] = -np.eye(3)
+        return e
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, 1.0), [V(0)], wrong_jacobian))
+    initial = gtsam.Values()
+    initial.insert(V(0), np.zeros(3))
+    sol = batch_solver.solve_batch(graph, initial, max_iterations=5)
+    assert sol.method == "levenberg-marquardt"
+    assert sol.final_error <= sol.initial_error
+
+
+def test_blas_threads_are_restored():
+    libs = batch_solver._loaded_openblas()
+    before = [get() for get, _ in libs]
+    with batch_solver.single_threaded_blas():
+        assert all(get() == 1 for get, _ in libs)
+    assert [get() for get, _ in libs] == before

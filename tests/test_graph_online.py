@@ -85,3 +85,174 @@ def test_online_result_has_causal_table_and_latency_summary(problem_and_truth):
     assert "causal_error_at_bottom_lock_m" in result.summary
     # the causal error at bottom lock is within 3 of its own sigma
     assert result.summary["causal_error_at_bottom_lock_m"] <= 3 * result.summary["causal_sigma_at_bottom_lock_m"]
+
+
+# --- ADCP pings as layer chains, thresholds, and surviving a bad update ----------------
+
+import gtsam  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from auvgraph.graph.online import RELINEARIZE_THRESHOLDS, adcp_layer_chain  # noqa: E402
+from auvgraph.io.mission import load_mission  # noqa: E402
+from auvgraph.model.modelfile import gavia_baseline  # noqa: E402
+from factors import water  # noqa: E402
+from factors.keys import C, V  # noqa: E402
+
+TAMAR_M1 = Path(__file__).resolve().parents[1] / "datasets" / "tamar-m1"
+
+
+def _ping(rng, layers, sigma=0.1):
+    """One ping's bin factors at a random attitude, with the exact (noise-free) measurements."""
+    R = gtsam.Rot3.RzRyRx(*rng.uniform(-0.5, 0.5, 3)).matrix()
+    v = rng.normal(0.0, 1.0, 3)
+    currents = {j: rng.normal(0.0, 0.3, 3) for j in layers}
+    factors = [water.adcp_bin_factor(V(0), C(j), R, R.T @ (currents[j] - v), np.full(3, sigma * (1 + 0.1 * i)),
+                                     robust_kernel="huber") for i, j in enumerate(layers)]
+    truth = gtsam.Values()
+    truth.insert(V(0), v)
+    for j, c in currents.items():
+        truth.insert(C(j), c)
+    return factors, truth
+
+
+def test_layer_chain_keeps_one_bin_on_the_velocity_and_is_exact_at_the_truth():
+    rng = np.random.default_rng(11)
+    layers = [7, 3, 5, 4, 6, 8]
+    factors, truth = _ping(rng, layers)
+    chain = adcp_layer_chain(factors, layers, anchor_layer=5)
+    assert len(chain) == len(layers)
+    on_velocity = [f for f in chain if V(0) in f.keys()]
+    assert len(on_velocity) == 1 and C(5) in on_velocity[0].keys()  # the bin of the vehicle's own layer
+    for f in chain:
+        assert f.error(truth) < 1e-20
+    # each difference links neighbouring bins of the ping, so the layers form one chain
+    pairs = sorted(tuple(sorted(gtsam.Symbol(k).index() for k in f.keys())) for f in chain if V(0) not in f.keys())
+    assert pairs == [(3, 4), (4, 5), (5, 6), (6, 7), (7, 8)]
+
+
+def test_layer_chain_difference_carries_the_summed_covariance():
+    rng = np.random.default_rng(12)
+    factors, truth = _ping(rng, [2, 3])
+    diff = [f for f in adcp_layer_chain(factors, [2, 3], anchor_layer=2) if V(0) not in f.keys()][0]
+    expected = factors[0].noiseModel().noise().covariance() + factors[1].noiseModel().noise().covariance()
+    assert np.allclose(diff.noiseModel().noise().covariance(), expected, rtol=1e-9, atol=1e-15)
+    # moving the deeper layer by δ costs ½ δᵀ Σ⁻¹ δ (inside the Huber region)
+    delta = np.array([0.01, -0.02, 0.005])
+    moved = gtsam.Values(truth)
+    moved.update(C(3), truth.atVector(C(3)) + delta)
+    assert diff.error(moved) == pytest.approx(0.5 * delta @ np.linalg.solve(expected, delta), rel=1e-6)
+
+
+def test_rotations_alone_are_relinearised():
+    """Position, velocity and current enter linearly given the rotation (see isam2_params)."""
+    assert max(RELINEARIZE_THRESHOLDS["x"][:3]) <= 1e-4
+    assert min(RELINEARIZE_THRESHOLDS["x"][3:]) >= 100 and min(RELINEARIZE_THRESHOLDS["v"]) >= 100
+    assert min(RELINEARIZE_THRESHOLDS["c"]) >= 100
+
+
+@pytest.fixture(scope="module")
+def tamar_problem():
+    mission = load_mission(TAMAR_M1)
+    model = gavia_baseline()
+    problem = build_graph(mission, model, GraphConfig.from_mission(mission, SmoothOptions(), model))
+    assert "adcp" in problem.factor_type
+    return mission, problem
+
+
+def test_online_with_adcp_bins_or_chains_ends_at_the_batch_solution(tamar_problem):
+    mission, problem = tamar_problem
+    chain = solve_online(problem, sigma_every=5, adcp="chain")
+    bins = solve_online(problem, sigma_every=0)
+    batch = solve_batch(problem.graph, problem.initial)
+    p_batch = np.array([batch.values.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])
+    assert chain.adcp == "chain" and bins.adcp == "bins"
+    assert np.max(np.linalg.norm(chain.final_position - p_batch, axis=1)) < 0.05
+    assert np.max(np.linalg.norm(bins.final_position - p_batch, axis=1)) < 0.05
+    with pytest.raises(ValueError):
+        solve_online(problem, lag_s=5.0, adcp="chain", fixed_lag_engine="gtsam")
+    # the chains are conservative: the causal error stays inside 3 of its sigma
+    tr = mission.truth
+    t = problem.t_kf[::5]
+    truth = np.column_stack([np.interp(t, tr.t, tr[c]) for c in ("north", "east")])
+    err = chain.causal_position[::5, :2] - truth
+    sig = chain.causal_sigma[::5, :2]
+    assert np.mean(np.all(np.abs(err) <= 3 * sig, axis=1)) >= 0.95
+
+
+def _with_extra_factor(problem, factor, kind, k):
+    """A copy of ``problem`` with one more factor available at keyframe k."""
+    import dataclasses
+
+    graph = gtsam.NonlinearFactorGraph(problem.graph)
+    graph.add(factor)
+    return dataclasses.replace(problem, graph=graph, factor_type=list(problem.factor_type) + [kind],
+                               factor_time=np.append(problem.factor_time, problem.t_kf[k]),
+                               factor_step=np.append(problem.factor_step, k))
+
+
+def test_a_nan_measurement_is_left_out_and_reported(problem_and_truth, online):
+    _, problem, _ = problem_and_truth
+    k = problem.n_keyframes // 2
+    bad = gtsam.PriorFactorVector(V(k), np.array([np.nan, 0.0, 0.0]), gtsam.noiseModel.Isotropic.Sigma(3, 0.01))
+    sol = solve_online(_with_extra_factor(problem, bad, "dvl", k), sigma_every=0)
+    assert [r for r in sol.rejected if r["stream"] == "dvl" and r["t0"] == problem.t_kf[k]]
+    assert np.all(np.isfinite(sol.causal_position)) and np.all(np.isfinite(sol.final_position))
+    assert np.max(np.linalg.norm(sol.final_position - online.final_position, axis=1)) < 0.01
+
+
+@pytest.mark.parametrize("lag, engine", [(None, "handover"), (5.0, "handover"), (5.0, "gtsam")])
+def test_an_update_that_throws_is_recovered_and_reported(problem_and_truth, online, lag, engine):
+    """A factor that raises inside GTSAM's update (as an indeterminate system would):
+    the smoother is rebuilt, the keyframe's measurements are deferred, the run goes on."""
+    _, problem, _ = problem_and_truth
+    k = problem.n_keyframes // 2
+
+    def explode(this, values, jacobians):
+        raise RuntimeError("injected failure")
+
+    bad = gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, 0.1), [V(k)], explode)
+    sol = solve_online(_with_extra_factor(problem, bad, "water_track", k), lag_s=lag, sigma_every=0,
+                       fixed_lag_engine=engine, handover_period_s=5.0)
+    hits = [r for r in sol.rejected if r["stream"] == "water_track"]
+    assert hits and hits[0]["t0"] <= problem.t_kf[k] <= hits[0]["t1"]
+    assert "injected failure" in hits[0]["reason"]
+    assert np.all(np.isfinite(sol.causal_position))
+    assert np.all(np.isfinite(sol.final_position))
+    if lag is None:
+        assert np.max(np.linalg.norm(sol.final_position - online.final_position, axis=1)) < 0.05
+    else:
+        assert np.max(np.abs(sol.causal_position - online.causal_position)) < 5.0
+
+
+def _causal_batch(problem, k):
+    """The exact causal estimate of X(k): Gauss-Newton on every factor available at k."""
+    graph, keys = gtsam.NonlinearFactorGraph(), set()
+    for i in np.flatnonzero(problem.factor_step <= k):
+        f = problem.graph.at(int(i))
+        graph.add(f)
+        keys |= set(f.keys())
+    values = gtsam.Values()
+    for key in keys:
+        ch = chr(gtsam.Symbol(key).chr())
+        values.insert(key, problem.initial.atPose3(key) if ch == "x" else
+                      problem.initial.atConstantBias(key) if ch == "b" else problem.initial.atVector(key))
+    return solve_batch(graph, values).values.atPose3(X(k)).translation()
+
+
+def test_handover_fixed_lag_is_as_close_to_the_exact_causal_estimate_and_bounds_the_window(problem_and_truth):
+    """Restarting on the last lag seconds with the exact marginal prior (relinearised at the
+    estimate) tracks the exact causal solution at least as well as the full iSAM2 does,
+    while the window stays within lag + period."""
+    _, problem, _ = problem_and_truth
+    lag, period = 5.0, 5.0
+    full = solve_online(problem, sigma_every=0)
+    fl = solve_online(problem, lag_s=lag, sigma_every=0, handover_period_s=period)
+    ks = list(range(20, problem.n_keyframes, 15))
+    exact = np.array([_causal_batch(problem, k) for k in ks])
+    err_full = np.abs(full.causal_position[ks] - exact).max(axis=1)
+    err_fl = np.abs(fl.causal_position[ks] - exact).max(axis=1)
+    assert np.mean(err_fl) <= np.mean(err_full) + 0.02
+    assert np.max(err_fl) < 0.3
+    n_poses = sum(1 for k in range(problem.n_keyframes) if fl.final_values.exists(X(k)))
+    assert n_poses <= lag * GraphConfig().keyframe_rate_hz + 3
+    assert np.all(np.isfinite(fl.final_position))

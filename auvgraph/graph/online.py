@@ -9,37 +9,85 @@ is leaving. An independent dead reckoning would push every velocity over the
 relinearisation threshold and make each update re-eliminate the whole chain
 (GTSAM-NOTES.md).
 
-At the end (full iSAM2 only) the estimate is relinearised once at itself (an
-iSAM2 with threshold 0 given the whole graph: one Gauss–Newton step), because the
-loose per-type relinearisation thresholds leave stale IRLS weights on robust
-factors (tamar-m1 with Huber: 0.08 m from batch before, 5 mm after; without a
-robust kernel 3 mm before). ``OnlineSolution.incremental_position`` keeps the
+ADCP pings as layer chains (``adcp="chain"``, an option; the default feeds the
+bins unchanged, ``adcp="bins"``). A ping's bins give C_ji − V_k = R u_i for ~20
+layers j_i at once, which ties the keyframe velocity to every one of them. The
+chain option feeds each ping instead as its anchor bin (the layer nearest the
+vehicle's own, normally the vehicle's layer itself) on V_k, plus the differences
+between consecutive bins of the ping,
+
+    C_j(i+1) − C_j(i) = R (u_(i+1) − u_i),   Σ = Σ_i + Σ_(i+1)      (NED, m/s)
+
+(BetweenFactorVector on two current states: the vehicle velocity cancels). The
+differences are treated as independent, which drops their ∓σ² correlation with
+their neighbours and with the anchor: the chain carries less information than the
+bins (each difference at half weight, only one bin on V_k). Measured on
+bluewater-500 (full iSAM2, per-type thresholds below): bins median 3.8 ms, p99
+12.4 ms, causal error at bottom lock 21 m; chain 5.8 / 18.4 ms and 81 m — the
+velocity information of the far bins matters more than the coupling costs once
+only rotations are relinearised. (With the earlier thresholds the chain did help:
+first 600 s of bluewater-1h, p99 113 → 64 ms.) Either way the final estimate is
+the exact batch solution (below).
+
+At the end (full iSAM2 only) the exact graph is solved by Gauss–Newton
+(:func:`auvgraph.graph.batch.solve_batch`) started at the online estimate,
+because the per-type relinearisation thresholds leave stale IRLS weights on
+robust factors and the online ADCP chains are an approximation (tamar-m1 with
+Huber: 0.08 m from batch before, 5 mm after; bluewater-500 with the per-type
+thresholds below: one relinearisation step left the final estimate 0.14 m from
+batch, Gauss–Newton to convergence 0.010–0.012 m). The online final estimate
+is therefore the batch solution reached from the online one; it costs one to
+three batch iterations. ``OnlineSolution.incremental_position`` keeps the
 estimate before that step.
 
 After each update the causal estimate of X(k), V(k) — what the vehicle knew at
 t_k — is recorded; its 1-σ comes from ``marginalCovariance`` every
 ``sigma_every`` updates (the call costs more than the update itself on long
-chains). Per-update latency (update + estimate) is recorded.
+chains). Per-update latency (ADCP regrouping + update + estimate) is recorded.
 
-Fixed-lag: ``gtsam.IncrementalFixedLagSmoother(lag)`` marginalises variables whose
-last timestamp is older than ``lag`` seconds, so memory and latency stay flat.
-Every variable touched by a step's factors gets that step's timestamp (a current
+Fixed-lag (``lag_s``): variables whose last timestamp is older than ``lag``
+seconds are marginalised, so memory and latency stay flat — by default every
+``handover_period_s`` in one step (a fresh iSAM2 on the last ``lag`` seconds with
+the exact marginal prior of the rest, see :meth:`_Smoother.handover`), or at every
+update by ``gtsam.IncrementalFixedLagSmoother`` (``fixed_lag_engine="gtsam"``,
+which re-eliminates ~170 variables per update here against ~30). Every variable touched by a step's factors gets that step's timestamp (a current
 layer in use stays in the window). Factors that would touch an already
 marginalised variable (a layer revisited after the lag) are dropped and counted.
 The "final" fixed-lag estimate of a keyframe is its estimate when it leaves the
 window.
+
+One bad update never ends the run. Before an update each new factor is checked at
+the smoother's prediction: a factor whose error is not finite (a NaN measurement)
+is left out and recorded in ``OnlineSolution.rejected``. If GTSAM still throws
+(e.g. an indeterminate linear system from a degenerate factor), the smoother is
+rebuilt from the factors it held before that update, the keyframe's measurement
+factors are deferred — recorded as rejected with the exception's first line —
+and the keyframe is fed again with its structural factors only (IMU, bias walk,
+attitude, current-layer priors), which always determine the new variables.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
-from auvgraph.graph.assembly import GraphProblem
+from auvgraph.graph.assembly import EPOCH_STRIDE, GraphProblem
+from auvgraph.graph.batch import solve_batch
 from factors.keys import B, C, V, X
+
+#: Factor types that only relate states to each other (no measurement that can be wrong).
+STRUCTURAL_TYPES = frozenset({"imu", "bias_walk", "bias_prior", "attitude", "start_prior", "current_prior",
+                              "current_smoothness", "current_time_walk"})
+#: What GTSAM raises from a failed update: IndeterminantLinearSystemException and other C++
+#: exceptions arrive as RuntimeError, std::invalid_argument as ValueError, std::out_of_range
+#: as IndexError (pybind11's translation).
+UPDATE_ERRORS = (RuntimeError, ValueError, IndexError)
+#: ADCP bins of one ping differ in time by the echo delay only (assembly groups pings the same way).
+PING_GAP_S = 0.05
 
 
 @dataclass
@@ -58,31 +106,49 @@ class OnlineSolution:
     extra_updates: int = 0
     final_current: dict = field(default_factory=dict)  # layer state -> (3,) estimate
     incremental_position: np.ndarray | None = None  # (K,3) before the final relinearisation step
+    rejected: list[dict] = field(default_factory=list)  # {"stream", "t0", "t1", "reason"} per left-out factor group
+    rss_mb: np.ndarray | None = None  # (K,) resident memory after update k (NaN where not sampled)
+    adcp: str = "bins"
+    handover_keyframes: list[int] = field(default_factory=list)  # fixed lag "handover": where it restarted
 
 
-#: Per-type relinearisation thresholds (tangent-space units; Pose3 is [rotation, translation]).
+#: Per-type relinearisation thresholds (tangent-space units; Pose3 is [rotation, translation],
+#: the bias [accelerometer, gyro]). Only the rotation is relinearised in practice: given the
+#: rotation, position, velocity and current enter every factor linearly, so a relinearisation
+#: there changes nothing but costs a re-elimination (see :func:`isam2_params`).
 RELINEARIZE_THRESHOLDS = {
-    "x": [3e-5, 3e-5, 3e-5, 0.5, 0.5, 0.5],
-    "v": [0.1, 0.1, 0.1],
-    "b": [1e-3, 1e-3, 1e-3, 1e-5, 1e-5, 1e-5],
-    "c": [0.1, 0.1, 0.1],
+    "x": [1e-4, 1e-4, 1e-4, 1e3, 1e3, 1e3],
+    "v": [1e3, 1e3, 1e3],
+    "b": [1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4],
+    "c": [1e3, 1e3, 1e3],
 }
+#: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad). The newest
+#: keyframe sits at the root and is always solved exactly; older states are refreshed only
+#: when their correction exceeds this.
+WILDFIRE_THRESHOLD = 0.01
 
 
-def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_skip: int = 1) -> gtsam.ISAM2Params:
+def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_skip: int = 1,
+                 wildfire_threshold: float | None = None) -> gtsam.ISAM2Params:
     """iSAM2 with QR factorisation (GTSAM-NOTES: Cholesky fails on these chains).
 
-    Relinearisation thresholds per variable type (``relinearize_threshold`` None):
-    the strong nonlinearity of this graph is the rotation, through R_0ᵀ in the
-    ImuFactor: a rotation change δθ moves the predicted velocity by δθ·gΔt
-    (5 mm/s per 1e-3 rad at Δt = 0.5 s), so rotations relinearise at 3e-5 rad
-    (below the INS attitude σ); positions, velocities, biases and currents enter
-    linearly given the rotation, so their thresholds are loose (0.5 m, 0.1 m/s,
-    0.1 m/s). With one scalar threshold (0.01) every arrival of new current
-    information moved the whole chain over it and each update re-eliminated most
-    of the tree (median 3.3 ms vs 1.5 ms per update on a 100-keyframe test
-    descent; the final estimate matched batch to 0.025 m vs 0.027 m here). A float
-    sets one threshold for all.
+    Relinearisation thresholds per variable type (``relinearize_threshold`` None,
+    :data:`RELINEARIZE_THRESHOLDS`). The nonlinearity of this graph is the
+    rotation, through R_0ᵀ in the ImuFactor: a rotation change δθ moves the
+    predicted velocity by δθ·gΔt (0.5 mm/s per 1e-4 rad at Δt = 0.5 s), so
+    rotations relinearise at 1e-4 rad (about the INS attitude σ). Positions,
+    velocities and currents enter linearly given the rotation (ImuFactor, GPS,
+    depth, DVL, model velocity, water track, ADCP are all linear in them), so
+    relinearising them gains nothing; their thresholds are set out of reach
+    (1e3). With 0.5 m / 0.1 m/s (the earlier setting) a bottom lock moved the
+    whole descent over the threshold and one update relinearised 1 300 variables
+    (bluewater-1h first 600 s, full iSAM2: p99 64 ms, max 130 ms; now p99
+    ≈ 10 ms); the bias enters through the preintegration's first-order
+    correction, so its thresholds are loose too (1e-2 m/s², 1e-4 rad/s). The
+    final relinearisation at the end of a full-iSAM2 run restores the exact
+    nonlinear solution. A float sets one threshold for all. ``wildfire_threshold``
+    (None: :data:`WILDFIRE_THRESHOLD`) bounds how stale the back-substituted
+    estimate of old states may be.
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
@@ -96,6 +162,12 @@ def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_
     else:
         params.setRelinearizeThreshold(float(relinearize_threshold))
     params.relinearizeSkip = int(relinearize_skip)
+    if wildfire_threshold is None:
+        wildfire_threshold = WILDFIRE_THRESHOLD
+    if wildfire_threshold > 0:
+        gn = gtsam.ISAM2GaussNewtonParams()
+        gn.setWildfireThreshold(float(wildfire_threshold))
+        params.setOptimizationParams(gn)
     return params
 
 
@@ -105,14 +177,237 @@ def _step_slices(problem: GraphProblem) -> tuple[np.ndarray, np.ndarray]:
     return order, bounds
 
 
+def adcp_layer_chain(factors: list, layers: list[int], anchor_layer: int) -> list:
+    """One ping's ADCP bin factors as its anchor bin plus consecutive-bin differences.
+
+    ``factors``: BetweenFactorVector(V_k, C_j, R u) of one ping (error C_j − V_k − R u),
+    ``layers``: their layer numbers j, ``anchor_layer``: the vehicle's own layer.
+    Returns the anchor's factor unchanged (the bin whose layer is nearest
+    ``anchor_layer``) and, walking away from it up and down the water column,
+    BetweenFactorVector(C_a, C_b, R u_b − R u_a) with covariance Σ_a + Σ_b and the
+    bins' robust kernel (see the module docstring for what this approximation drops).
+    """
+    if len(factors) <= 1:
+        return list(factors)
+    layers = np.asarray(layers)
+    order = np.argsort(layers, kind="stable")
+    a = int(order[np.argmin(np.abs(layers[order] - anchor_layer))])
+    pos = int(np.flatnonzero(order == a)[0])
+    out = [factors[a]]
+    for side in (order[pos + 1:], order[:pos][::-1]):
+        prev = a
+        for i in side:
+            out.append(_bin_difference(factors[int(prev)], factors[int(i)]))
+            prev = int(i)
+    return out
+
+
+def _bin_difference(f_a, f_b) -> gtsam.BetweenFactorVector:
+    """BetweenFactorVector(C_a, C_b, m_b − m_a) from bins (V, C_a, m_a) and (V, C_b, m_b)."""
+    noise_a, noise_b = f_a.noiseModel(), f_b.noiseModel()
+    kernel = None
+    if isinstance(noise_a, gtsam.noiseModel.Robust):
+        kernel = noise_a.robust()
+        noise_a, noise_b = noise_a.noise(), noise_b.noise()
+    cov = np.asarray(noise_a.covariance()) + np.asarray(noise_b.covariance())
+    noise = gtsam.noiseModel.Gaussian.Covariance(cov)
+    if kernel is not None:
+        noise = gtsam.noiseModel.Robust.Create(kernel, noise)
+    return gtsam.BetweenFactorVector(f_a.keys()[1], f_b.keys()[1],
+                                     np.asarray(f_b.measured()) - np.asarray(f_a.measured()), noise)
+
+
+def _layer_of_key(key: int) -> int:
+    return int(gtsam.Symbol(key).index()) % EPOCH_STRIDE
+
+
+def _regroup_adcp(items: list, problem: GraphProblem) -> list:
+    """Replace the ADCP bin factors among ``items`` (factor, type, time) by layer chains per ping."""
+    bins = [it for it in items if it[1] == "adcp"]
+    if len(bins) < 2:
+        return items
+    out = [it for it in items if it[1] != "adcp"]
+    bins.sort(key=lambda it: (it[0].keys()[0], it[2]))
+    ping: list = []
+    for it in bins + [None]:
+        if ping and (it is None or it[0].keys()[0] != ping[0][0].keys()[0] or it[2] - ping[-1][2] > PING_GAP_S):
+            k = int(gtsam.Symbol(ping[0][0].keys()[0]).index())
+            own = int(problem.layer_state_of_keyframe[k]) if 0 <= k < problem.n_keyframes else -1
+            anchor = own % EPOCH_STRIDE if own >= 0 else _layer_of_key(ping[0][0].keys()[1])
+            chain = adcp_layer_chain([p[0] for p in ping], [_layer_of_key(p[0].keys()[1]) for p in ping], anchor)
+            out.extend((f, "adcp", ping[0][2]) for f in chain)
+            ping = []
+        if it is not None:
+            ping.append(it)
+    return out
+
+
+def _rss_mb() -> float:
+    """Resident set size of this process (MiB), from /proc/self/statm; NaN elsewhere."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+class _Smoother:
+    """The iSAM2 or fixed-lag smoother with what is needed to rebuild it after a failed update.
+
+    ``engine`` "isam2" (full), "gtsam" (``IncrementalFixedLagSmoother``) or "handover"
+    (an iSAM2 restarted on its last ``lag`` seconds every ``period`` seconds; see
+    :func:`solve_online`).
+    """
+
+    def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",
+                 period_s: float = 0.0) -> None:
+        self.params = params
+        self.lag_s = lag_s
+        self.kind = engine
+        self.period_s = period_s
+        self.accepted = gtsam.NonlinearFactorGraph()  # isam2 / handover: every factor the engine holds
+        self.last_result = None                        # ISAM2Result of the last update
+        self.t_start: float | None = None              # handover: time the engine's window starts
+        self.handovers = 0
+        self.engine = self._new()
+
+    def _new(self):
+        return (gtsam.IncrementalFixedLagSmoother(float(self.lag_s), self.params) if self.kind == "gtsam"
+                else gtsam.ISAM2(self.params))
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict) -> None:
+        if self.kind == "gtsam":
+            self.engine.update(graph, values, stamps)
+            self.last_result = self.engine.getISAM2Result()
+        else:
+            self.last_result = self.engine.update(graph, values)
+            self.accepted.push_back(graph)
+
+    def due(self, t_k: float) -> bool:
+        """Handover: has the engine's window grown to lag + period?"""
+        if self.kind != "handover":
+            return False
+        if self.t_start is None:
+            self.t_start = t_k
+        return t_k - self.t_start >= self.lag_s + self.period_s
+
+    def handover(self, t_k: float, last_touch: dict) -> None:
+        """Restart the engine on the variables touched in the last ``lag`` seconds.
+
+        The factors on older variables are linearised at the current estimate and
+        those variables eliminated (QR): the remaining Gaussian factors on the
+        boundary variables are the exact marginal prior at that linearisation point
+        (LinearContainerFactor). The new engine gets that prior, every factor among
+        the kept variables, and the current estimate: the estimate is unchanged,
+        the window (and memory) shrinks back to ``lag``.
+        """
+        t_keep = t_k - self.lag_s
+        estimate = self.engine.calculateEstimate()
+        held = set(estimate.keys())
+        kept = {key for key in held if last_touch.get(key, -np.inf) >= t_keep}
+        refeed, old = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+        for i in range(self.accepted.size()):
+            f = self.accepted.at(i)
+            if f is None:
+                continue
+            (refeed if all(key in kept for key in f.keys()) else old).add(f)
+        dropped = sorted(held - kept)
+        graph = gtsam.NonlinearFactorGraph(refeed)
+        if dropped and old.size():
+            old_keys = set(old.keyVector())
+            # eliminate the dropped variables in a COLAMD order (keys sorted by symbol would be a
+            # disastrous order: 0.1 s for 20 s of a descent, minutes for 2 min)
+            _, marginal = old.linearize(_subset(estimate, old_keys)).eliminatePartialMultifrontal(
+                [k for k in dropped if k in old_keys], gtsam.EliminateQR)
+            for i in range(marginal.size()):
+                g = marginal.at(i)
+                if g is not None and not g.empty():
+                    graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
+        self.engine = gtsam.ISAM2(self.params)
+        self.accepted = gtsam.NonlinearFactorGraph()
+        self.update(graph, _subset(estimate, kept), {})
+        self.t_start = t_keep
+        self.handovers += 1
+
+    def rebuild(self, n_failed: int, values: gtsam.Values, stamps: dict) -> None:
+        """A fresh smoother holding what this one held before the update that added ``n_failed`` factors."""
+        old = self.engine
+        theta = gtsam.Values(old.getLinearizationPoint())
+        if self.kind == "gtsam":
+            held = old.getFactors()
+            graph = gtsam.NonlinearFactorGraph()
+            for i in range(held.size() - n_failed):
+                f = held.at(i)
+                if f is not None:
+                    graph.add(f)
+        else:
+            graph = self.accepted
+        keys = set(graph.keyVector())
+        start = _subset(theta, keys)
+        self.engine = self._new()
+        if self.kind == "gtsam":
+            self.engine.update(graph, start, {k: v for k, v in stamps.items() if k in keys})
+        else:
+            self.accepted = gtsam.NonlinearFactorGraph()
+            self.update(graph, start, {})
+
+
+def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:
+    out = gtsam.Values()
+    for key in values.keys():
+        if key in keys:
+            out.insert(key, _value(values, key))
+    return out
+
+
+def _value(values: gtsam.Values, key: int):
+    ch = chr(gtsam.Symbol(key).chr())
+    if ch == "x":
+        return values.atPose3(key)
+    if ch == "b":
+        return values.atConstantBias(key)
+    return values.atVector(key)
+
+
 def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every: int = 1,
                  final_iterations: int = 5, relinearize_threshold: float | dict | None = None,
-                 final_relinearize: bool = True) -> OnlineSolution:
-    """Feed ``problem`` to iSAM2 (``lag_s`` None) or a fixed-lag smoother, keyframe by keyframe."""
+                 final_relinearize: bool = True, adcp: str | None = None, relinearize_skip: int = 1,
+                 memory_every: int = 0, wildfire_threshold: float | None = None,
+                 fixed_lag_engine: str = "handover", handover_period_s: float = 120.0) -> OnlineSolution:
+    """Feed ``problem`` to iSAM2 (``lag_s`` None) or a fixed-lag smoother, keyframe by keyframe.
+
+    ``adcp``: "chain" (per ping: anchor bin + consecutive-bin differences) or "bins"
+    (the assembler's factors unchanged, the default: see the module docstring).
+    The fixed lag accepts "bins" only: GTSAM 4.3.0's IncrementalFixedLagSmoother
+    throws "Asking to remove variables from the variable index that are not
+    unused" when it marginalises a chain of current states (bluewater-1h, ~200 s).
+    ``memory_every``: sample the resident memory every that many keyframes (0:
+    never), outside the timed latency.
+
+    Fixed lag (``lag_s``): ``fixed_lag_engine`` "handover" (default) runs a plain
+    iSAM2 and, every ``handover_period_s``, restarts it on the last ``lag_s``
+    seconds with the exact marginal of everything older as a prior
+    (:meth:`_Smoother.handover`), so the window holds between lag and lag + period
+    seconds; "gtsam" uses ``gtsam.IncrementalFixedLagSmoother``, which
+    marginalises at every update. Measured on the first 600 s of bluewater-1h
+    (30 s lag): gtsam median 11.8 ms, p99 35 ms (it re-eliminates ~170 variables
+    per update, against ~30 for plain iSAM2); see benchmarks/smoothing.py for the
+    handover figures. The handover update itself is one batch update of the
+    window (recorded in that keyframe's latency).
+    """
+    if adcp is None:
+        adcp = "bins"
+    if adcp not in ("chain", "bins"):
+        raise ValueError(f"adcp must be 'chain' or 'bins', not {adcp!r}")
+    if fixed_lag_engine not in ("handover", "gtsam"):
+        raise ValueError(f"fixed_lag_engine must be 'handover' or 'gtsam', not {fixed_lag_engine!r}")
+    if adcp == "chain" and lag_s is not None and fixed_lag_engine == "gtsam":
+        raise ValueError("adcp='chain' is not available with a fixed lag (GTSAM 4.3.0 fails to marginalise it)")
     K = problem.n_keyframes
-    params = isam2_params(relinearize_threshold)
+    params = isam2_params(relinearize_threshold, relinearize_skip, wildfire_threshold)
     fixed_lag = lag_s is not None
-    smoother = gtsam.IncrementalFixedLagSmoother(float(lag_s), params) if fixed_lag else gtsam.ISAM2(params)
+    engine_kind = "isam2" if lag_s is None else fixed_lag_engine
+    smoother = _Smoother(params, lag_s, engine_kind, handover_period_s)
     order, bounds = _step_slices(problem)
     new_keys_at: dict[int, list[int]] = {}
     for key, step in problem.key_step.items():
@@ -121,6 +416,8 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     t_kf = problem.t_kf
     bias_of = problem.bias_of_keyframe
     layer_of = problem.layer_state_of_keyframe
+    types = problem.factor_type
+    f_time = problem.factor_time
 
     causal_p = np.full((K, 3), np.nan)
     causal_v = np.full((K, 3), np.nan)
@@ -128,44 +425,61 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     final_p = np.full((K, 3), np.nan)
     final_v = np.full((K, 3), np.nan)
     latency = np.zeros(K)
+    rss = np.full(K, np.nan) if memory_every else None
     last_touch: dict[int, float] = {}
     dropped = 0
+    rejected: list[dict] = []
     prev_nav: gtsam.NavState | None = None
     prev_bias = gtsam.imuBias.ConstantBias()
     current_guess: dict[int, np.ndarray] = {}
+    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening of new factors)
     oldest_kept = 0  # fixed lag: keyframes before this have left the window
+    handover_at: list[int] = []
 
     for k in range(K):
         start = time.perf_counter()
-        graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        stamps: dict[int, float] = {}
         for key in new_keys_at.get(k, []):
-            values.insert(key, _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess))
+            guess = _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess)
+            values.insert(key, guess)
+            guesses.insert(key, guess)
+        items = []
         for i in order[bounds[k]:bounds[k + 1]]:
             factor = problem.graph.at(int(i))
             keys = factor.keys()
             if fixed_lag and any(key in last_touch and last_touch[key] < t_kf[k] - lag_s for key in keys):
                 dropped += 1
                 continue
+            items.append((factor, types[int(i)], float(f_time[int(i)])))
+        if adcp == "chain":
+            items = _regroup_adcp(items, problem)
+        items = _screen(items, guesses, rejected)
+        graph = gtsam.NonlinearFactorGraph()
+        stamps: dict[int, float] = {}
+        for factor, _, _ in items:
             graph.add(factor)
-            for key in keys:
+            for key in factor.keys():
                 stamps[key] = t_kf[k]
         if fixed_lag:
             last_touch.update(stamps)
+            if smoother.due(t_kf[k]):
+                smoother.handover(t_kf[k], last_touch)
+                handover_at.append(k)
+        try:
             smoother.update(graph, values, stamps)
-            est = smoother
-        else:
-            smoother.update(graph, values)
-            est = smoother
-        pose = est.calculateEstimatePose3(X(k))
+            pose = smoother.engine.calculateEstimatePose3(X(k))
+            if not np.all(np.isfinite(pose.translation())):
+                raise RuntimeError("the update gave a non-finite pose estimate")
+        except UPDATE_ERRORS as exc:
+            pose = _recover(smoother, graph.size(), items, values, stamps, last_touch, t_kf[k], exc, rejected)
+        est = smoother.engine
         vel = est.calculateEstimateVector(V(k))
         bias = est.calculateEstimateConstantBias(B(int(bias_of[k])))
         causal_p[k] = pose.translation()
         causal_v[k] = vel
         if sigma_every and k % sigma_every == 0:
             try:
-                cov = smoother.marginalCovariance(X(k))[3:6, 3:6]
+                cov = est.marginalCovariance(X(k))[3:6, 3:6]
             except RuntimeError:  # nearly indeterminate at this step: sigma stays NaN
                 cov = None
             if cov is not None:
@@ -181,27 +495,32 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
                 final_p[oldest_kept] = est.calculateEstimatePose3(X(oldest_kept)).translation()
                 final_v[oldest_kept] = est.calculateEstimateVector(V(oldest_kept))
                 oldest_kept += 1
+            if k % 20 == 0:  # predictions of variables that have left the window are no longer needed
+                for key in list(_marginalised(guesses, last_touch, t_kf[k] - lag_s)):
+                    guesses.erase(key)
         latency[k] = 1e3 * (time.perf_counter() - start)
+        if memory_every and k % memory_every == 0:
+            rss[k] = _rss_mb()
 
     extra = 0
     incremental_values = None
+    if fixed_lag and smoother.kind == "handover" and K:
+        smoother.handover(float(t_kf[-1]), last_touch)  # the window ends holding the last lag seconds
+    engine = smoother.engine
     if not fixed_lag:
         for _ in range(final_iterations):
-            smoother.update()
+            engine.update()
             extra += 1
         if final_relinearize:
-            # End of mission: relinearise every variable once at the online estimate
-            # (an iSAM2 with threshold 0 given the whole graph = one Gauss-Newton step).
+            # End of mission: Gauss-Newton on the exact graph (ADCP bins, not the online
+            # chains; less the factors the run rejected) started at the online estimate.
             # Needed with robust kernels: iSAM2 keeps each factor's IRLS weight from its
-            # linearisation point, and loose per-type thresholds leave some stale.
-            incremental_values = smoother.calculateEstimate()
-            polish = gtsam.ISAM2(isam2_params(0.0))
-            polish.update(problem.graph, incremental_values)
-            for _ in range(2):
-                polish.update()
-                extra += 1
-            smoother = polish
-    values = smoother.calculateEstimate()
+            # linearisation point, and the thresholds leave most of them stale.
+            incremental_values = engine.calculateEstimate()
+            polished = solve_batch(_without_rejected(problem, rejected), incremental_values)
+            extra += polished.iterations
+            engine = _Fixed(polished.values)
+    values = engine.calculateEstimate()
     for k in range(oldest_kept, K):
         final_p[k] = values.atPose3(X(k)).translation()
         final_v[k] = values.atVector(V(k))
@@ -215,7 +534,92 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     return OnlineSolution(causal_position=causal_p, causal_velocity=causal_v, causal_sigma=causal_s,
                           final_values=values, final_position=final_p, final_velocity=final_v,
                           latency_ms=latency, dropped_factors=dropped, lag_s=lag_s,
-                          extra_updates=extra, final_current=currents, incremental_position=incremental_p)
+                          extra_updates=extra, final_current=currents, incremental_position=incremental_p,
+                          rejected=rejected, rss_mb=rss, adcp=adcp, handover_keyframes=handover_at)
+
+
+class _Fixed:
+    """A solved estimate with the smoother's ``calculateEstimate`` interface."""
+
+    def __init__(self, values: gtsam.Values) -> None:
+        self.values = values
+
+    def calculateEstimate(self) -> gtsam.Values:
+        return self.values
+
+
+def _marginalised(guesses: gtsam.Values, last_touch: dict, t_oldest: float):
+    for key in guesses.keys():
+        if last_touch.get(key, np.inf) < t_oldest:
+            yield key
+
+
+def _screen(items: list, guesses: gtsam.Values, rejected: list) -> list:
+    """Leave out the measurement factors whose error at the prediction is not finite."""
+    kept = []
+    for item in items:
+        factor, kind, t = item
+        if kind not in STRUCTURAL_TYPES:
+            try:
+                ok = np.isfinite(factor.error(guesses))
+            except UPDATE_ERRORS:  # a key the prediction lacks, or a failing factor: let the update decide
+                ok = True
+            if not ok:
+                rejected.append({"stream": kind, "t0": t, "t1": t,
+                                 "reason": "online: measurement not finite at the prediction (left out)"})
+                continue
+        kept.append(item)
+    return kept
+
+
+def _recover(smoother: _Smoother, n_failed: int, items: list, values: gtsam.Values, stamps: dict,
+             last_touch: dict, t_k: float, exc: Exception, rejected: list):
+    """Rebuild the smoother without the failed update and feed its structural factors only."""
+    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    by_type: dict[str, list[float]] = {}
+    structural = gtsam.NonlinearFactorGraph()
+    for factor, kind, t in items:
+        if kind in STRUCTURAL_TYPES:
+            structural.add(factor)
+        else:
+            by_type.setdefault(kind, []).append(t)
+    for kind, times in by_type.items():
+        rejected.append({"stream": kind, "t0": float(min(times)), "t1": float(max(times)),
+                         "reason": f"online update failed ({reason[:120]}); the keyframe's measurements were deferred"})
+    touch = dict(last_touch) if smoother.lag_s is not None else {}
+    touch.update({key: stamp for key, stamp in stamps.items()})
+    smoother.rebuild(n_failed, values, touch)
+    new_keys = set(values.keys())
+    held = set(smoother.engine.getLinearizationPoint().keys())
+    fresh = _subset(values, new_keys - held)
+    keys_used = set(structural.keyVector())
+    smoother.update(structural, fresh, {key: t_k for key in keys_used})
+    return smoother.engine.calculateEstimatePose3(X(int(gtsam.Symbol(_first_pose(values, items)).index())))
+
+
+def _first_pose(values: gtsam.Values, items: list) -> int:
+    for key in values.keys():
+        if chr(gtsam.Symbol(key).chr()) == "x":
+            return key
+    for factor, _, _ in items:
+        for key in factor.keys():
+            if chr(gtsam.Symbol(key).chr()) == "x":
+                return key
+    raise RuntimeError("no pose in the failed update")
+
+
+def _without_rejected(problem: GraphProblem, rejected: list) -> gtsam.NonlinearFactorGraph:
+    """problem.graph less the measurement factors the online run left out (same type and time)."""
+    if not rejected:
+        return problem.graph
+    spans = [(r["stream"], r["t0"], r["t1"]) for r in rejected]
+    graph = gtsam.NonlinearFactorGraph()
+    for i in range(problem.graph.size()):
+        kind, t = problem.factor_type[i], problem.factor_time[i]
+        if any(kind == s and t0 - 1e-9 <= t <= t1 + 1e-9 for s, t0, t1 in spans):
+            continue
+        graph.add(problem.graph.at(i))
+    return graph
 
 
 def _initial_guess(key: int, k: int, init: gtsam.Values, prev_nav, prev_bias, problem: GraphProblem,

@@ -234,9 +234,9 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
         pos_cov[:, [0, 1, 2], [0, 1, 2]] = sol.causal_sigma ** 2
         cur_cov = np.full((len(reported_layer_states(problem)), 3, 3), np.nan)
         residuals, downweighted, final_error = {}, [], float("nan")
-    # iSAM2 updates that threw and were retried, when online.py reports them (docs/reliability.md)
-    failed_updates = list(getattr(sol, "failed_updates", []))
-    rejected = _load_notes(mission) + problem.rejected + failed_updates + downweighted
+    # factors the online smoother left out: non-finite at the prediction, or of an
+    # update that threw (docs/reliability.md)
+    rejected = _load_notes(mission) + problem.rejected + list(sol.rejected) + downweighted
     summary = _summary(problem, "graph-online", rejected)
     if lag is None:
         _note_missing_sigmas(summary, pos_cov, cur_cov)

@@ -95,8 +95,10 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     rows = rows[(d.t[rows] >= prior.t_kf[0]) & (d.t[rows] <= prior.t_kf[-1])]
     if rows.size == 0:
         return None, []
-    values = _optimise(mission, prior).values
-    tree = batch_solver.bayes_tree(prior.graph, values)
+    # The prediction only has to be good to a fraction of its own sigma: a looser stop.
+    pre = _optimise(mission, prior, step_tol=0.1)
+    values = pre.values
+    tree = pre.tree if pre.tree is not None else batch_solver.bayes_tree(prior.graph, values)
     k_of, shift = nearest_keyframe(prior.t_kf, d.t[rows])
     keys, where = np.unique(k_of, return_inverse=True)
     P = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
@@ -168,10 +170,10 @@ def _mahalanobis2(e: np.ndarray, S: np.ndarray) -> np.ndarray:
     return np.einsum("ki,ki->k", e, np.linalg.solve(S, e[..., None])[..., 0])
 
 
-def _optimise(mission, problem: GraphProblem) -> batch_solver.BatchSolution:
-    """Batch LM; an indeterminate system becomes InsufficientDataError (one sentence)."""
+def _optimise(mission, problem: GraphProblem, **solver_options) -> batch_solver.BatchSolution:
+    """Batch solve (batch.solve_batch); an indeterminate system becomes InsufficientDataError."""
     try:
-        return batch_solver.solve_batch(problem.graph, problem.initial)
+        return batch_solver.solve_batch(problem.graph, problem.initial, **solver_options)
     except RuntimeError as exc:
         if "ndeterminant" not in str(exc) and "ndeterminate" not in str(exc):
             raise
@@ -198,7 +200,7 @@ def solve_problem(mission, problem: GraphProblem, options=None) -> Result:
 def _solve_batch(mission, problem: GraphProblem) -> Result:
     sol = _optimise(mission, problem)
     values = sol.values
-    tree = batch_solver.bayes_tree(problem.graph, values)
+    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
     cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])

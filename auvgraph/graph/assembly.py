@@ -87,6 +87,7 @@ class FaultChecks:
     dvl_gate_run_chi2: float = 4.0
     dvl_gate_run_ratio: float = 2.0
     dvl_gate_run_separation: float = 3.0
+    dvl_gate_window_s: float = 30.0   # test the first this-many seconds of each bottom-lock run
 
 
 @dataclass

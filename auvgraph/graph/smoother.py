@@ -87,7 +87,15 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     rows = np.flatnonzero((d["valid"] > 0.5) & np.all(np.isfinite(vb_all), axis=1))
     if rows.size == 0:
         return None, []
-    without = Mission(mission.manifest, {k: v for k, v in mission.streams.items() if k != "dvl"}, mission.root)
+    # Only the onset of each lock run is tested (its first ``dvl_gate_window_s``): a
+    # false lock starts where the beams first report valid, and a run that begins as a
+    # true lock is then carried by the DVL factors' robust kernel. The pre-pass graph
+    # ends with the last tested ping, so a long survey under bottom lock costs little.
+    rows = rows[_lock_run_onsets(d.t[rows], checks.dvl_gate_window_s)]
+    t_end = float(d.t[rows[-1]]) + 1.0
+    without = Mission(mission.manifest,
+                      {k: (v.select(v.t <= t_end) if "t" in v and k != "current_truth" else v)
+                       for k, v in mission.streams.items() if k != "dvl"}, mission.root)
     try:
         prior = build_graph(without, model, config, checks=dataclasses.replace(checks, dvl_gate_chi2=None))
     except InsufficientDataError:
@@ -133,6 +141,19 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
                                   f"{float(np.median(d2_g[sel])):.0f} as ground velocity, "
                                   f"{float(np.median(d2_w[sel])):.0f} as water-relative velocity)"})
     return exclude, reports
+
+
+def _lock_run_onsets(t: np.ndarray, window_s: float) -> np.ndarray:
+    """(N,) bool: pings within ``window_s`` of the start of their lock run.
+
+    A run is a sequence of valid pings without a gap over 5 s (or 3 median intervals).
+    """
+    if t.size == 0:
+        return np.zeros(0, bool)
+    step = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    run = np.concatenate([[0], np.cumsum(np.diff(t) > max(5.0, 3.0 * step))])
+    starts = t[np.concatenate([[0], np.flatnonzero(np.diff(run)) + 1])]
+    return t <= starts[run] + window_s
 
 
 def _water_runs(t: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarray, ok: np.ndarray,

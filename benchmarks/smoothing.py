@@ -36,8 +36,8 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
-from auvgraph.graph.assembly import build_graph
 from auvgraph.graph import batch as batch_solver
+from auvgraph.graph.assembly import build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.online import solve_online
 from auvgraph.graph.smoother import reported_layer_states, residual_report

@@ -50,7 +50,7 @@ def test_position_errors_lie_inside_the_reported_sigmas(runs):
     """|error| ≤ 3σ per axis at ≥ 95 % of keyframes (pooled over three seeds), and the
     final horizontal Mahalanobis distance below 3 in every run."""
     inside, total = 0, 0
-    for _, truth, problem, result in runs:
+    for _, truth, _problem, result in runs:
         tr = result.trajectory
         est = np.column_stack([tr["north"], tr["east"], tr["down"]])
         sig = np.column_stack([tr["sigma_north"], tr["sigma_east"], tr["sigma_down"]])
@@ -64,7 +64,7 @@ def test_position_errors_lie_inside_the_reported_sigmas(runs):
 def test_sigmas_are_not_inflated_to_pass(runs):
     """The reported sigma must mean something: the final 1-σ is well below the error an
     unaided descent would make, and at bottom lock the DVL makes the velocity sharp."""
-    for _, truth, problem, result in runs:
+    for _, _truth, _problem, result in runs:
         tr = result.trajectory
         assert tr["sigma_north"][-1] < 2.0 * SHORT.gps_sigma
         assert tr["sigma_down"][-1] < 5 * SHORT.depth_sigma

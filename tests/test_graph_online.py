@@ -89,8 +89,9 @@ def test_online_result_has_causal_table_and_latency_summary(problem_and_truth):
 
 # --- ADCP pings as layer chains, thresholds, and surviving a bad update ----------------
 
-import gtsam  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+import gtsam  # noqa: E402
 
 from auvgraph.graph.online import RELINEARIZE_THRESHOLDS, adcp_layer_chain  # noqa: E402
 from auvgraph.io.mission import load_mission  # noqa: E402

@@ -40,8 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import (depth_rate, keyframe_times, nearest_keyframe,
-                                      rotations_at, split_imu)
+from auvgraph.graph.keyframes import depth_rate, keyframe_times, nearest_keyframe, rotations_at, split_imu
 from factors import anchors, current_layers, imu, model_velocity, water
 from factors.keys import B, C, V, X
 

@@ -588,6 +588,12 @@ def build_graph(mission, model, config: GraphConfig, *,
             # from the last use of the old state to the first use of the new one
             dt = max(float(t_kf[st_step[i]] - t_kf[st_last[prev]]), 1.0 / config.keyframe_rate_hz)
             step = int(st_step[i])
+            if config.current_time_walk_per_sqrt_s * np.sqrt(dt) > config.current_time_walk_max_sigma:
+                # After so long the old estimate says little about the new current, and
+                # the link would tie an onboard smoother's newest keyframes to states
+                # from long ago (every update then re-eliminates that path).
+                last_of_layer[j] = int(i)
+                continue
             book.add(current_layers.current_time_walk_factor(
                 C(int(states[prev])), C(int(states[i])), config.current_time_walk_per_sqrt_s, dt),
                 "current_time_walk", t_kf[step], step)

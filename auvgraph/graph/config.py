@@ -103,6 +103,7 @@ class GraphConfig:
                                                  # bluewater-1h bottom legs sat 5.6 m off at 3.9 σ (the
                                                  # descent and ascent currents were forced to agree), at
                                                  # 1e-2 1.7 m at 0.7 σ; tamar / bluewater-500 unchanged
+    current_time_walk_max_sigma: float = 0.4     # m/s: a revisit whose walk σ exceeds this gets no link
     layer_revisit_gap_s: float = 300.0           # a layer visited again after this long gets a new state
     layer_epoch_max_s: float = 120.0             # and no layer state spans more than this (a current that changes in time)
 

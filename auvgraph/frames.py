@@ -36,6 +36,23 @@ def rotation_nb(roll, pitch, yaw) -> np.ndarray:
     return R
 
 
+def wrap_angle(angle):
+    """Wrap radians to (−π, π]."""
+    a = np.asarray(angle, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def interpolate_euler(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
+                      t: np.ndarray) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw at times ``t``, linear between the logged samples.
+
+    Yaw is unwrapped before interpolating, so a logged jump of ±2π (a heading that
+    wraps) does not sweep through every heading in between; the result is unwrapped.
+    """
+    return np.column_stack([np.interp(t, t_att, roll), np.interp(t, t_att, pitch),
+                            np.interp(t, t_att, np.unwrap(yaw))])
+
+
 def rotation_nb_from_euler(euler: np.ndarray) -> np.ndarray:
     """R_nb for an (N, 3) array of [roll, pitch, yaw] rows (or one (3,) row) → (N, 3, 3)."""
     euler = np.atleast_2d(np.asarray(euler, dtype=float))

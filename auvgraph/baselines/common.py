@@ -64,7 +64,7 @@ import numpy as np
 
 from auvgraph.baselines.kalman import THESIS_PROCESS_NOISE, fuse
 from auvgraph.errors import InsufficientDataError
-from auvgraph.frames import rotation_nb
+from auvgraph.frames import interpolate_euler, rotation_nb
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
 from factors.imu import or_gate as thesis_or_gate
 
@@ -143,10 +143,9 @@ def body_acceleration(specific_force: np.ndarray, R_nb: np.ndarray) -> np.ndarra
 
 
 def attitude_at(mission, t: np.ndarray) -> np.ndarray:
-    """(N, 3) roll, pitch, yaw at ``t`` (linear interpolation, yaw unwrapped)."""
+    """(N, 3) roll, pitch, yaw of the mission's attitude.csv at ``t`` (yaw unwrapped)."""
     att = mission.attitude
-    return np.column_stack([np.interp(t, att.t, att["roll"]), np.interp(t, att.t, att["pitch"]),
-                            np.interp(t, att.t, np.unwrap(att["yaw"]))])
+    return interpolate_euler(att.t, att["roll"], att["pitch"], att["yaw"], t)
 
 
 def bin_average(t_samples: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:

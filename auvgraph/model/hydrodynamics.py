@@ -54,6 +54,7 @@ import numpy as np
 from scipy.signal import lfilter, savgol_filter
 
 from auvgraph.errors import InsufficientDataError
+from auvgraph.frames import interpolate_euler, wrap_angle
 from auvgraph.model.parameters import HydroModel
 
 #: Savitzky–Golay window (s) and order for the angular-rate derivatives.
@@ -64,12 +65,6 @@ DERIVATIVE_POLYORDER = 2
 LATERAL_BOUND = 20.0
 
 _INPUT_FIELDS = ("t", "rpm", "roll", "pitch", "yaw", "p", "q", "r", "p_dot", "q_dot", "r_dot")
-
-
-def wrap_angle(angle):
-    """Wrap radians to (−π, π]."""
-    a = np.asarray(angle, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 @dataclass
@@ -197,10 +192,9 @@ def inputs_from_mission(mission, rate_hz: float | None = None) -> ModelInputs:
         if t1 <= t0:
             raise InsufficientDataError(f"mission {mission.name}: IMU and attitude do not overlap")
         t = t0 + np.arange(int(np.floor((t1 - t0) * rate_hz + 1e-9)) + 1) / rate_hz
+    euler = interpolate_euler(att.t, att["roll"], att["pitch"], att["yaw"], t)
     values = {"t": t, "rpm": hold_previous(ctl.t, ctl["rpm"], t),
-              "roll": np.interp(t, att.t, att["roll"]),
-              "pitch": np.interp(t, att.t, att["pitch"]),
-              "yaw": wrap_angle(np.interp(t, att.t, np.unwrap(att["yaw"])))}
+              "roll": euler[:, 0], "pitch": euler[:, 1], "yaw": wrap_angle(euler[:, 2])}
     for name, x in {**rates, **dots}.items():
         values[name] = x if rate_hz is None else np.interp(t, imu.t, x)
     return ModelInputs(**values)

@@ -83,11 +83,6 @@ def body_rate_derivatives(euler, euler_rate, euler_acc) -> np.ndarray:
     ])
 
 
-def wrap_angle(a):
-    """Wrap to (−π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
-
-
 def _wrap(a: float) -> float:
     return math.pi - (math.pi - a) % (2 * math.pi)
 

@@ -43,6 +43,7 @@ import numpy as np
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
+from auvgraph.frames import interpolate_euler
 from auvgraph.io.results import Result
 from auvgraph.io.tables import Mission, Table
 from auvgraph.viz.blueprint import TIMELINE, TRUTH_LABEL, default_blueprint
@@ -158,11 +159,8 @@ def body_to_ned_quaternions(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray
 
 def interpolate_attitude(attitude: Table, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Roll, pitch, yaw at times ``t``; yaw is unwrapped before interpolation."""
-    ta = attitude.t
-    roll = np.interp(t, ta, attitude["roll"])
-    pitch = np.interp(t, ta, attitude["pitch"])
-    yaw = np.interp(t, ta, np.unwrap(attitude["yaw"]))
-    return roll, pitch, yaw
+    euler = interpolate_euler(attitude.t, attitude["roll"], attitude["pitch"], attitude["yaw"], t)
+    return euler[:, 0], euler[:, 1], euler[:, 2]
 
 
 def keyframe_indices(valid: np.ndarray, max_count: int = MAX_ELLIPSOIDS) -> np.ndarray:

@@ -52,6 +52,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 
 from auvgraph.frames import rotation_nb_from_euler
+from auvgraph.model.hydrodynamics import steady_surge  # the one level steady-surge solver
 from auvgraph.sim.currents import CurrentField, Seabed, UniformCurrent
 
 # --- frames ----------------------------------------------------------------------
@@ -117,19 +118,6 @@ def water_acceleration(model):
         return ud, vd, wd
 
     return f
-
-
-def steady_surge(model, rpm: float, pitch: float = 0.0) -> float:
-    """Level steady surge (m/s) of eq 2.9 at a constant RPM (bisection on u̇ = 0)."""
-    f = water_acceleration(model)
-    lo, hi = 0.0, 6.0
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if f(mid, 0.0, 0.0, rpm, pitch, 0.0, 0, 0, 0, 0, 0, 0)[0] > 0:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
 
 
 # --- commands --------------------------------------------------------------------
@@ -408,7 +396,7 @@ def simulate_vehicle(model, plan: list[Leg], *, current: CurrentField | None = N
                 break
         return u
 
-    u0 = initial.surge if initial.surge is not None else steady_surge(model, initial.rpm)
+    u0 = initial.surge if initial.surge is not None else float(steady_surge(model, initial.rpm))
     y = [initial.north, initial.east, initial.depth, u0, 0.0, 0.0, 0.0, 0.0,
          initial.heading, 0.0, 0.0, 0.0, initial.rpm]
     states = np.empty((n_steps + 1, 13))

@@ -8,7 +8,7 @@ Definitions (all horizontal quantities are north/east, NED metres and m/s):
 ``evaluation_start_s``
     The start of the evaluated span, the same for every method on a mission: the
     descent start t_d (the last surface GPS fix before the depth first exceeds
-    1 m, :func:`auvgraph.baselines.common.descent_start`), or the first
+    1 m, :func:`auvgraph.events.descent_start`), or the first
     trajectory time when the mission has no GPS. The surface run before t_d is
     under GPS for every method and is not evaluated: counting it would lengthen
     the denominator of the percentage for methods whose trajectory includes it.
@@ -125,11 +125,11 @@ def _current_rms(mission, result, truth: Table, t0: float, t1: float):
 
 def evaluation_start(mission, default: float) -> float:
     """The method-independent start of the evaluated span (see the module docstring)."""
-    from auvgraph.baselines.common import BaselineConfig, descent_start
     from auvgraph.errors import InsufficientDataError
+    from auvgraph.events import descent_start
 
     try:
-        return max(descent_start(mission, BaselineConfig()), default)
+        return max(descent_start(mission), default)
     except InsufficientDataError:
         return default
 

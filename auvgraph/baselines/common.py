@@ -62,6 +62,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from auvgraph import events
 from auvgraph.baselines.kalman import THESIS_PROCESS_NOISE, fuse
 from auvgraph.errors import InsufficientDataError
 from auvgraph.frames import interpolate_euler, rotation_nb
@@ -194,27 +195,8 @@ class DescentData:
 
 
 def descent_start(mission, config: BaselineConfig) -> float:
-    """t_d: the last GPS fix before the depth first exceeds ``config.dive_depth_m``."""
-    if not mission.has("gps") or len(mission.gps) == 0:
-        raise InsufficientDataError(
-            f"mission {mission.name} has no gps.csv: the baselines start from the surface GPS fixes")
-    depth = mission.depth
-    deep = np.flatnonzero(depth["depth"] > config.dive_depth_m)
-    t_dive = depth.t[deep[0]] if deep.size else depth.t[-1]
-    before = mission.gps.t[mission.gps.t <= t_dive]
-    if before.size == 0:
-        raise InsufficientDataError(
-            f"mission {mission.name}: gps.csv has no fix before the dive at t = {t_dive:.1f} s")
-    return float(before[-1])
-
-
-def bottom_lock_time(mission, t_start: float) -> float | None:
-    """First valid DVL bottom-track sample at or after ``t_start`` (None without lock)."""
-    if not mission.has("dvl"):
-        return None
-    dvl = mission.dvl
-    ok = np.flatnonzero((dvl["valid"] > 0.5) & (dvl.t >= t_start))
-    return float(dvl.t[ok[0]]) if ok.size else None
+    """t_d at ``config.dive_depth_m`` (:func:`auvgraph.events.descent_start`)."""
+    return events.descent_start(mission, config.dive_depth_m)
 
 
 def _ins_acceleration(mission, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,7 +245,7 @@ def prepare_descent(mission, config: BaselineConfig, or_gate: bool) -> DescentDa
         rejected=rejected[sl], depth=np.interp(t, mission.depth.t, mission.depth["depth"]),
         start_position=start_pos, start_velocity=start_vel, start_acceleration=start_acc,
         start_velocity_sigma=max(config.sigma_v0, start_vel_sigma),
-        surface_window=(float(full[0]), t_d), t_lock=bottom_lock_time(mission, t_d))
+        surface_window=(float(full[0]), t_d), t_lock=events.bottom_lock_time(mission, t_d))
 
 
 def surface_start(mission, t_pre: np.ndarray, acc_pre: np.ndarray,

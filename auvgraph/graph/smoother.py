@@ -21,6 +21,7 @@ import gtsam
 import numpy as np
 
 from auvgraph.errors import InsufficientDataError
+from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
@@ -396,17 +397,6 @@ def _summary(problem: GraphProblem, method: str, rejected: list[dict]) -> dict:
         "imu_samples_rejected": int(len(problem.imu_outliers_t)),
         "rejected": rejected,
     }
-
-
-def bottom_lock_time(mission, after: float | None = None) -> float | None:
-    """Time of the first valid DVL bottom-track ping (after ``after``), or None."""
-    if not mission.has("dvl") or len(mission.dvl) == 0:
-        return None
-    d = mission.dvl
-    ok = d["valid"] > 0.5
-    if after is not None:
-        ok &= d.t > after
-    return float(d.t[ok][0]) if ok.any() else None
 
 
 def _causal_truth_metrics(mission, problem: GraphProblem, sol) -> dict:

@@ -77,6 +77,10 @@ def reject_spikes(f: np.ndarray, gate: float = 0.25, window: int = 5) -> tuple[n
     samples by more than ``gate`` m/s² (the thesis' OR-gate threshold, §5.3.3, used
     here against a median instead of the previous sample so that a spike does not
     also reject its successor). Returns the cleaned array and the spike mask.
+
+    Not :func:`factors.imu.hampel_gate`: identification needs the whole sample
+    replaced when any axis spikes, and a fixed floor rather than a MAD scale (with
+    the Hampel gate the trevallyn-id heave fit RMS rose from 0.005 to 0.048 m/s).
     """
     from scipy.ndimage import median_filter
 

@@ -162,3 +162,12 @@ def test_insufficient_data_raises_one_clear_error(descent, drop):
         build_graph(broken, None, GraphConfig(), model_velocity_body=model_velocity)
     assert drop in str(info.value).lower() or "anchor" in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_time_runs_split_at_gaps_and_sort_first():
+    from auvgraph.graph.keyframes import run_labels, time_runs
+
+    t = np.array([0.0, 0.5, 1.0, 4.0, 4.5, 10.0])
+    assert run_labels(t, 1.0).tolist() == [0, 0, 0, 1, 1, 2]
+    assert time_runs(t[::-1], 1.0) == [(0.0, 1.0), (4.0, 4.5), (10.0, 10.0)]
+    assert time_runs(np.array([]), 1.0) == []

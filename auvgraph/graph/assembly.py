@@ -40,7 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import depth_rate, keyframe_times, nearest_keyframe, rotations_at, split_imu
+from auvgraph.graph.keyframes import depth_rate, keyframe_times, nearest_keyframe, rotations_at, split_imu, time_runs
 from factors import anchors, current_layers, imu, model_velocity, water
 from factors.keys import B, C, V, X
 
@@ -154,13 +154,7 @@ def model_velocity_at(mission, model, t: np.ndarray) -> np.ndarray | None:
 
 def _runs(times: np.ndarray, mask: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
     """(t0, t1) of the runs of ``mask`` true, runs closer than ``max_gap`` merged."""
-    tt = times[mask]
-    if tt.size == 0:
-        return []
-    breaks = np.flatnonzero(np.diff(tt) > max_gap)
-    starts = np.r_[0, breaks + 1]
-    stops = np.r_[breaks, tt.size - 1]
-    return [(float(tt[a]), float(tt[b])) for a, b in zip(starts, stops)]
+    return time_runs(times[mask], max_gap)
 
 
 def controls_age(t_controls: np.ndarray, t: np.ndarray) -> np.ndarray:

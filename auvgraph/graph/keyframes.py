@@ -128,3 +128,23 @@ def depth_rate(t: np.ndarray, depth: np.ndarray) -> np.ndarray:
     if len(t) < 2:
         return np.zeros_like(depth)
     return np.gradient(depth, t)
+
+
+def run_labels(t: np.ndarray, max_gap: float) -> np.ndarray:
+    """(N,) run index of each of the increasing times ``t``: a new run after each gap > ``max_gap``."""
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return np.zeros(0, dtype=int)
+    return np.concatenate([[0], np.cumsum(np.diff(t) > max_gap)])
+
+
+def time_runs(times: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
+    """(t0, t1) of each run of ``times`` (sorted first), runs closer than ``max_gap`` merged."""
+    t = np.sort(np.asarray(times, dtype=float))
+    if t.size == 0:
+        return []
+    run = run_labels(t, max_gap)
+    cut = np.flatnonzero(np.diff(run))
+    starts, stops = np.r_[0, cut + 1], np.r_[cut, t.size - 1]
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
+

@@ -26,7 +26,7 @@ from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
+from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, run_labels, time_runs
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
 from factors.keys import C, V, X
@@ -134,7 +134,7 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     exclude = np.zeros(len(d), bool)
     exclude[rows[bad]] = True
     reports = []
-    for t0, t1 in _group_times(d.t[rows[bad]], 5.0):
+    for t0, t1 in time_runs(d.t[rows[bad]], 5.0):
         sel = bad & (d.t[rows] >= t0) & (d.t[rows] <= t1)
         reports.append({"stream": "dvl", "t0": t0, "t1": t1,
                         "reason": f"bottom track rejected as a false lock: {int(sel.sum())} valid ping(s) "
@@ -152,7 +152,7 @@ def _lock_run_onsets(t: np.ndarray, window_s: float) -> np.ndarray:
     if t.size == 0:
         return np.zeros(0, bool)
     step = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    run = np.concatenate([[0], np.cumsum(np.diff(t) > max(5.0, 3.0 * step))])
+    run = run_labels(t, max(5.0, 3.0 * step))
     starts = t[np.concatenate([[0], np.flatnonzero(np.diff(run)) + 1])]
     return t <= starts[run] + window_s
 
@@ -174,8 +174,7 @@ def _water_runs(t: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarr
     out = np.zeros(t.size, bool)
     if t.size < 3:
         return out
-    step = float(np.median(np.diff(t)))
-    run = np.concatenate([[0], np.cumsum(np.diff(t) > 3.0 * step)])
+    run = run_labels(t, 3.0 * float(np.median(np.diff(t))))
     for r in np.unique(run):
         sel = (run == r) & ok
         if sel.sum() < 3:
@@ -367,19 +366,10 @@ def residual_report(problem: GraphProblem, values: gtsam.Values) -> tuple[dict, 
             sel = np.flatnonzero((types == kind) & (norms > DOWNWEIGHT_REPORT_SIGMAS))
             if kind == "model_velocity":
                 continue  # a Gaussian prior, not robust: large values are shown in residuals only
-            for t0, t1 in _group_times(problem.factor_time[sel], 2.0):
+            for t0, t1 in time_runs(problem.factor_time[sel], 2.0):
                 flagged.append({"stream": kind, "t0": t0, "t1": t1,
                                 "reason": f"robust kernel down-weighted (whitened residual > {DOWNWEIGHT_REPORT_SIGMAS:g} σ)"})
     return residuals, flagged
-
-
-def _group_times(times: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
-    if times.size == 0:
-        return []
-    t = np.sort(times)
-    cut = np.flatnonzero(np.diff(t) > max_gap)
-    starts, stops = np.r_[0, cut + 1], np.r_[cut, t.size - 1]
-    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
 
 
 def _summary(problem: GraphProblem, method: str, rejected: list[dict]) -> dict:

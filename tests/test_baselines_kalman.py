@@ -142,3 +142,69 @@ def test_one_hour_at_25_hz_is_fast():
     start = time.perf_counter()
     fuse(acc, vel, 0.13, 0.04, 0.025, np.zeros(4), np.full(4, 0.01))
     assert time.perf_counter() - start < 3.0
+
+
+# --- σ_INS of R from the sensor specification (auvgraph.baselines.common) ------------------
+def test_ins_sigma_is_the_noise_of_one_25_hz_step():
+    from auvgraph.baselines.common import bin_average, ins_sigma_from_sensors
+
+    density, imu_rate, rate = 1e-3, 100.0, 25.0  # m/s²/√Hz, the simulated unit
+    assert ins_sigma_from_sensors(density, rate) == pytest.approx(density * 5.0, rel=1e-12)
+    assert ins_sigma_from_sensors(density, rate, 1e-4) == pytest.approx(np.hypot(5e-3, 9.81e-4), rel=1e-12)
+    # What it stands for: 100 Hz white noise of that density, averaged onto the 25 Hz grid
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 400.0, 1.0 / imu_rate)
+    samples = rng.normal(0.0, density * np.sqrt(imu_rate), len(t))
+    grid = np.arange(1.0, 399.0, 1.0 / rate)
+    stepped = bin_average(t, samples, grid)[:, 0]
+    sigma = ins_sigma_from_sensors(density, rate)
+    # sample std of M independent values: standard error σ / √(2M); 4 of them
+    assert np.std(stepped) == pytest.approx(sigma, abs=4 * sigma / np.sqrt(2 * len(grid)))
+
+
+def _half_time_of_a_current_offset(sigma_ins: float, sigma_aid: float = 0.13, dt: float = 0.04) -> float:
+    """Seconds until the block-3 filter (steady-state P0) has given up half of a constant aiding offset."""
+    K = steady_state_gain(dt, sigma_ins, sigma_aid)
+    P = K @ np.diag([sigma_ins ** 2, sigma_aid ** 2])
+    p0 = np.zeros((4, 4))
+    for i in (0, 1):
+        p0[np.ix_([i, i + 2], [i, i + 2])] = P
+    n = 2500
+    # the vehicle at rest over ground; the model says −1 m/s (a 1 m/s current it cannot see)
+    out = fuse(np.zeros((n, 2)), np.full((n, 2), -1.0), sigma_aid, dt, sigma_ins, np.zeros(4), p0)
+    return float(np.argmax(-out.velocity[:, 0] > 0.5) * dt)
+
+
+def test_block3_keeps_the_surface_current_only_with_the_accelerometer_sigma():
+    # Shortest Tamar descent 28 s (Table 5.2): "keeps it" = still more than half after 14 s.
+    from auvgraph.baselines.common import ins_sigma_from_sensors
+
+    assert _half_time_of_a_current_offset(0.025) < 14.0   # the default σ_INS (§5.3.3 fluctuation)
+    assert _half_time_of_a_current_offset(ins_sigma_from_sensors(1e-3, 25.0, 8.7e-5)) > 14.0
+
+
+def test_position_kernels_give_the_filters_final_position_exactly():
+    # The filter is linear in its inputs for given variances: Δp = k_x0·x0 + k_acc·acc + k_vel·aid,
+    # with gaps in the aiding (steps without a velocity update) and a full start covariance.
+    from auvgraph.baselines.kalman import position_kernels
+
+    rng = np.random.default_rng(11)
+    n, dt = 600, 0.04
+    acc = rng.normal(0.0, 0.3, (n, 2))
+    aid = rng.normal(0.0, 0.5, (n, 2))
+    sig = np.full(n, 0.3)
+    sig[100:160] = np.nan
+    sig[400:] = 0.004
+    p0 = np.array([[1e-4, 2e-5], [2e-5, 3e-3]])
+    P0 = np.zeros((4, 4))
+    for i in (0, 1):
+        P0[np.ix_([i, i + 2], [i, i + 2])] = p0
+    x0 = np.array([0.1, -0.2, 1.0, 0.5])
+    v = fuse(acc, np.where(np.isfinite(sig)[:, None], aid, np.nan), np.column_stack([sig, sig]),
+             dt, 0.005, x0, P0).velocity
+    moved = 0.5 * dt * (v[1:] + v[:-1]).sum(axis=0)
+    kx, ka, kv = position_kernels(sig, dt, 0.005, p0)
+    assert ka[0] == 0.0 and np.all(kv[100:160] == 0.0)
+    for ax in (0, 1):
+        predicted = kx @ x0[[ax, ax + 2]] + ka @ acc[:, ax] + kv @ np.nan_to_num(aid[:, ax])
+        assert predicted == pytest.approx(moved[ax], rel=1e-12, abs=1e-12)

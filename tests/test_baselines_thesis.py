@@ -85,6 +85,49 @@ def test_forward_only_without_bottom_lock():
     np.testing.assert_array_equal(profile.current, profile.forward)
 
 
+def _v_profile(c_surface: float, c_lock: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Algorithm 1 by hand when the raw (block-3) current is 0 all the way down.
+
+    Forward: from c_surface towards 0 at THR per step. Backward from c_lock at step n,
+    towards the forward pass at THR per step, down to n/2 (it meets it where both are 0).
+    """
+    k = np.arange(n + 1)
+    forward = np.sign(c_surface) * np.maximum(abs(c_surface) - k * THR, 0.0)
+    backward = np.sign(c_lock) * np.maximum(abs(c_lock) - (n - k) * THR, 0.0)
+    half = n // 2
+    # where the backward pass has reached 0 it follows the forward pass (also 0 there, or
+    # it would have met it earlier); that holds when the forward pass is 0 from n/2 on
+    assert abs(c_surface) <= half * THR
+    return forward, np.where(k < half, forward, backward)
+
+
+@pytest.mark.parametrize("n", [600, 601])
+def test_v_shaped_profile_between_the_anchors_is_known(n):
+    # block 3 has converged to the model: the raw current is 0; anchors of opposite sign
+    raw = np.zeros((n + 1, 2))
+    surface, lock = np.array([0.30, -0.10]), np.array([0.25, -0.20])
+    profile = flow_profile_smoother(raw, surface, lock, THR)
+    for axis in (0, 1):
+        forward, expected = _v_profile(surface[axis], lock[axis], n)
+        np.testing.assert_allclose(profile.forward[:, axis], forward, atol=1e-12)
+        np.testing.assert_allclose(profile.current[:, axis], expected, atol=1e-12)
+    assert profile.valid and profile.mismatch <= 1e-12
+
+
+@pytest.mark.parametrize("extra_steps, valid", [(0, True), (1, True), (2, False), (100, False)])
+def test_validity_is_the_gap_at_half_way_against_the_threshold(extra_steps, valid):
+    # forward reaches 0 exactly at n/2; the backward pass from c_lock has n − n/2 steps:
+    # it arrives at n/2 with c_lock − (n − n/2)·THR = extra_steps·THR still to go
+    n = 600
+    raw = np.zeros((n + 1, 1))
+    surface = np.array([(n // 2) * THR])
+    lock = np.array([(n - n // 2 + extra_steps) * THR])
+    profile = flow_profile_smoother(raw, surface, lock, THR)
+    assert profile.mismatch == pytest.approx(extra_steps * THR, abs=1e-12)
+    assert profile.valid is valid
+    assert profile.mode == ("forward-backward" if valid else "fallback-block3")
+
+
 # --- the whole pipeline on a simulated strong-current descent ----------------------------
 MODEL = gavia_baseline()
 
@@ -155,3 +198,24 @@ def test_profile_steps_are_limited_for_any_input(seed, n, offset):
         assert steps[half - 1].max() <= 2 * THR * (1 + 1e-9)
         np.testing.assert_allclose(profile.current[-1], raw[-1] + offset)
     assert profile.valid == (profile.mismatch <= THR * (1 + 1e-9))
+
+
+def test_sigma_ins_from_the_sensors_block(m5):
+    from auvgraph.baselines.common import config_for_mission, ins_sigma_from_sensors
+
+    sensors = m5.manifest.extra["sensors"]
+    tilt = max(sensors["attitude"]["sigma_roll"], sensors["attitude"]["sigma_pitch"])
+    expected = ins_sigma_from_sensors(sensors["imu"]["accel_noise_density"], 25.0, tilt)
+    assert config_for_mission(m5).sigma_ins == pytest.approx(expected)  # the default
+    assert config_for_mission(m5).sigma_ins_source == "sensors"
+    # off on request: the §5.3.3 step fluctuation
+    assert config_for_mission(m5, BaselineConfig(sigma_ins_from_sensors=False)).sigma_ins == 0.025
+    # without a sensors block: the same fallback, and the result says so
+    bare = Mission(dataclasses.replace(m5.manifest, extra={}), m5.streams)
+    assert config_for_mission(bare).sigma_ins == 0.025
+    assert config_for_mission(bare).sigma_ins_source == "fallback"
+    summary = comparison.solve_unaided(bare, MODEL, SmoothOptions()).summary
+    assert summary["sigma_ins_mps2"] == 0.025 and summary["sigma_ins_source"] == "fallback"
+    assert any("fallback" in note and "accel_noise_density" in note for note in summary["notes"])
+    summary = thesis.solve(m5, MODEL, SmoothOptions()).summary
+    assert summary["sigma_ins_mps2"] == pytest.approx(expected) and "notes" not in summary

@@ -82,7 +82,8 @@ class BaselineConfig:
 
     filter_rate_hz: float = 25.0        # thesis INS log rate (§5.2.1); Q is per step
     process_noise: float = THESIS_PROCESS_NOISE  # Q = 1e-8 I (§5.3.4)
-    sigma_ins: float = 0.025            # σ_INS, m/s²: mean step fluctuation (§5.3.3)
+    sigma_ins: float = 0.025            # σ_INS, m/s², when not from the sensors (fallback, §5.3.3 fluctuation)
+    sigma_ins_from_sensors: bool = True   # σ_INS from the manifest's imu/attitude noise (ins_sigma_from_sensors)
     sigma_model: float | None = None    # σ of the model velocity; None: the model's velocity_rms
     sigma_model_default: float = 0.13   # Table 2.4 surge RMS of the baseline (used if the model has none)
     sigma_water_track: float = 0.3      # Table 2.1 DVL water-track aided INS, m/s
@@ -100,14 +101,35 @@ class BaselineConfig:
     output_rate_hz: float = 5.0         # rows of trajectory.csv (the filter runs at filter_rate_hz)
     dvl_after_lock: bool = True         # descent methods use the bottom track after lock
     initial_covariance: str = "steady-state"  # P0: "steady-state" or "gps" (initial_covariance())
+    sigma_ins_source: str = "config"    # set by config_for_mission: "sensors", "fallback" or "config"
 
 
 def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineConfig:
     """``base`` with the sensor sigmas of the manifest's ``sensors`` block where given.
 
-    Recognised keys: ``water_track.sigma``, ``dvl.sigma``, ``dvl.sigma_fraction``.
-    (The IMU block gives noise densities of the raw samples, not the thesis' σ_INS
-    of step-to-step fluctuation, so σ_INS keeps its thesis value.)
+    Recognised keys: ``water_track.sigma``, ``dvl.sigma``, ``dvl.sigma_fraction``;
+    with ``base.sigma_ins_from_sensors`` (the default) also
+    ``imu.accel_noise_density`` and ``attitude.sigma_roll`` / ``sigma_pitch`` for
+    σ_INS (:func:`ins_sigma_from_sensors`).
+
+    σ_INS, the one reading here that is ours: the thesis defines σ²_INS as "the
+    variance of INS acceleration measurements" in R, "the measurement noise
+    matrix" (§5.3.4), and gives no value. We read it as what it says, the noise
+    of one 25 Hz acceleration sample from the sensor specification
+    (0.0051 m/s² for the simulated unit), chosen from the definition of R before
+    its effect on the results was measured. Without an ``imu.accel_noise_density``
+    in the manifest σ_INS falls back to ``base.sigma_ins`` = 0.025 m/s², the mean
+    step-to-step change of the measured acceleration of §5.3.3 (the vehicle's own
+    motion, an upper bound on the white noise), and ``sigma_ins_source`` says
+    "fallback" (the baselines write it, with a note, into summary.json).
+    ``BaselineConfig(sigma_ins_from_sensors=False)`` always uses ``base.sigma_ins``.
+
+    What the sensor σ_INS changes (measured, ``python -m benchmarks.thesis_ordering``):
+    the block-3 filter gives up a constant current offset with a half-time of
+    ~16 s instead of ~4 s, so it keeps the surface current through a Tamar
+    descent, as the thesis' "higher weight" on the INS (§5.3.2) asks; and every
+    filter that fuses the raw INS (water-track, unaided) now follows its outliers
+    more closely (the thesis fused those two with the raw INS, :mod:`.comparison`).
     """
     base = base or BaselineConfig()
     sensors = dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {})
@@ -126,7 +148,46 @@ def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineC
         x = positive(block, key)
         if x is not None:
             changes[field_name] = x
-    return replace(base, **changes) if changes else base
+    if base.sigma_ins_from_sensors:
+        density = positive("imu", "accel_noise_density")
+        if density is not None:
+            tilt = max(positive("attitude", "sigma_roll") or 0.0, positive("attitude", "sigma_pitch") or 0.0)
+            changes["sigma_ins"] = ins_sigma_from_sensors(density, base.filter_rate_hz, tilt)
+            changes["sigma_ins_source"] = "sensors"
+        else:
+            changes["sigma_ins_source"] = "fallback"
+    else:
+        changes["sigma_ins_source"] = "config"
+    return replace(base, **changes)
+
+
+def sigma_ins_summary(config: BaselineConfig) -> dict:
+    """summary.json fields saying which σ_INS the filter used (and a note on the fallback)."""
+    out = {"sigma_ins_mps2": float(config.sigma_ins), "sigma_ins_source": config.sigma_ins_source}
+    if config.sigma_ins_source == "fallback":
+        out["notes"] = [f"sigma_INS = {config.sigma_ins:g} m/s^2 (fallback, the thesis' step-to-step "
+                        "acceleration fluctuation of section 5.3.3): the mission's sensors block gives no "
+                        "imu.accel_noise_density"]
+    return out
+
+
+def ins_sigma_from_sensors(accel_noise_density: float, filter_rate_hz: float,
+                           tilt_sigma: float = 0.0) -> float:
+    """σ_INS of R (eq 5.5) from the sensor specification, m/s² per filter step.
+
+    The thesis defines σ²_INS as "the variance of INS acceleration measurements"
+    in R, "the measurement noise matrix" (§5.3.4), and gives no value. It is the
+    error of one filter-step acceleration sample, not the vehicle's own
+    step-to-step fluctuation of §5.3.3 (0.025 m/s², the motion the OR threshold
+    is built on, which the filter must follow rather than average away). The INS
+    samples averaged over one step of 1/f_filter carry white noise of density N
+    (m/s²/√Hz) as σ = N·√f_filter whatever the IMU rate; a tilt error σ_tilt
+    (rad, white per attitude sample) leaks gravity into the horizontal as
+    g·σ_tilt. They add in quadrature. A constant accelerometer bias is not white
+    noise and has no place in R (the thesis' filter has no bias state).
+    """
+    white = float(accel_noise_density) * float(np.sqrt(filter_rate_hz))
+    return float(np.hypot(white, GRAVITY_NED[2] * float(tilt_sigma)))
 
 
 # --- rotations ---------------------------------------------------------------------------
@@ -392,8 +453,9 @@ def initial_covariance(data: DescentData, config: BaselineConfig, first_sigma: f
     if config.initial_covariance == "steady-state" and np.isfinite(first_sigma):
         from auvgraph.baselines.kalman import steady_state_gain
 
-        K = steady_state_gain(data.dt, config.sigma_ins, float(first_sigma), config.process_noise)
-        R = np.diag([config.sigma_ins ** 2, float(first_sigma) ** 2])
+        sigma_ins = config.sigma_ins
+        K = steady_state_gain(data.dt, sigma_ins, float(first_sigma), config.process_noise)
+        R = np.diag([sigma_ins ** 2, float(first_sigma) ** 2])
         # updated covariance: with H = I, K = P⁻ (P⁻ + R)⁻¹, so P = (I − K) P⁻ = K R
         P = K @ R
         P = 0.5 * (P + P.T)
@@ -452,8 +514,12 @@ def gate_for(options, method_default: bool) -> bool:
     return method_default
 
 
-def base_summary(method: str, mission, data: DescentData, extra: dict | None = None) -> dict:
-    """Summary fields every baseline writes (the CLI adds runtime and the metrics)."""
+def base_summary(method: str, mission, data: DescentData, extra: dict | None = None,
+                 config: BaselineConfig | None = None) -> dict:
+    """Summary fields every baseline writes (the CLI adds runtime and the metrics).
+
+    With ``config`` also the σ_INS used and where it came from (:func:`sigma_ins_summary`).
+    """
     summary = {
         "method": method,
         "mission": mission.name,
@@ -465,5 +531,7 @@ def base_summary(method: str, mission, data: DescentData, extra: dict | None = N
         # what the loader repaired (duplicated rows dropped): docs/conventions.md, "Time"
         "rejected": [dict(note) for note in getattr(mission, "load_notes", [])],
     }
+    if config is not None:
+        summary.update(sigma_ins_summary(config))
     summary.update(extra or {})
     return summary

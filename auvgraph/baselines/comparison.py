@@ -5,8 +5,9 @@ only in the velocity that aids the INS in the filter of eqs 5.4–5.5 (frames, g
 start state and integration: :mod:`auvgraph.baselines.common`):
 
 ``dvl``          DVL bottom track (σ = max(0.004 m/s, 0.2 % of speed), Table 5.1)
-                 where valid: the thesis' reference solution. Where the bottom
-                 track is invalid (mid-water) the filter runs unaided.
+                 where valid, with the OR-gated INS: the thesis' reference
+                 solution. Where the bottom track is invalid (mid-water) the
+                 filter runs on the gated INS alone.
 ``water-track``  DVL water track (σ = 0.3 m/s, Table 2.1): the vehicle's velocity
                  relative to the water, used as if it were over ground, so the
                  current is ignored (§5.4.1.2).
@@ -23,11 +24,32 @@ sigma_current_prior`` adds an expected current speed in quadrature (the thesis
 asks for "a higher weight" on the ground-relative INS, §5.3.2, without a value);
 0 by default, so R is "from the sensors". Measured on the simulated Tamar
 missions, 0.2–0.3 m/s lowers the model-aided and thesis errors and removes the
-M4 fall-back of Algorithm 1 (see the report of the experiments).
+M4 fall-back of Algorithm 1 (see the report of the experiments). The filters'
+σ_INS is the accelerometer's noise from the mission's ``sensors`` block, 0.025
+m/s² without one (:func:`.common.config_for_mission`).
 
-INS gating: the OR gate is on by default for ``model-aided`` (as in the thesis)
-and off for the others (the thesis fused them with the raw INS); ``imu_gate =
-"thesis"`` turns it on for all, ``"none"`` off for all.
+INS gating, from the thesis where it says, else the same gate as block 3:
+
+* ``water-track``: raw INS. §5.4.1.2: the DVL water-track aided INS "is
+  determined by fusing the velocity measurements from the DVL water-track mode
+  with raw INS accelerations" (and again: "a compromised solution between the
+  raw INS acceleration measurements ... and velocity measurements relative to
+  the water column").
+* ``unaided``: raw INS. §5.4.1.1: "Integration of uncertainties within raw INS
+  measurements", its drift a function of "the number of outlier measurements
+  present during the unaided period".
+* ``model-aided``: OR-gated, the "OR filtered model-aided INS" of block 3
+  (§5.3.3, §5.4.1.4); with ``imu_gate = "none"`` it is the "conventional
+  model-aided INS" of §5.4.1.3, which the thesis fused with the raw INS.
+* ``dvl``: OR-gated. The thesis does not say which INS its reference, the DVL
+  bottom-track aided INS, fused (§5.3.4 only says the same fusion algorithm was
+  used); where it is silent every filter that fuses the INS gets the gate of
+  the pipeline's own filter. A reference that fuses the raw INS with the
+  sensor σ_INS follows the simulated IMU's spikes (8 % of the samples, σ 4 m/s²)
+  between pings: velocity RMS 0.060 m/s on tamar-m5 locked throughout, against
+  0.019 m/s gated, with a bottom track good to 0.004 m/s.
+
+``imu_gate = "thesis"`` turns the gate on for all, ``"none"`` off for all.
 
 After bottom lock ``water-track`` and ``model-aided`` switch to the bottom track
 where it is valid (:class:`BaselineConfig.dvl_after_lock`), so that all descent
@@ -85,16 +107,16 @@ def with_bottom_lock(mission, data: DescentData, config: BaselineConfig,
 def _result(method: str, mission, data: DescentData, config: BaselineConfig,
             velocity: np.ndarray, extra: dict | None = None) -> Result:
     return Result(trajectory=trajectory_table(data, config, velocity), currents=empty_currents(),
-                  summary=base_summary(method, mission, data, extra),
+                  summary=base_summary(method, mission, data, extra, config),
                   diagnostics={"imu_outliers_t": data.t[data.rejected]})
 
 
 def solve_dvl(mission, model, options, config: BaselineConfig | None = None) -> Result:
-    """DVL bottom-track aided INS (the reference); unaided where the bottom track is invalid."""
+    """DVL bottom-track aided INS (the reference), OR-gated INS; INS alone where the bottom track is invalid."""
     config = config_for_mission(mission, config)
     if not mission.has("dvl"):
         raise InsufficientDataError(f"mission {mission.name} has no dvl.csv for the dvl method")
-    data = prepare_descent(mission, config, or_gate=gate_for(options, False))
+    data = prepare_descent(mission, config, or_gate=gate_for(options, True))
     aiding, sigma = bottom_track_aiding(mission, data, config)
     velocity = run_filter(data, config, aiding, sigma)
     return _result("dvl", mission, data, config, velocity,

@@ -218,3 +218,59 @@ def _free_response(A: np.ndarray, x0: np.ndarray, n: int) -> np.ndarray:
     # x_k = A x_{k−1} with x_0 given  <=>  x_k = A x_{k−1} + (A x0) δ_{k−1}: input b = A x0 at step 1.
     b = A @ x0
     return np.column_stack([_iir_response(A, b, 0, impulse), _iir_response(A, b, 1, impulse)])
+
+
+def position_kernels(aiding_sigma: np.ndarray, dt: float, sigma_ins: float | np.ndarray,
+                     p0: np.ndarray, q: float = THESIS_PROCESS_NOISE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How the filter's final position depends on each input, for one axis: an error budget.
+
+    The filter of :func:`fuse` is linear in its inputs for given variances (the
+    gains do not depend on the data), so the trapezoid integral of its velocity
+    over the N steps, Δp = Δt·(v_0/2 + v_1 + … + v_{N−2} + v_{N−1}/2), is
+
+        Δp = k_x0 · [a_0, v_0] + Σ_k k_acc[k] · u̇_INS(k) + Σ_k k_vel[k] · u_aid(k).
+
+    Returns (k_x0 (2,), k_acc (N,), k_vel (N,)); k_vel is 0 where ``aiding_sigma``
+    is NaN/inf (no update) and k_acc[0] = 0 (row 0 is x0). ``p0`` is the axis's
+    2×2 covariance of [a, v]. With these, the part of a final position error due
+    to any input error e is Σ k·e exactly, and the standard deviation due to
+    independent errors of σ_k is sqrt(Σ (k σ_k)²): what the tests use to derive
+    their bounds from the sensors' stated noise. Computed by the adjoint of the
+    recursion (one backward pass), with the covariance recursion of :func:`fuse`.
+    """
+    sig = np.asarray(aiding_sigma, dtype=float).reshape(-1)
+    n = len(sig)
+    rv = np.where(np.isfinite(sig), sig * sig, np.nan).tolist()
+    ra = np.broadcast_to(np.asarray(sigma_ins, dtype=float) ** 2, (n,)).tolist()
+    A = np.zeros((n, 2, 2))
+    b_a = np.zeros((n, 2))
+    b_v = np.zeros((n, 2))
+    Fp = np.array([[1.0, 0.0], [dt, 1.0]])
+    P = np.array(p0, dtype=float).reshape(2, 2)
+    for k in range(1, n):
+        P = Fp @ P @ Fp.T + q * np.eye(2)
+        ga = P[:, 0] / (P[0, 0] + ra[k])           # acceleration update, then velocity
+        Ma = np.eye(2) - np.outer(ga, [1.0, 0.0])
+        P = Ma @ P
+        M = Ma @ Fp
+        if rv[k] == rv[k]:
+            g = P[:, 1] / (P[1, 1] + rv[k])
+            Mv = np.eye(2) - np.outer(g, [0.0, 1.0])
+            P = Mv @ P
+            M = Mv @ M
+            ga = Mv @ ga
+            b_v[k] = g
+        A[k], b_a[k] = M, ga
+        P = 0.5 * (P + P.T)
+    w = np.full(n, dt)
+    w[0] = w[-1] = 0.5 * dt
+    if n == 1:
+        w[0] = 0.0
+    lam = np.array([0.0, w[-1]])
+    k_acc = np.zeros(n)
+    k_vel = np.zeros(n)
+    for k in range(n - 1, 0, -1):
+        k_acc[k] = lam @ b_a[k]
+        k_vel[k] = lam @ b_v[k]
+        lam = A[k].T @ lam + np.array([0.0, w[k - 1]])
+    return lam, k_acc, k_vel

@@ -53,17 +53,44 @@ currents.csv holds the smoothed profile between t_d and bottom lock, averaged in
 fallback it holds the current the block-3 solution implies (block-3 velocity −
 model), the one actually used.
 
-What this gives on the simulated Tamar missions (measured, see the report of
-``python -m auvgraph.experiments``): with the thesis' Q = 1e-8 and the model's own
-σ (0.13 m/s) as the aiding noise, the block-3 velocity converges to the model
-within 1–2 s of the start of the descent, so eq 5.6 during the descent yields a
-current near zero; the forward pass then decays from the surface value, and the
-backward pass rises to the bottom-lock value, both at the step limit
-(0.025 m/s per second). The profile is V-shaped between the two anchors, the
-current RMS is 0.06–0.45 m/s, and whether the passes meet at n/2 depends on
-(|c_surface| + |c_lock|) / 0.025 m/s² against the descent time (Tamar M4 falls
-back). The final position error still improves on model-aided INS in strong
-currents because both anchors are right.
+Checked against the thesis line by line (§5.3.5, Algorithm 1; the numbers are
+the thesis' lines):
+
+* step: one 25 Hz INS sample (§5.2.1, 0.03 m of depth at 25°, §5.3.5); the
+  filter grid is that rate, so the threshold is 0.001 m/s per step as printed.
+* lines 4–7 and 19–22: the ±threshold limit, read as a clamp (above).
+* line 1 / eq 5.6 at the surface: GPS ground velocity at t_d (the surface fit of
+  :func:`.common.surface_start`) minus the model at t_d. Same information as
+  "GPS − model during the surface run": the fit already carries every fix of
+  the window to t_d with the INS, and the model is paired with the ground
+  velocity at the same instant (its spread over the window, 0.01–0.04 m/s on
+  tamar-m3..m6, is below the fit's σ of 0.07 m/s).
+* §5.3.5 "after beginning the descent": block-3 velocity − model, as above.
+* line 17 / eq 5.6 at lock: DVL bottom track − model at step n.
+* lines 16–27: from n down to n/2, each step limited against the forward-pass
+  value (the loop overwrote v(t) in the forward pass), which is what
+  :func:`rate_limit_backward` does; the profile from n/2 on is the back pass.
+* validity (§5.3.5): both passes at n/2 within the threshold, per axis;
+  otherwise block 3 is the final solution ("the AUV velocity from the OR
+  filtered model-aided INS is used", §5.3.5). No line departs.
+
+What this gives on the simulated Tamar missions (measured, ``python -m
+auvgraph.experiments`` and ``python -m benchmarks.thesis_ordering``). σ_INS is
+the accelerometer's noise per 25 Hz sample from the mission's sensors block
+(0.0051 m/s² for the simulated unit, :func:`.common.config_for_mission`); with
+the thesis' Q = 1e-8 and the model's own σ (0.13 m/s) the block-3 filter then
+gives up a constant current offset with a half-time of ~16 s, so during a Tamar
+descent it keeps much of the surface current and eq 5.6 yields it. With the
+§5.3.3 fluctuation 0.025 m/s² as σ_INS (the fallback without a sensors block,
+or ``BaselineConfig(sigma_ins_from_sensors=False)``) the half-time is ~4 s:
+eq 5.6 during the descent yields a current near zero, the forward pass decays
+from the surface value and the backward pass rises to the bottom-lock value,
+both at the step limit, the profile is V-shaped between the two anchors, and
+whether the passes meet at n/2 depends on (|c_surface| + |c_lock|) / 0.025 m/s²
+against the descent time (the shipped tamar-m4 then falls back, and 3 of 24
+seeded draws of tamar-m3..m6 did). The thesis' ordering (thesis < model-aided
+and water-track < unaided) held on 19 of 24 seeded draws of tamar-m3..m6 with
+the sensor σ_INS against 12 of 24 with 0.025 m/s² (benchmarks/thesis_ordering.py).
 """
 
 from __future__ import annotations
@@ -209,7 +236,7 @@ def solve(mission, model, options, config: BaselineConfig | None = None) -> Resu
         "flow_profile_triggered_fraction": profile.triggered_fraction,
         "surface_current_ne": list(map(float, surface_current)),
         "lock_current_ne": None if lock_current is None else list(map(float, lock_current)),
-    })
+    }, config)
     return Result(trajectory=trajectory_table(data, config, velocity), currents=layers,
                   summary=summary,
                   diagnostics={"imu_outliers_t": data.t[data.rejected],

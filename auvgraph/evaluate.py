@@ -36,6 +36,19 @@ Definitions (all horizontal quantities are north/east, NED metres and m/s):
     Fraction of trajectory rows in the evaluated span with (Δn/σ_n)² + (Δe/σ_e)² ≤ 2² (Mahalanobis
     distance with the diagonal sigmas). None when the sigmas are NaN. For a
     correct Gaussian 2-D estimate the expected value is 1 − e⁻² ≈ 0.865.
+``coverage_rows`` / ``coverage_inside``
+    The counts behind ``coverage_2sigma`` (rows with sigmas, rows inside), so that
+    the coverage can be pooled over missions (:func:`pooled_coverage`).
+``final_nees`` / ``final_inside_2sigma``
+    (Δn/σ_n)² + (Δe/σ_e)² of the final error (χ² with 2 dof for a calibrated
+    Gaussian estimate: mean 2) and whether it is ≤ 2². None without sigmas.
+
+Pooling. Along one descent the error of a smoother is nearly one offset (how well
+the surface fixes average out), so one mission's coverage is close to 0 or 1 and
+says little; :func:`pooled_coverage` sums the rows over missions and counts the
+missions whose final error lies inside the 2-σ ellipse (k of n, Binomial(n,
+0.865) when calibrated), with the intervals of :func:`binomial_interval` and
+:func:`nees_interval`.
 """
 
 from __future__ import annotations
@@ -178,9 +191,92 @@ def solution_metrics(mission, result) -> dict:
     if ok.any():
         m2 = np.sum((err[ok] / sig[ok]) ** 2, axis=1)
         metrics["coverage_2sigma"] = float(np.mean(m2 <= 4.0))
+        metrics["coverage_rows"] = int(m2.size)
+        metrics["coverage_inside"] = int(np.sum(m2 <= 4.0))
     else:
         metrics["coverage_2sigma"] = None
+        metrics["coverage_rows"] = metrics["coverage_inside"] = None
+    if ok[-1]:
+        nees = float(np.sum((err[-1] / sig[-1]) ** 2))
+        metrics["final_nees"] = nees
+        metrics["final_inside_2sigma"] = bool(nees <= 4.0)
+    else:
+        metrics["final_nees"] = metrics["final_inside_2sigma"] = None
     return metrics
+
+
+#: Probability that a 2-D Gaussian error lies inside its 2-σ ellipse: 1 − e⁻².
+GAUSSIAN_2SIGMA_2D = 1.0 - math.exp(-2.0)
+
+
+def binomial_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Clopper–Pearson (exact) interval of a proportion from k successes in n trials."""
+    from scipy.stats import beta
+
+    if n <= 0:
+        return (math.nan, math.nan)
+    a = 0.5 * (1.0 - level)
+    lo = 0.0 if k <= 0 else float(beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k >= n else float(beta.ppf(1.0 - a, k + 1, n - k))
+    return (lo, hi)
+
+
+def binomial_acceptance(n: int, p: float = GAUSSIAN_2SIGMA_2D, level: float = 0.95) -> tuple[int, int]:
+    """(lo, hi): the central range of k ~ Binomial(n, p) holding at least ``level`` of it
+    (P(k < lo) ≤ (1 − level)/2 and P(k > hi) ≤ (1 − level)/2)."""
+    from scipy.stats import binom
+
+    a = 0.5 * (1.0 - level)
+    lo = int(binom.ppf(a, n, p))
+    if binom.cdf(lo - 1, n, p) > a:  # ppf gives the smallest k with cdf ≥ a; keep P(k < lo) ≤ a
+        lo -= 1
+    hi = int(binom.isf(a, n, p))
+    if binom.sf(hi, n, p) > a:
+        hi += 1
+    return (max(lo, 0), min(hi, n))
+
+
+def nees_interval(n: int, dof: int = 2, level: float = 0.95) -> tuple[float, float]:
+    """Central interval of the mean of n independent χ²(dof) values (a calibrated NEES):
+    χ²_{n·dof} quantiles divided by n."""
+    from scipy.stats import chi2
+
+    if n <= 0:
+        return (math.nan, math.nan)
+    a = 0.5 * (1.0 - level)
+    return (float(chi2.ppf(a, n * dof)) / n, float(chi2.ppf(1.0 - a, n * dof)) / n)
+
+
+def pooled_coverage(rows: list[dict]) -> dict:
+    """Coverage pooled over missions, from :func:`solution_metrics` rows (one method).
+
+    Rows without sigmas (``coverage_rows`` None) or with an ``error`` are skipped.
+    Returns ``missions`` (n, the missions with sigmas), ``rows`` / ``rows_inside``
+    (all evaluated rows of those missions) and ``coverage`` (their ratio),
+    ``coverage_se`` (its standard error with the mission as the unit, since rows of
+    one mission are not independent; None for n < 2), ``final_inside`` (k, missions
+    whose final error lies inside 2 σ, of ``final_missions``), ``final_rate`` (k/n),
+    ``mean_final_nees``; all None when no mission has sigmas.
+    """
+    use = [r for r in rows if "error" not in r and r.get("coverage_rows")]
+    out = {"missions": len(use), "rows": None, "rows_inside": None, "coverage": None, "coverage_se": None,
+           "final_missions": None, "final_inside": None, "final_rate": None, "mean_final_nees": None}
+    if not use:
+        return out
+    n_rows = np.array([r["coverage_rows"] for r in use], dtype=float)
+    n_in = np.array([r["coverage_inside"] for r in use], dtype=float)
+    p = float(n_in.sum() / n_rows.sum())
+    out.update(rows=int(n_rows.sum()), rows_inside=int(n_in.sum()), coverage=p)
+    if len(use) > 1:
+        # ratio estimator with clusters (missions): se² = Σ(inside_i − p·rows_i)² / (n(n−1) · mean(rows)²)
+        n = len(use)
+        out["coverage_se"] = float(np.sqrt(np.sum((n_in - p * n_rows) ** 2) / (n * (n - 1))) / n_rows.mean())
+    finals = [r for r in use if r.get("final_nees") is not None]
+    if finals:
+        k = sum(bool(r["final_inside_2sigma"]) for r in finals)
+        out.update(final_missions=len(finals), final_inside=int(k), final_rate=k / len(finals),
+                   mean_final_nees=float(np.mean([r["final_nees"] for r in finals])))
+    return out
 
 
 def evaluate_results(mission, results: list, labels: list[str] | None = None) -> list[dict]:

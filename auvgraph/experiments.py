@@ -22,7 +22,7 @@ import time
 import traceback
 from pathlib import Path
 
-from auvgraph.evaluate import markdown_table, solution_metrics
+from auvgraph.evaluate import GAUSSIAN_2SIGMA_2D, markdown_table, pooled_coverage, solution_metrics
 from auvgraph.methods import METHODS, SmoothOptions, method_function
 
 
@@ -85,6 +85,36 @@ def summary_table(rows: list[dict], methods: list[str], missions: list[str],
     return "\n".join(lines) + "\n"
 
 
+def coverage_table(rows: list[dict], methods: list[str], missions: list[str]) -> str:
+    """The 2-σ coverage per mission, then two pooled columns over the table's missions.
+
+    "pooled" is the fraction of all evaluated rows of all missions of the method
+    inside the 2-σ ellipse (:func:`auvgraph.evaluate.pooled_coverage`); "final in
+    2σ" is k/n, the missions whose final error lies inside it. Along one mission
+    the error is nearly one offset, so the per-mission figure is close to 0 or 1
+    and the pooled ones are those to compare with a calibrated Gaussian's 0.865.
+    """
+    lines = ["| method | " + " | ".join(missions) + " | pooled | final in 2σ |",
+             "|---|" + "---:|" * (len(missions) + 2)]
+    by = {(r["mission"], r["method"]): r for r in rows}
+    for method in methods:
+        cells = []
+        for mission in missions:
+            r = by.get((mission, method), {})
+            v = r.get("coverage_2sigma")
+            cells.append("error" if "error" in r else ("–" if v is None else f"{v:.2f}"))
+        pooled = pooled_coverage([by[(m, method)] for m in missions if (m, method) in by])
+        cells.append("–" if pooled["coverage"] is None else f"{pooled['coverage']:.2f}")
+        cells.append("–" if pooled["final_inside"] is None
+                     else f"{pooled['final_inside']}/{pooled['final_missions']}")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+COVERAGE_NOTE = (f"(\"pooled\": all evaluated rows of the missions; \"final in 2σ\": missions whose final "
+                 f"error lies inside the 2-σ ellipse; a calibrated Gaussian gives {GAUSSIAN_2SIGMA_2D:.3f} for both)")
+
+
 def write_tables(rows: list[dict], methods: list[str], missions: list[str], out: Path) -> None:
     """table.md and table.json into ``out``."""
     from auvgraph.io.results import _jsonable
@@ -100,8 +130,9 @@ def write_tables(rows: list[dict], methods: list[str], missions: list[str], out:
              summary_table(rows, methods, missions, key="velocity_rms_mps"),
              "\nCurrent-profile RMS against the true current (m/s; – where a method has none):\n\n",
              summary_table(rows, methods, missions, key="current_rms_mps"),
-             "\n2-σ coverage of the reported position uncertainty (– where a method reports none):\n\n",
-             summary_table(rows, methods, missions, key="coverage_2sigma")]
+             "\n2-σ coverage of the reported position uncertainty (– where a method reports none) "
+             + COVERAGE_NOTE + ":\n\n",
+             coverage_table(rows, methods, missions)]
     for mission in missions:
         mine = [r for r in rows if r["mission"] == mission]
         parts.append(f"\n## {mission}\n")
@@ -127,8 +158,8 @@ def update_readme(readme: Path, rows: list[dict], methods: list[str], missions: 
              + summary_table(rows, methods, missions)
              + "\nCurrent-profile RMS (m/s):\n\n"
              + summary_table(rows, methods, missions, key="current_rms_mps")
-             + "\n2-σ coverage of the reported uncertainty:\n\n"
-             + summary_table(rows, methods, missions, key="coverage_2sigma")
+             + "\n2-σ coverage of the reported uncertainty " + COVERAGE_NOTE + ":\n\n"
+             + coverage_table(rows, methods, missions)
              + f"{README_END}")
     head, rest = text.split(README_START, 1)
     _, tail = rest.split(README_END, 1)

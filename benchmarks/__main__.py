@@ -15,7 +15,7 @@ import time
 import traceback
 from pathlib import Path
 
-BENCHMARKS = ("loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
+BENCHMARKS = ("loading", "model", "simulate", "factors", "smoothing", "scaling", "archive", "calibration", "thesis_ordering")
 
 
 def _flatten(prefix: str, obj, out: dict) -> None:

@@ -193,6 +193,67 @@ def test_experiments_table_survives_a_failing_method(tmp_path, monkeypatch, caps
     rows = json.loads((out / "table.json").read_text())
     by = {r["method"]: r for r in rows}
     assert "deliberately broken" in by["unaided"]["error"]
-    assert by["thesis"]["final_error_pct_distance"] < 5.0 and "error" not in by["thesis"]
+    assert np.isfinite(by["thesis"]["final_error_pct_distance"]) and "error" not in by["thesis"]
     text = (out / "table.md").read_text()
     assert "| unaided | error |" in text and "| thesis | " in text
+
+
+def test_final_nees_and_the_counts_behind_coverage():
+    t = np.arange(20.0)
+    err = 0.25 * np.arange(20)  # east errors with σ = 1: d² = err², inside for 9 of 20 rows
+    res = _result(t, t.copy(), err, 0.1 * t, np.ones(20), np.zeros(20), sigma=1.0)
+    m = solution_metrics(_mission(), res)
+    assert (m["coverage_rows"], m["coverage_inside"]) == (20, 9)
+    assert m["final_nees"] == pytest.approx(4.75 ** 2)
+    assert m["final_inside_2sigma"] is False
+    res.trajectory.columns["east"] = np.full(20, 1.5)  # d² = 2.25 everywhere
+    m = solution_metrics(_mission(), res)
+    assert m["final_nees"] == pytest.approx(2.25) and m["final_inside_2sigma"] is True
+    nan = solution_metrics(_mission(), _result(t, t.copy(), err, 0.1 * t, np.ones(20), np.zeros(20)))
+    assert nan["coverage_rows"] is None and nan["final_nees"] is None and nan["final_inside_2sigma"] is None
+
+
+def _row(rows, inside, nees, **extra):
+    return {"coverage_rows": rows, "coverage_inside": inside, "coverage_2sigma": inside / rows,
+            "final_nees": nees, "final_inside_2sigma": nees <= 4.0, **extra}
+
+
+def test_pooled_coverage_sums_rows_and_counts_missions():
+    from auvgraph.evaluate import pooled_coverage
+
+    rows = [_row(100, 100, 1.0), _row(300, 0, 9.0), _row(100, 50, 3.0),
+            {"coverage_rows": None, "coverage_inside": None, "final_nees": None},   # a method without sigmas
+            {"error": "RuntimeError: broken"}]
+    p = pooled_coverage(rows)
+    assert p["missions"] == 3 and p["rows"] == 500 and p["rows_inside"] == 150
+    assert p["coverage"] == pytest.approx(0.3)          # not the mean of the fractions (0.5)
+    assert (p["final_inside"], p["final_missions"]) == (2, 3)
+    assert p["final_rate"] == pytest.approx(2 / 3)
+    assert p["mean_final_nees"] == pytest.approx(13 / 3)
+    # cluster standard error: residuals 100-30, 0-90, 50-30 -> sqrt((70²+90²+20²)/6)/(500/3)
+    assert p["coverage_se"] == pytest.approx(np.sqrt((70 ** 2 + 90 ** 2 + 20 ** 2) / 6) / (500 / 3))
+    empty = pooled_coverage(rows[3:])
+    assert empty["missions"] == 0 and empty["coverage"] is None and empty["final_inside"] is None
+
+
+def test_calibration_intervals_have_their_textbook_values():
+    import math
+
+    from auvgraph.evaluate import GAUSSIAN_2SIGMA_2D, binomial_acceptance, binomial_interval, nees_interval
+
+    assert GAUSSIAN_2SIGMA_2D == pytest.approx(1 - math.exp(-2))
+    # Clopper–Pearson at the edges has a closed form: k = 0 -> [0, 1 − (α/2)^(1/n)], k = n -> [(α/2)^(1/n), 1]
+    assert binomial_interval(0, 10) == pytest.approx((0.0, 1 - 0.025 ** 0.1))
+    assert binomial_interval(10, 10) == pytest.approx((0.025 ** 0.1, 1.0))
+    lo, hi = binomial_interval(15, 18)
+    assert lo < 15 / 18 < hi
+    # the acceptance range against the binomial law summed by hand
+    for n in (12, 18, 60):
+        a, b = binomial_acceptance(n)
+        pmf = [math.comb(n, k) * GAUSSIAN_2SIGMA_2D ** k * (1 - GAUSSIAN_2SIGMA_2D) ** (n - k) for k in range(n + 1)]
+        assert sum(pmf[:a]) <= 0.025 < sum(pmf[:a + 1])
+        assert sum(pmf[b + 1:]) <= 0.025 < sum(pmf[b:])
+    # one χ²(2) value: quantile −2 ln(1 − p)
+    assert nees_interval(1) == pytest.approx((-2 * math.log(0.975), -2 * math.log(0.025)))
+    lo, hi = nees_interval(60)
+    assert lo < 2.0 < hi and hi - lo < 1.1

@@ -247,13 +247,95 @@ def test_handover_fixed_lag_is_as_close_to_the_exact_causal_estimate_and_bounds_
     _, problem, _ = problem_and_truth
     lag, period = 5.0, 5.0
     full = solve_online(problem, sigma_every=0)
-    fl = solve_online(problem, lag_s=lag, sigma_every=0, handover_period_s=period)
+    fl = solve_online(problem, lag_s=lag, sigma_every=1, handover_period_s=period)
     ks = list(range(20, problem.n_keyframes, 15))
     exact = np.array([_causal_batch(problem, k) for k in ks])
     err_full = np.abs(full.causal_position[ks] - exact).max(axis=1)
     err_fl = np.abs(fl.causal_position[ks] - exact).max(axis=1)
     assert np.mean(err_fl) <= np.mean(err_full) + 0.02
-    assert np.max(err_fl) < 0.3
+    # what the online approximations (the robust weights' IRLS state, the marginal prior)
+    # move the causal estimate by stays inside its own reported 1-σ on every axis
+    assert np.all(np.abs(fl.causal_position[ks] - exact) <= fl.causal_sigma[ks])
     n_poses = sum(1 for k in range(problem.n_keyframes) if fl.final_values.exists(X(k)))
     assert n_poses <= lag * GraphConfig().keyframe_rate_hz + 3
     assert np.all(np.isfinite(fl.final_position))
+
+
+# --- what keeps the online updates small must not change what they compute ---------------
+
+from auvgraph.graph import online as online_module  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def gaussian_problem():
+    """The synthetic descent with plain Gaussian noise models (no robust kernel)."""
+    import dataclasses
+
+    mission, model_velocity, _ = synthetic_descent(PARAMS, seed=7)
+    config = dataclasses.replace(GraphConfig.from_mission(mission), robust_kernel=None)
+    return build_graph(mission, None, config, model_velocity_body=model_velocity)
+
+
+def test_online_causal_estimate_is_the_exact_causal_solution_without_robust_kernels(gaussian_problem):
+    """Given the rotation the graph is linear: with Gaussian noise the blended attitude guess,
+    the ordering, the wildfire and the thresholds change nothing the vehicle knows."""
+    problem = gaussian_problem
+    sol = solve_online(problem, sigma_every=0)
+    ks = list(range(20, problem.n_keyframes, 15))
+    exact = np.array([_causal_batch(problem, k) for k in ks])
+    assert np.max(np.abs(sol.causal_position[ks] - exact)) < 1e-3
+
+
+def test_layers_at_the_root_change_the_cost_not_the_estimate(tamar_problem):
+    _, problem = tamar_problem
+    kept = solve_online(problem, sigma_every=0, root_layers_s=3.0, final_relinearize=False)
+    default_order = solve_online(problem, sigma_every=0, root_layers_s=0.0, final_relinearize=False)
+    # the ordering only changes which cliques the partial relinearisation check and the
+    # wildfire visit: under a millimetre here, against causal sigmas of decimetres
+    assert np.max(np.abs(kept.causal_position - default_order.causal_position)) < 1e-3
+
+
+def test_reweighting_brings_the_causal_estimate_towards_the_exact_one(problem_and_truth):
+    """Robust factors that arrived down-weighted at the prediction are re-weighted at the estimate."""
+    _, problem, _ = problem_and_truth
+    ks = list(range(20, problem.n_keyframes, 15))
+    exact = np.array([_causal_batch(problem, k) for k in ks])
+    frozen = solve_online(problem, sigma_every=0, reweigh_passes=0)
+    reweighed = solve_online(problem, sigma_every=0)
+    err_frozen = np.abs(frozen.causal_position[ks] - exact).max()
+    err_reweighed = np.abs(reweighed.causal_position[ks] - exact).max()
+    assert err_reweighed < 0.75 * err_frozen
+
+
+def test_robust_weight_is_the_huber_weight_and_the_reweighted_factor_carries_it():
+    base = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.1, 0.2, 0.4]))
+    k = 1.345
+    factor = gtsam.PriorFactorVector(V(0), np.zeros(3),
+                                     gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), base))
+    values = gtsam.Values()
+    for e, expected in ((np.array([0.05, 0.0, 0.0]), 1.0), (np.array([0.3, 0.4, 0.0]), k / np.hypot(3.0, 2.0))):
+        values = gtsam.Values()
+        values.insert(V(0), e)
+        assert online_module.robust_weight(factor, values) == pytest.approx(expected, rel=1e-12)
+    w = 0.37
+    clone = online_module.reweighted(factor, w)
+    assert not isinstance(clone.noiseModel(), gtsam.noiseModel.Robust)
+    whitened = base.whiten(values.atVector(V(0)))
+    assert clone.error(values) == pytest.approx(0.5 * w * whitened @ whitened, rel=1e-12)
+
+
+def test_attitude_gain_is_the_steady_state_of_the_attitude_filter(problem_and_truth):
+    """Iterating the scalar Kalman recursion (gyro random walk, INS attitude measurement)
+    converges to the closed-form gain used for the new poses' rotation guess."""
+    _, problem, _ = problem_and_truth
+    cfg = problem.config
+    dt = float(np.median(np.diff(problem.t_kf)))
+    q = cfg.gyro_noise_density ** 2 * dt
+    r = np.asarray(cfg.attitude_sigma_rpy) ** 2
+    p = r.copy()
+    for _ in range(2000):
+        prior = p + q
+        gain = prior / (prior + r)
+        p = (1.0 - gain) * prior
+    assert np.allclose(online_module.attitude_gain(problem), gain, rtol=1e-9)
+    assert np.all((gain > 0.0) & (gain < 1.0))

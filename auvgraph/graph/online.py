@@ -4,10 +4,15 @@ At keyframe k the update adds exactly the factors that would have arrived
 onboard by then (``GraphProblem.factor_step == k``) and the variables first seen
 at k. New states are initialised from the smoother's own prediction: the pose and
 velocity by the preintegrated IMU from the previous keyframe's current estimate
-(``pim.predict``), a new current layer from the estimate of the layer the vehicle
-is leaving. An independent dead reckoning would push every velocity over the
-relinearisation threshold and make each update re-eliminate the whole chain
-(GTSAM-NOTES.md).
+(``pim.predict``), its rotation pulled towards the INS attitude by the
+steady-state gain (:func:`attitude_gain`), a new current layer from the estimate
+of the layer the vehicle is leaving. An independent dead reckoning would push
+every velocity over the relinearisation threshold and make each update
+re-eliminate the whole chain (GTSAM-NOTES.md). Robust factors that arrive
+down-weighted at that prediction are re-weighted at the estimate over the next
+few updates (:func:`robust_weight`), and the current layers in use are kept at
+the root of the Bayes tree (:class:`_Smoother`); :func:`solve_online` lists what
+each costs and saves.
 
 ADCP pings as layer chains (``adcp="chain"``, an option; the default feeds the
 bins unchanged, ``adcp="bins"``). A ping's bins give C_ji − V_k = R u_i for ~20
@@ -77,6 +82,7 @@ import numpy as np
 
 from auvgraph.graph.assembly import EPOCH_STRIDE, GraphProblem
 from auvgraph.graph.batch import solve_batch
+from auvgraph.graph.config import GraphConfig
 from factors.keys import B, C, V, X
 
 #: Factor types that only relate states to each other (no measurement that can be wrong).
@@ -112,27 +118,44 @@ class OnlineSolution:
     handover_keyframes: list[int] = field(default_factory=list)  # fixed lag "handover": where it restarted
 
 
-#: Per-type relinearisation thresholds (tangent-space units; Pose3 is [rotation, translation],
-#: the bias [accelerometer, gyro]). Only the rotation is relinearised in practice: given the
-#: rotation, position, velocity and current enter every factor linearly, so a relinearisation
-#: there changes nothing but costs a re-elimination (see :func:`isam2_params`).
+#: Per-type relinearisation thresholds, used when the online run relinearises
+#: (``solve_online(relinearize=True)``; tangent-space units; Pose3 is [rotation,
+#: translation], the bias [accelerometer, gyro]). Only the rotation would be relinearised:
+#: given the rotation, position, velocity and current enter every factor linearly, so a
+#: relinearisation there changes nothing but costs a re-elimination (see :func:`isam2_params`).
 RELINEARIZE_THRESHOLDS = {
     "x": [1e-4, 1e-4, 1e-4, 1e3, 1e3, 1e3],
     "v": [1e3, 1e3, 1e3],
     "b": [1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4],
     "c": [1e3, 1e3, 1e3],
 }
-#: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad). The newest
-#: keyframe sits at the root and is always solved exactly; older states are refreshed only
-#: when their correction exceeds this.
+#: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad) for the fixed
+#: lag, whose window estimates are read as keyframes leave it. The newest keyframe sits at
+#: the root and is always solved exactly; older states are refreshed only when their
+#: correction exceeds this.
 WILDFIRE_THRESHOLD = 0.01
+#: The same for the full iSAM2, which during the run reads only root states (the causal
+#: estimate, the current layer in use, the bias) and is solved exactly at the end: older
+#: states are left stale until then (bluewater-1h, relinearising, p99 58 → 22 ms against 0.01).
+WILDFIRE_THRESHOLD_FULL = 1.0
+#: Online re-weighting of robust factors (see :func:`robust_weight`): how many updates after
+#: its arrival a down-weighted factor's weight is re-evaluated at the estimate, and by how
+#: much the weight must move for the factor to be replaced.
+REWEIGH_PASSES = 4
+REWEIGH_TOLERANCE = 0.05
+#: Current layers touched in the last this-many seconds stay at the root of the Bayes tree
+#: (see :class:`_Smoother`).
+ROOT_LAYERS_S = 3.0
 
 
 def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_skip: int = 1,
-                 wildfire_threshold: float | None = None) -> gtsam.ISAM2Params:
+                 wildfire_threshold: float | None = None, relinearize: bool = True,
+                 partial_check: bool = False) -> gtsam.ISAM2Params:
     """iSAM2 with QR factorisation (GTSAM-NOTES: Cholesky fails on these chains).
 
-    Relinearisation thresholds per variable type (``relinearize_threshold`` None,
+    ``relinearize`` False: no relinearisation at all, every factor stays linearised
+    where it was added (the online default, see :func:`solve_online`). Otherwise
+    thresholds per variable type (``relinearize_threshold`` None,
     :data:`RELINEARIZE_THRESHOLDS`). The nonlinearity of this graph is the
     rotation, through R_0ᵀ in the ImuFactor: a rotation change δθ moves the
     predicted velocity by δθ·gΔt (0.5 mm/s per 1e-4 rad at Δt = 0.5 s), so
@@ -140,15 +163,13 @@ def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_
     velocities and currents enter linearly given the rotation (ImuFactor, GPS,
     depth, DVL, model velocity, water track, ADCP are all linear in them), so
     relinearising them gains nothing; their thresholds are set out of reach
-    (1e3). With 0.5 m / 0.1 m/s (the earlier setting) a bottom lock moved the
-    whole descent over the threshold and one update relinearised 1 300 variables
-    (bluewater-1h first 600 s, full iSAM2: p99 64 ms, max 130 ms; now p99
-    ≈ 10 ms); the bias enters through the preintegration's first-order
-    correction, so its thresholds are loose too (1e-2 m/s², 1e-4 rad/s). The
-    final relinearisation at the end of a full-iSAM2 run restores the exact
-    nonlinear solution. A float sets one threshold for all. ``wildfire_threshold``
-    (None: :data:`WILDFIRE_THRESHOLD`) bounds how stale the back-substituted
-    estimate of old states may be.
+    (1e3). With 0.5 m / 0.1 m/s a bottom lock moved the whole descent over the
+    threshold and one update relinearised 1 300 variables (bluewater-1h first
+    600 s, full iSAM2: p99 64 ms, max 130 ms); the bias enters through the
+    preintegration's first-order correction, so its thresholds are loose too
+    (1e-2 m/s², 1e-4 rad/s). A float sets one threshold for all.
+    ``wildfire_threshold`` (None: :data:`WILDFIRE_THRESHOLD`) bounds how stale the
+    back-substituted estimate of old states may be.
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
@@ -162,6 +183,8 @@ def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_
     else:
         params.setRelinearizeThreshold(float(relinearize_threshold))
     params.relinearizeSkip = int(relinearize_skip)
+    params.enableRelinearization = bool(relinearize)
+    params.enablePartialRelinearizationCheck = bool(partial_check)
     if wildfire_threshold is None:
         wildfire_threshold = WILDFIRE_THRESHOLD
     if wildfire_threshold > 0:
@@ -257,11 +280,30 @@ class _Smoother:
     ``engine`` "isam2" (full), "gtsam" (``IncrementalFixedLagSmoother``) or "handover"
     (an iSAM2 restarted on its last ``lag`` seconds every ``period`` seconds; see
     :func:`solve_online`).
+
+    Ordering (iSAM2 engines): each update re-eliminates the cliques holding the
+    variables its factors touch and every clique above them. GTSAM orders the
+    touched variables last, at the root; a ping's bins touch ~10 layers (one ADCP
+    head per keyframe, the heads alternate), so the layers of the other head, seen
+    by the previous keyframe, sink below the root, and the next ping re-eliminates
+    the path back up to them. ``root_layers_s`` > 0 keeps every current layer
+    touched in the last that-many seconds in the last ordering group with the
+    update's own variables, so each ping's layers are already in the root clique.
+    The estimate does not depend on the ordering. First measured on bluewater-1h
+    (30 s fixed lag, 10 s of layers, same run otherwise): per-update p99 23 →
+    6.4 ms, variables re-eliminated p99 159 → 86, causal error mean 1.73 m both;
+    :func:`solve_online` has the figures of the chosen 3 s.
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",
-                 period_s: float = 0.0) -> None:
+                 period_s: float = 0.0, root_layers_s: float = ROOT_LAYERS_S,
+                 reweigh_passes: int = REWEIGH_PASSES, guesses: gtsam.Values | None = None) -> None:
         self.params = params
+        self.root_layers_s = float(root_layers_s)
+        self.layer_touch: dict[int, float] = {}       # current-layer key -> last time a factor touched it
+        self.reweigh_passes = int(reweigh_passes) if engine != "gtsam" else 0
+        self.guesses = guesses                        # the prediction of every variable fed so far
+        self.reweigh: list[list] = []                 # [engine factor index, robust factor, weight held, passes left]
         self.lag_s = lag_s
         self.kind = engine
         self.period_s = period_s
@@ -269,19 +311,92 @@ class _Smoother:
         self.last_result = None                        # ISAM2Result of the last update
         self.t_start: float | None = None              # handover: time the engine's window starts
         self.handovers = 0
+        self.last_estimate: gtsam.Values | None = None  # handover: the estimate the window was restarted at
         self.engine = self._new()
 
     def _new(self):
         return (gtsam.IncrementalFixedLagSmoother(float(self.lag_s), self.params) if self.kind == "gtsam"
                 else gtsam.ISAM2(self.params))
 
-    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict) -> None:
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict,
+               track: bool = True) -> None:
+        """One engine update; ``track`` False: no re-weighting (a restart of the engine)."""
         if self.kind == "gtsam":
             self.engine.update(graph, values, stamps)
             self.last_result = self.engine.getISAM2Result()
         else:
-            self.last_result = self.engine.update(graph, values)
+            n_own = graph.size()
+            remove, clones = self._reweighed() if track and self.reweigh_passes else ([], [])
+            for clone in clones:
+                graph.add(clone[0])
+            params = self._ordering(graph, stamps)
+            if remove:
+                params.removeFactorIndices = remove
+            self.last_result = self.engine.update(graph, values, params)
+            index = self.last_result.getNewFactorsIndices()
             self.accepted.push_back(graph)
+            for i in remove:
+                self.accepted.remove(i)
+            for j, (_, entry) in enumerate(clones):
+                entry[0] = int(index[n_own + j])
+            if track and self.reweigh_passes and self.guesses is not None:
+                self._register(graph, n_own, index)
+
+    def _register(self, graph: gtsam.NonlinearFactorGraph, n_own: int, index) -> None:
+        """Track the new robust factors that entered down-weighted at the prediction."""
+        for j in range(n_own):
+            factor = graph.at(j)
+            noise = factor.noiseModel() if hasattr(factor, "noiseModel") else None
+            if not isinstance(noise, gtsam.noiseModel.Robust):
+                continue
+            try:
+                w = robust_weight(factor, self.guesses)
+            except UPDATE_ERRORS:
+                continue
+            if w < 1.0 - REWEIGH_TOLERANCE:
+                self.reweigh.append([int(index[j]), factor, w, self.reweigh_passes])
+
+    def _reweighed(self) -> tuple[list[int], list]:
+        """Factors whose robust weight at the estimate moved: (indices to remove, [(clone, entry)])."""
+        remove, clones, keep = [], [], []
+        estimate = gtsam.Values()  # the estimates read so far (ADCP bins of one ping share V_k)
+        for entry in self.reweigh:
+            index, factor, held, left = entry
+            try:
+                for key in factor.keys():
+                    if not estimate.exists(key):
+                        estimate.insert(key, _estimate(self.engine, key))
+                w = robust_weight(factor, estimate)
+            except UPDATE_ERRORS:  # a key no longer held (marginalised): stop tracking
+                continue
+            entry[3] = left - 1
+            if abs(w - held) > REWEIGH_TOLERANCE:
+                remove.append(index)
+                entry[2] = w
+                clones.append((reweighted(factor, w), entry))
+            if entry[3] > 0:
+                keep.append(entry)
+        self.reweigh = keep
+        return remove, clones
+
+    def _ordering(self, graph: gtsam.NonlinearFactorGraph, stamps: dict) -> gtsam.ISAM2UpdateParams:
+        """The update's own variables and the recently touched layers in the last group."""
+        params = gtsam.ISAM2UpdateParams()
+        if self.root_layers_s <= 0 or not stamps or graph.size() == 0:
+            return params  # GTSAM's default: the update's own variables last
+        t_now = max(stamps.values())
+        groups = gtsam.KeyGroupMap()
+        for key in graph.keyVector():
+            groups.insert2(key, 1)
+            if chr(gtsam.Symbol(key).chr()) == "c":
+                self.layer_touch[key] = t_now
+        for key, t in list(self.layer_touch.items()):
+            if t < t_now - self.root_layers_s:
+                del self.layer_touch[key]
+            elif self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
+                groups.insert2(key, 1)
+        params.constrainedKeys = groups
+        return params
 
     def due(self, t_k: float) -> bool:
         """Handover: has the engine's window grown to lag + period?"""
@@ -302,15 +417,21 @@ class _Smoother:
         the window (and memory) shrinks back to ``lag``.
         """
         t_keep = t_k - self.lag_s
-        estimate = self.engine.calculateEstimate()
+        estimate = self.engine.calculateBestEstimate()  # the wildfire leaves old states stale
+        self.last_estimate = estimate
         held = set(estimate.keys())
         kept = {key for key in held if last_touch.get(key, -np.inf) >= t_keep}
         refeed, old = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+        position: dict[int, int] = {}  # engine factor index -> its position in the refeed graph
         for i in range(self.accepted.size()):
             f = self.accepted.at(i)
             if f is None:
                 continue
-            (refeed if all(key in kept for key in f.keys()) else old).add(f)
+            if all(key in kept for key in f.keys()):
+                position[i] = refeed.size()
+                refeed.add(f)
+            else:
+                old.add(f)
         dropped = sorted(held - kept)
         graph = gtsam.NonlinearFactorGraph(refeed)
         if dropped and old.size():
@@ -325,7 +446,10 @@ class _Smoother:
                     graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
         self.engine = gtsam.ISAM2(self.params)
         self.accepted = gtsam.NonlinearFactorGraph()
-        self.update(graph, _subset(estimate, kept), {})
+        self.update(graph, _subset(estimate, kept), {}, track=False)
+        # the factors still being re-weighted keep their passes under their new indices
+        index = self.last_result.getNewFactorsIndices()
+        self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
         self.t_start = t_keep
         self.handovers += 1
 
@@ -341,7 +465,11 @@ class _Smoother:
                 if f is not None:
                     graph.add(f)
         else:
-            graph = self.accepted
+            graph = gtsam.NonlinearFactorGraph()
+            for i in range(self.accepted.size()):
+                if self.accepted.at(i) is not None:  # removed by a re-weighting
+                    graph.add(self.accepted.at(i))
+        self.reweigh = []
         keys = set(graph.keyVector())
         start = _subset(theta, keys)
         self.engine = self._new()
@@ -349,7 +477,7 @@ class _Smoother:
             self.engine.update(graph, start, {k: v for k, v in stamps.items() if k in keys})
         else:
             self.accepted = gtsam.NonlinearFactorGraph()
-            self.update(graph, start, {})
+            self.update(graph, start, {}, track=False)
 
 
 def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:
@@ -369,12 +497,82 @@ def _value(values: gtsam.Values, key: int):
     return values.atVector(key)
 
 
+def _estimate(engine, key: int):
+    ch = chr(gtsam.Symbol(key).chr())
+    if ch == "x":
+        return engine.calculateEstimatePose3(key)
+    if ch == "b":
+        return engine.calculateEstimateConstantBias(key)
+    return engine.calculateEstimateVector(key)
+
+
+def robust_weight(factor, values: gtsam.Values) -> float:
+    """IRLS weight w(‖Σ^-½ e‖) of a factor with a robust noise model at ``values``.
+
+    GTSAM fixes a robust factor's weight when it linearises it, at the variables'
+    linearisation point. Online that point is the prediction the variables were
+    added at; they are not relinearised afterwards (only rotations ever cross
+    their threshold, :func:`isam2_params`), so a measurement that disagrees with
+    the prediction by more than the kernel's k (a bottom lock after a long
+    descent: the DVL is 0.004 m/s against a prediction off by 0.1 m/s) would keep
+    the small weight of an outlier for good. The online smoother therefore
+    re-evaluates, for :data:`REWEIGH_PASSES` updates, the weight of every robust
+    factor that entered down-weighted, at the current estimate, and replaces the
+    factor by its Gaussian equivalent at the new weight (:func:`reweighted`): one
+    IRLS step per update, on the recent factors only. With Gaussian noise models
+    the online causal estimate equals the exact causal (batch) solution; with
+    Huber the difference is the IRLS state of the recent factors. Measured on the
+    synthetic descent of tests/test_graph_online.py (largest difference from the
+    exact causal solution, north): no re-weighting 0.62 m, 4 passes 0.31 m, 10
+    passes 0.17 m; relinearising rotations at every update (the earlier design)
+    gave 0.20 m. On bluewater-1h (full iSAM2) the causal error against truth is
+    mean / max 2.04 / 7.73 m without, 1.58 / 3.75 m with 4 passes (p99 8 ms;
+    10 passes: 13 ms, as the replaced factors' variables sink deeper).
+    """
+    noise = factor.noiseModel()
+    r = float(np.linalg.norm(noise.noise().whiten(np.asarray(factor.unwhitenedError(values), dtype=float))))
+    return float(noise.robust().weight(r))
+
+
+def reweighted(factor, weight: float):
+    """The factor with its robust noise model replaced by the base Gaussian at IRLS weight ``weight``."""
+    base = factor.noiseModel().noise()
+    return factor.cloneWithNewNoiseModel(gtsam.noiseModel.Gaussian.SqrtInformation(np.sqrt(weight) * base.R()))
+
+
 def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every: int = 1,
                  final_iterations: int = 5, relinearize_threshold: float | dict | None = None,
                  final_relinearize: bool = True, adcp: str | None = None, relinearize_skip: int = 1,
                  memory_every: int = 0, wildfire_threshold: float | None = None,
-                 fixed_lag_engine: str = "handover", handover_period_s: float = 120.0) -> OnlineSolution:
+                 fixed_lag_engine: str = "handover", handover_period_s: float = 120.0,
+                 relinearize: bool = True, root_layers_s: float = ROOT_LAYERS_S,
+                 partial_check: bool = True, reweigh_passes: int = REWEIGH_PASSES) -> OnlineSolution:
     """Feed ``problem`` to iSAM2 (``lag_s`` None) or a fixed-lag smoother, keyframe by keyframe.
+
+    What keeps each update small (each measured on bluewater-1h, 7201 keyframes,
+    full iSAM2, the rest unchanged; figures are per-update latency p99):
+
+    * the layers in the root (``root_layers_s``, see :class:`_Smoother`; 0 is
+      GTSAM's own ordering): 11.9 → 5.7 ms at 3 s (6.3 ms at 5 s, 13.1 ms at 20 s:
+      a larger root costs more than it saves);
+    * the blended attitude guess (:func:`attitude_gain`): with the INS attitude
+      as the guess, the previous pose crossed the 1e-4 rad threshold at every
+      update, and each relinearisation costs GTSAM a walk over the whole tree and
+      every value; the per-update cost grew with the mission (ascent median
+      5.5 ms, p99 13 ms; after: 2.6 / 6.5 ms);
+    * ``partial_check``: GTSAM's relinearisation check descends from the root
+      only (``enablePartialRelinearizationCheck``) instead of visiting every
+      variable;
+    * the wildfire of the full iSAM2 (:data:`WILDFIRE_THRESHOLD_FULL`; None
+      gives it to the full iSAM2 and the handover fixed lag, whose window
+      estimates are read by a full back-substitution at each handover, and
+      :data:`WILDFIRE_THRESHOLD` to GTSAM's fixed lag).
+
+    ``relinearize`` False switches GTSAM's relinearisation off altogether;
+    ``relinearize_threshold`` (None: :data:`RELINEARIZE_THRESHOLDS`) applies every
+    ``relinearize_skip`` updates otherwise. Robust factors are re-weighted for
+    ``reweigh_passes`` updates after they arrive (:func:`robust_weight`; 0: never,
+    GTSAM's weight at the prediction is kept).
 
     ``adcp``: "chain" (per ping: anchor bin + consecutive-bin differences) or "bins"
     (the assembler's factors unchanged, the default: see the module docstring).
@@ -404,11 +602,15 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     if adcp == "chain" and lag_s is not None and fixed_lag_engine == "gtsam":
         raise ValueError("adcp='chain' is not available with a fixed lag (GTSAM 4.3.0 fails to marginalise it)")
     K = problem.n_keyframes
-    params = isam2_params(relinearize_threshold, relinearize_skip, wildfire_threshold)
     fixed_lag = lag_s is not None
+    if wildfire_threshold is None:
+        wildfire_threshold = WILDFIRE_THRESHOLD if fixed_lag_engine == "gtsam" and fixed_lag else WILDFIRE_THRESHOLD_FULL
+    params = isam2_params(relinearize_threshold, relinearize_skip, wildfire_threshold, relinearize, partial_check)
     engine_kind = "isam2" if lag_s is None else fixed_lag_engine
-    smoother = _Smoother(params, lag_s, engine_kind, handover_period_s)
+    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening, re-weighting)
+    smoother = _Smoother(params, lag_s, engine_kind, handover_period_s, root_layers_s, reweigh_passes, guesses)
     order, bounds = _step_slices(problem)
+    gain = attitude_gain(problem)
     new_keys_at: dict[int, list[int]] = {}
     for key, step in problem.key_step.items():
         new_keys_at.setdefault(int(step), []).append(int(key))
@@ -432,7 +634,6 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     prev_nav: gtsam.NavState | None = None
     prev_bias = gtsam.imuBias.ConstantBias()
     current_guess: dict[int, np.ndarray] = {}
-    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening of new factors)
     oldest_kept = 0  # fixed lag: keyframes before this have left the window
     handover_at: list[int] = []
 
@@ -440,7 +641,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
         start = time.perf_counter()
         values = gtsam.Values()
         for key in new_keys_at.get(k, []):
-            guess = _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess)
+            guess = _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess, gain)
             values.insert(key, guess)
             guesses.insert(key, guess)
         items = []
@@ -465,6 +666,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
             if smoother.due(t_kf[k]):
                 smoother.handover(t_kf[k], last_touch)
                 handover_at.append(k)
+                oldest_kept = _record_left(smoother, oldest_kept, k, final_p, final_v)
         try:
             smoother.update(graph, values, stamps)
             pose = smoother.engine.calculateEstimatePose3(X(k))
@@ -490,8 +692,9 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
         if layer_of[k] >= 0:
             current_guess[int(layer_of[k])] = est.calculateEstimateVector(C(int(layer_of[k])))
         if fixed_lag:
-            # keyframes about to leave the window: record their smoothed estimate
-            while oldest_kept < k and t_kf[oldest_kept] < t_kf[k] - 0.9 * lag_s:
+            # gtsam engine: keyframes about to leave the window (the handover engine records
+            # them as it drops them, _record_left)
+            while smoother.kind == "gtsam" and oldest_kept < k and t_kf[oldest_kept] < t_kf[k] - 0.9 * lag_s:
                 final_p[oldest_kept] = est.calculateEstimatePose3(X(oldest_kept)).translation()
                 final_v[oldest_kept] = est.calculateEstimateVector(V(oldest_kept))
                 oldest_kept += 1
@@ -506,6 +709,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     incremental_values = None
     if fixed_lag and smoother.kind == "handover" and K:
         smoother.handover(float(t_kf[-1]), last_touch)  # the window ends holding the last lag seconds
+        oldest_kept = _record_left(smoother, oldest_kept, K, final_p, final_v)
     engine = smoother.engine
     if not fixed_lag:
         for _ in range(final_iterations):
@@ -516,11 +720,12 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
             # chains; less the factors the run rejected) started at the online estimate.
             # Needed with robust kernels: iSAM2 keeps each factor's IRLS weight from its
             # linearisation point, and the thresholds leave most of them stale.
-            incremental_values = engine.calculateEstimate()
+            incremental_values = engine.calculateBestEstimate()  # full back-substitution (wildfire)
             polished = solve_batch(_without_rejected(problem, rejected), incremental_values)
             extra += polished.iterations
             engine = _Fixed(polished.values)
-    values = engine.calculateEstimate()
+    # the whole back-substitution once (the wildfire left old states stale during the run)
+    values = engine.calculateBestEstimate() if isinstance(engine, gtsam.ISAM2) else engine.calculateEstimate()
     for k in range(oldest_kept, K):
         final_p[k] = values.atPose3(X(k)).translation()
         final_v[k] = values.atVector(V(k))
@@ -536,6 +741,16 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
                           latency_ms=latency, dropped_factors=dropped, lag_s=lag_s,
                           extra_updates=extra, final_current=currents, incremental_position=incremental_p,
                           rejected=rejected, rss_mb=rss, adcp=adcp, handover_keyframes=handover_at)
+
+
+def _record_left(smoother: _Smoother, oldest_kept: int, k_end: int, final_p: np.ndarray,
+                 final_v: np.ndarray) -> int:
+    """Handover: the final estimate of the keyframes the restart dropped (the estimate it restarted at)."""
+    while oldest_kept < k_end and not smoother.engine.valueExists(X(oldest_kept)):
+        final_p[oldest_kept] = smoother.last_estimate.atPose3(X(oldest_kept)).translation()
+        final_v[oldest_kept] = smoother.last_estimate.atVector(V(oldest_kept))
+        oldest_kept += 1
+    return oldest_kept
 
 
 class _Fixed:
@@ -622,8 +837,31 @@ def _without_rejected(problem: GraphProblem, rejected: list) -> gtsam.NonlinearF
     return graph
 
 
+def attitude_gain(problem: GraphProblem) -> np.ndarray:
+    """(3,) steady-state weight of the INS attitude against the gyro prediction, per body axis.
+
+    The graph sees the attitude as a random walk driven by the gyro (variance
+    q = σ_g²·Δt per keyframe interval) and observed at every keyframe by the INS
+    (variance r = σ_rpy², treated per body axis). The causal estimate of the newest
+    rotation is then R_pred·Exp(K·Log(R_predᵀ R_INS)) with the steady-state Kalman
+    gain K = P⁻/(P⁻ + r), P⁻ = (q + √(q² + 4qr))/2. A new pose initialised there
+    starts where its own update puts it, so that it does not cross the rotation's
+    relinearisation threshold (1e-4 rad) at the next update: every relinearisation
+    costs GTSAM a walk over the whole Bayes tree and all values (findFluid,
+    retractMasked). With the INS attitude alone as the guess (K = 1) the estimate
+    moved by ~(1 − K)·1e-4 rad and relinearised the previous pose at every update
+    (bluewater-1h, full iSAM2: K = 0.23 roll/pitch, 0.12 heading).
+    """
+    cfg = problem.config or GraphConfig()
+    dt = float(np.median(np.diff(problem.t_kf))) if problem.n_keyframes > 1 else 1.0 / cfg.keyframe_rate_hz
+    q = cfg.gyro_noise_density ** 2 * dt
+    r = np.asarray(cfg.attitude_sigma_rpy, dtype=float) ** 2
+    p_prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r))
+    return p_prior / (p_prior + r)
+
+
 def _initial_guess(key: int, k: int, init: gtsam.Values, prev_nav, prev_bias, problem: GraphProblem,
-                   current_guess: dict):
+                   current_guess: dict, gain: np.ndarray):
     """The smoother's own prediction for a variable first seen at keyframe k."""
     sym = gtsam.Symbol(key)
     ch = chr(sym.chr())
@@ -632,8 +870,10 @@ def _initial_guess(key: int, k: int, init: gtsam.Values, prev_nav, prev_bias, pr
             return init.atPose3(key) if ch == "x" else init.atVector(key)
         nav = problem.imu_pims[k - 1].predict(prev_nav, prev_bias)
         if ch == "x":
-            # attitude from the INS log (tighter than the prediction)
-            return gtsam.Pose3(gtsam.Rot3(problem.R_nb[k]), nav.position())
+            # gyro prediction corrected towards the INS attitude by the steady-state gain
+            predicted = nav.attitude()
+            innovation = gtsam.Rot3.Logmap(predicted.between(gtsam.Rot3(problem.R_nb[k])))
+            return gtsam.Pose3(predicted.compose(gtsam.Rot3.Expmap(gain * innovation)), nav.position())
         return nav.velocity()
     if ch == "b":
         return prev_bias

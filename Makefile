@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 DEMO_MISSION := datasets/tamar-m5
 DEMO_OUT     := results/demo
 
-.PHONY: all venv demo test bench lint datasets table figures clean
+.PHONY: all venv demo test bench studies lint datasets table figures clean
 
 all: test
 
@@ -32,6 +32,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+studies: $(STAMP)
+	$(BIN)/python -m benchmarks calibration thesis_ordering
 
 lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet "ruff>=0.5"

@@ -2,7 +2,11 @@
 
 Each benchmark module has ``main() -> dict``; a figure is a ratio measured side by
 side in the same run, or a per-keyframe / per-sample cost, so that it means
-something on a noisy shared machine. Usage: ``python -m benchmarks [NAME ...]``.
+something on a noisy shared machine. Usage: ``python -m benchmarks [NAME ...]``;
+without names the performance benchmarks (:data:`BENCHMARKS`, ``make bench``). The
+statistical studies (:data:`STUDIES`: the calibration of the graph's sigmas over
+seeded missions, the thesis pipeline's ordering over seeds) take a few minutes more
+and run by name (``make studies``).
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ import time
 import traceback
 from pathlib import Path
 
-BENCHMARKS = ("loading", "model", "simulate", "factors", "smoothing", "scaling", "archive", "calibration", "thesis_ordering")
+BENCHMARKS = ("loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
+STUDIES = ("calibration", "thesis_ordering")
 
 
 def _flatten(prefix: str, obj, out: dict) -> None:

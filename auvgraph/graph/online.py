@@ -488,22 +488,18 @@ def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:
     return out
 
 
+def _type_name(key: int) -> str:
+    """GTSAM's name of the value type of a key (pose X, bias B, vectors V and C)."""
+    return {"x": "Pose3", "b": "ConstantBias"}.get(chr(gtsam.Symbol(key).chr()), "Vector")
+
+
 def _value(values: gtsam.Values, key: int):
-    ch = chr(gtsam.Symbol(key).chr())
-    if ch == "x":
-        return values.atPose3(key)
-    if ch == "b":
-        return values.atConstantBias(key)
-    return values.atVector(key)
+    return getattr(values, "at" + _type_name(key))(key)
 
 
 def _estimate(engine, key: int):
-    ch = chr(gtsam.Symbol(key).chr())
-    if ch == "x":
-        return engine.calculateEstimatePose3(key)
-    if ch == "b":
-        return engine.calculateEstimateConstantBias(key)
-    return engine.calculateEstimateVector(key)
+    """The engine's current estimate of one variable."""
+    return getattr(engine, "calculateEstimate" + _type_name(key))(key)
 
 
 def robust_weight(factor, values: gtsam.Values) -> float:

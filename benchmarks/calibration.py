@@ -15,13 +15,22 @@ nearly one offset, so one mission's coverage is close to 0 or 1):
 * ``mean_final_nees``: the mean of d² of the final errors; expected 2 (χ², 2 dof),
   the 95 % range of the mean of n calibrated values being χ²_{2n} quantiles / n.
 
+The same for what the vehicle knew at the time (:func:`causal_study`): the online
+smoother (``--online``, full iSAM2) on ``CAUSAL_SEEDS`` seeds of tamar-m3 and m5,
+its causal estimate at every keyframe against the causal sigmas (``causal.csv``):
+``causal.pooled_coverage`` and ``causal.lock_inside`` (k of n missions whose causal
+error just before bottom lock lies inside 2 σ), ``causal.mean_lock_nees``.
+
 Run: ``python -m benchmarks calibration`` or ``python -m benchmarks.calibration``
-(60 missions in 140 s wall on this shared 2-core machine, simulation included).
+(60 + 16 missions in about 150 s wall on this shared 2-core machine, simulation
+included).
 """
 
 from __future__ import annotations
 
 import time
+
+import numpy as np
 
 from auvgraph.evaluate import (
     GAUSSIAN_2SIGMA_2D,
@@ -38,6 +47,9 @@ from auvgraph.sim.scenarios import simulate_scenario
 SCENARIOS = tuple(f"tamar-m{k}" for k in range(1, 7))
 SEEDS_PER_SCENARIO = 10   # x 6 descents = 60 missions
 FIRST_SEED = 10_000
+CAUSAL_SCENARIOS = ("tamar-m3", "tamar-m5")
+CAUSAL_SEEDS = 8
+CAUSAL_FIRST_SEED = 40_000
 
 
 def seeds_of(index: int, n_seeds: int = SEEDS_PER_SCENARIO, first_seed: int = FIRST_SEED) -> range:
@@ -124,6 +136,42 @@ def report(f: dict) -> None:
               f"pooled coverage {b['pooled_coverage']:.2f}")
 
 
+def causal_study(scenarios=CAUSAL_SCENARIOS, n_seeds: int = CAUSAL_SEEDS, first_seed: int = CAUSAL_FIRST_SEED,
+                 level: float = 0.95, **overrides) -> dict:
+    """Calibration of the online smoother's causal estimate (what the vehicle knew then).
+
+    Per mission: the fraction of causal rows inside the 2-σ ellipse of the causal
+    sigmas, and d² of the causal error at the last keyframe before bottom lock."""
+    model = gavia_baseline()
+    solve = method_function("graph")
+    coverage, lock_d2 = [], []
+    for index, name in enumerate(scenarios):
+        for seed in seeds_of(index, n_seeds, first_seed):
+            mission = simulate_scenario(name, seed=seed, **overrides)
+            result = solve(mission, model, SmoothOptions(online=True))
+            causal, truth = result.extra_tables["causal.csv"], mission.truth
+            e = np.column_stack([causal[c] - np.interp(causal.t, truth.t, truth[c]) for c in ("north", "east")])
+            s = np.column_stack([causal["sigma_north"], causal["sigma_east"]])
+            d2 = np.sum((e / s) ** 2, axis=1)
+            ok = np.isfinite(d2)
+            coverage.append(float(np.mean(d2[ok] <= 4.0)))
+            t_lock = result.summary.get("bottom_lock_t")
+            if t_lock is not None:
+                k = int(np.searchsorted(causal.t, t_lock - 1e-9)) - 1
+                if k >= 0 and np.isfinite(d2[k]):
+                    lock_d2.append(float(d2[k]))
+    n, k = len(lock_d2), int(np.sum(np.asarray(lock_d2) <= 4.0))
+    cov = np.asarray(coverage)
+    se = float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else None
+    return {"missions": len(cov), "pooled_coverage": float(cov.mean()),
+            "pooled_coverage_interval": None if se is None else [float(cov.mean()) - 1.96 * se,
+                                                                 float(cov.mean()) + 1.96 * se],
+            "lock_inside": k, "lock_missions": n,
+            "lock_inside_expected_range": list(binomial_acceptance(n, GAUSSIAN_2SIGMA_2D, level)),
+            "mean_lock_nees": float(np.mean(lock_d2)) if n else None,
+            "mean_lock_nees_expected_range": list(nees_interval(n, 2, level)) if n else None}
+
+
 def main() -> dict:
     start = time.perf_counter()
     rows = study()
@@ -133,6 +181,16 @@ def main() -> dict:
     f["seeds_per_scenario"] = SEEDS_PER_SCENARIO
     report(f)
     print(f"{len(rows)} missions in {wall:.1f} s")
+    start = time.perf_counter()
+    c = causal_study()
+    c["wall_s"] = round(time.perf_counter() - start, 1)
+    f["causal"] = c
+    lo, hi = c["lock_inside_expected_range"]
+    nlo, nhi = c["mean_lock_nees_expected_range"]
+    print(f"causal (online, {c['missions']} missions): keyframe coverage {c['pooled_coverage']:.3f} "
+          f"(expected {GAUSSIAN_2SIGMA_2D:.3f}); causal error before bottom lock inside 2 σ: "
+          f"{c['lock_inside']}/{c['lock_missions']} (calibrated: {lo}–{hi}); mean NEES there "
+          f"{c['mean_lock_nees']:.2f} (expected 2, range {nlo:.2f}–{nhi:.2f}); {c['wall_s']:.1f} s")
     return f
 
 

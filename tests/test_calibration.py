@@ -50,3 +50,12 @@ def test_study_rows_and_figures_agree():
     lo, hi = f["final_rate_interval"]
     assert 0.0 <= lo <= f["final_rate"] <= hi <= 1.0
     assert f["by_scenario"].keys() == {"tamar-m1", "tamar-m3"}
+
+
+def test_causal_study_finds_the_bottom_lock_of_every_mission_and_counts_it():
+    c = calibration.causal_study(("tamar-m3",), n_seeds=2, surface_run=20.0, level_run=5.0)
+    assert c["missions"] == c["lock_missions"] == 2
+    assert 0.0 <= c["pooled_coverage"] <= 1.0
+    assert 0 <= c["lock_inside"] <= 2 and np.isfinite(c["mean_lock_nees"]) and c["mean_lock_nees"] >= 0.0
+    lo, hi = c["mean_lock_nees_expected_range"]
+    assert 0.0 < lo < 2.0 < hi

@@ -129,14 +129,16 @@ RELINEARIZE_THRESHOLDS = {
     "b": [1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4],
     "c": [1e3, 1e3, 1e3],
 }
-#: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad) for the fixed
-#: lag, whose window estimates are read as keyframes leave it. The newest keyframe sits at
-#: the root and is always solved exactly; older states are refreshed only when their
-#: correction exceeds this.
+#: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad) for GTSAM's
+#: fixed lag, whose window estimates are read as keyframes leave it. The newest keyframe
+#: sits at the root and is always solved exactly; older states are refreshed only when
+#: their correction exceeds this.
 WILDFIRE_THRESHOLD = 0.01
-#: The same for the full iSAM2, which during the run reads only root states (the causal
-#: estimate, the current layer in use, the bias) and is solved exactly at the end: older
-#: states are left stale until then (bluewater-1h, relinearising, p99 58 → 22 ms against 0.01).
+#: The same for the full iSAM2 and the handover fixed lag, which during the run read only
+#: root states (the causal estimate, the current layer in use, the bias) and take a full
+#: back-substitution where they need older ones (the end of the run, each handover):
+#: older states are left stale until then (bluewater-1h, full iSAM2 relinearising at every
+#: update, p99 58 → 22 ms against 0.01).
 WILDFIRE_THRESHOLD_FULL = 1.0
 #: Online re-weighting of robust factors (see :func:`robust_weight`): how many updates after
 #: its arrival a down-weighted factor's weight is re-evaluated at the estimate, and by how
@@ -150,12 +152,11 @@ ROOT_LAYERS_S = 3.0
 
 def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_skip: int = 1,
                  wildfire_threshold: float | None = None, relinearize: bool = True,
-                 partial_check: bool = False) -> gtsam.ISAM2Params:
+                 partial_check: bool = True) -> gtsam.ISAM2Params:
     """iSAM2 with QR factorisation (GTSAM-NOTES: Cholesky fails on these chains).
 
     ``relinearize`` False: no relinearisation at all, every factor stays linearised
-    where it was added (the online default, see :func:`solve_online`). Otherwise
-    thresholds per variable type (``relinearize_threshold`` None,
+    where it was added. Otherwise thresholds per variable type (``relinearize_threshold`` None,
     :data:`RELINEARIZE_THRESHOLDS`). The nonlinearity of this graph is the
     rotation, through R_0ᵀ in the ImuFactor: a rotation change δθ moves the
     predicted velocity by δθ·gΔt (0.5 mm/s per 1e-4 rad at Δt = 0.5 s), so
@@ -169,7 +170,9 @@ def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_
     preintegration's first-order correction, so its thresholds are loose too
     (1e-2 m/s², 1e-4 rad/s). A float sets one threshold for all.
     ``wildfire_threshold`` (None: :data:`WILDFIRE_THRESHOLD`) bounds how stale the
-    back-substituted estimate of old states may be.
+    back-substituted estimate of old states may be. ``partial_check``: GTSAM's
+    relinearisation check descends from the root only, through the cliques that
+    hold a variable over its threshold, instead of visiting every variable.
     """
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
@@ -297,12 +300,11 @@ class _Smoother:
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",
                  period_s: float = 0.0, root_layers_s: float = ROOT_LAYERS_S,
-                 reweigh_passes: int = REWEIGH_PASSES, guesses: gtsam.Values | None = None) -> None:
+                 reweigh_passes: int = REWEIGH_PASSES) -> None:
         self.params = params
         self.root_layers_s = float(root_layers_s)
         self.layer_touch: dict[int, float] = {}       # current-layer key -> last time a factor touched it
         self.reweigh_passes = int(reweigh_passes) if engine != "gtsam" else 0
-        self.guesses = guesses                        # the prediction of every variable fed so far
         self.reweigh: list[list] = []                 # [engine factor index, robust factor, weight held, passes left]
         self.lag_s = lag_s
         self.kind = engine
@@ -319,8 +321,11 @@ class _Smoother:
                 else gtsam.ISAM2(self.params))
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict,
-               track: bool = True) -> None:
-        """One engine update; ``track`` False: no re-weighting (a restart of the engine)."""
+               track: bool = True, weights: list | None = None) -> None:
+        """One engine update; ``track`` False: no re-weighting (a restart of the engine).
+
+        ``weights``: the robust weight of each factor of ``graph`` at the prediction
+        (:func:`_screen`); those that entered down-weighted are re-weighted later."""
         if self.kind == "gtsam":
             self.engine.update(graph, values, stamps)
             self.last_result = self.engine.getISAM2Result()
@@ -339,22 +344,10 @@ class _Smoother:
                 self.accepted.remove(i)
             for j, (_, entry) in enumerate(clones):
                 entry[0] = int(index[n_own + j])
-            if track and self.reweigh_passes and self.guesses is not None:
-                self._register(graph, n_own, index)
-
-    def _register(self, graph: gtsam.NonlinearFactorGraph, n_own: int, index) -> None:
-        """Track the new robust factors that entered down-weighted at the prediction."""
-        for j in range(n_own):
-            factor = graph.at(j)
-            noise = factor.noiseModel() if hasattr(factor, "noiseModel") else None
-            if not isinstance(noise, gtsam.noiseModel.Robust):
-                continue
-            try:
-                w = robust_weight(factor, self.guesses)
-            except UPDATE_ERRORS:
-                continue
-            if w < 1.0 - REWEIGH_TOLERANCE:
-                self.reweigh.append([int(index[j]), factor, w, self.reweigh_passes])
+            if track and self.reweigh_passes and weights is not None:
+                for j, w in enumerate(weights[:n_own]):
+                    if w is not None and w < 1.0 - REWEIGH_TOLERANCE:
+                        self.reweigh.append([int(index[j]), graph.at(j), w, self.reweigh_passes])
 
     def _reweighed(self) -> tuple[list[int], list]:
         """Factors whose robust weight at the estimate moved: (indices to remove, [(clone, entry)])."""
@@ -507,8 +500,9 @@ def robust_weight(factor, values: gtsam.Values) -> float:
 
     GTSAM fixes a robust factor's weight when it linearises it, at the variables'
     linearisation point. Online that point is the prediction the variables were
-    added at; they are not relinearised afterwards (only rotations ever cross
-    their threshold, :func:`isam2_params`), so a measurement that disagrees with
+    added at; positions, velocities and currents never cross their thresholds
+    (:func:`isam2_params`), and a pose is relinearised only when its rotation
+    does, which the blended attitude guess makes rare, so a measurement that disagrees with
     the prediction by more than the kernel's k (a bottom lock after a long
     descent: the DVL is 0.004 m/s against a prediction off by 0.1 m/s) would keep
     the small weight of an outlier for good. The online smoother therefore
@@ -527,7 +521,7 @@ def robust_weight(factor, values: gtsam.Values) -> float:
     """
     noise = factor.noiseModel()
     r = float(np.linalg.norm(noise.noise().whiten(np.asarray(factor.unwhitenedError(values), dtype=float))))
-    return float(noise.robust().weight(r))
+    return float(noise.robust().weight(r)) if np.isfinite(r) else float("nan")
 
 
 def reweighted(factor, weight: float):
@@ -554,8 +548,8 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     * the blended attitude guess (:func:`attitude_gain`): with the INS attitude
       as the guess, the previous pose crossed the 1e-4 rad threshold at every
       update, and each relinearisation costs GTSAM a walk over the whole tree and
-      every value; the per-update cost grew with the mission (ascent median
-      5.5 ms, p99 13 ms; after: 2.6 / 6.5 ms);
+      every value; the per-update cost grew with the mission (update median in
+      the ascent 5.5 → 2.6 ms, whole-run p99 13.3 → 6.5 ms);
     * ``partial_check``: GTSAM's relinearisation check descends from the root
       only (``enablePartialRelinearizationCheck``) instead of visiting every
       variable;
@@ -603,8 +597,8 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
         wildfire_threshold = WILDFIRE_THRESHOLD if fixed_lag_engine == "gtsam" and fixed_lag else WILDFIRE_THRESHOLD_FULL
     params = isam2_params(relinearize_threshold, relinearize_skip, wildfire_threshold, relinearize, partial_check)
     engine_kind = "isam2" if lag_s is None else fixed_lag_engine
-    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening, re-weighting)
-    smoother = _Smoother(params, lag_s, engine_kind, handover_period_s, root_layers_s, reweigh_passes, guesses)
+    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening of new factors)
+    smoother = _Smoother(params, lag_s, engine_kind, handover_period_s, root_layers_s, reweigh_passes)
     order, bounds = _step_slices(problem)
     gain = attitude_gain(problem)
     new_keys_at: dict[int, list[int]] = {}
@@ -650,7 +644,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
             items.append((factor, types[int(i)], float(f_time[int(i)])))
         if adcp == "chain":
             items = _regroup_adcp(items, problem)
-        items = _screen(items, guesses, rejected)
+        items, weights = _screen(items, guesses, rejected)
         graph = gtsam.NonlinearFactorGraph()
         stamps: dict[int, float] = {}
         for factor, _, _ in items:
@@ -664,7 +658,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
                 handover_at.append(k)
                 oldest_kept = _record_left(smoother, oldest_kept, k, final_p, final_v)
         try:
-            smoother.update(graph, values, stamps)
+            smoother.update(graph, values, stamps, weights=weights)
             pose = smoother.engine.calculateEstimatePose3(X(k))
             if not np.all(np.isfinite(pose.translation())):
                 raise RuntimeError("the update gave a non-finite pose estimate")
@@ -765,22 +759,33 @@ def _marginalised(guesses: gtsam.Values, last_touch: dict, t_oldest: float):
             yield key
 
 
-def _screen(items: list, guesses: gtsam.Values, rejected: list) -> list:
-    """Leave out the measurement factors whose error at the prediction is not finite."""
-    kept = []
+def _screen(items: list, guesses: gtsam.Values, rejected: list) -> tuple[list, list]:
+    """Leave out the measurement factors whose error at the prediction is not finite.
+
+    Returns the kept items and, for each, the robust weight at the prediction
+    (:func:`robust_weight`; None for a factor without a robust noise model or whose
+    error could not be evaluated), which the smoother's re-weighting starts from.
+    """
+    kept, weights = [], []
     for item in items:
         factor, kind, t = item
+        weight = None
         if kind not in STRUCTURAL_TYPES:
             try:
-                ok = np.isfinite(factor.error(guesses))
+                if isinstance(getattr(factor, "noiseModel", lambda: None)(), gtsam.noiseModel.Robust):
+                    weight = robust_weight(factor, guesses)
+                    ok = np.isfinite(weight)
+                else:
+                    ok = np.isfinite(factor.error(guesses))
             except UPDATE_ERRORS:  # a key the prediction lacks, or a failing factor: let the update decide
-                ok = True
+                ok, weight = True, None
             if not ok:
                 rejected.append({"stream": kind, "t0": t, "t1": t,
                                  "reason": "online: measurement not finite at the prediction (left out)"})
                 continue
         kept.append(item)
-    return kept
+        weights.append(weight)
+    return kept, weights
 
 
 def _recover(smoother: _Smoother, n_failed: int, items: list, values: gtsam.Values, stamps: dict,

@@ -66,6 +66,7 @@ from auvgraph import events
 from auvgraph.baselines.kalman import THESIS_PROCESS_NOISE, fuse
 from auvgraph.errors import InsufficientDataError
 from auvgraph.frames import interpolate_euler, rotation_nb
+from auvgraph.graph.config import sensor_fields
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
 from factors.imu import or_gate as thesis_or_gate
 
@@ -107,10 +108,10 @@ class BaselineConfig:
 def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineConfig:
     """``base`` with the sensor sigmas of the manifest's ``sensors`` block where given.
 
-    Recognised keys: ``water_track.sigma``, ``dvl.sigma``, ``dvl.sigma_fraction``;
-    with ``base.sigma_ins_from_sensors`` (the default) also
-    ``imu.accel_noise_density`` and ``attitude.sigma_roll`` / ``sigma_pitch`` for
-    σ_INS (:func:`ins_sigma_from_sensors`).
+    The block is read as the graph reads it (:func:`auvgraph.graph.config.sensor_fields`):
+    ``water_track.sigma``, ``dvl.sigma``, ``dvl.sigma_fraction``; with
+    ``base.sigma_ins_from_sensors`` (the default) also ``imu.accel_noise_density``
+    and the roll / pitch sigmas of ``attitude`` for σ_INS (:func:`ins_sigma_from_sensors`).
 
     σ_INS, the one reading here that is ours: the thesis defines σ²_INS as "the
     variance of INS acceleration measurements" in R, "the measurement noise
@@ -132,27 +133,15 @@ def config_for_mission(mission, base: BaselineConfig | None = None) -> BaselineC
     more closely (the thesis fused those two with the raw INS, :mod:`.comparison`).
     """
     base = base or BaselineConfig()
-    sensors = dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {})
-    changes = {}
-
-    def positive(block: str, key: str):
-        try:
-            x = float((sensors.get(block) or {}).get(key))
-        except (TypeError, ValueError):
-            return None
-        return x if np.isfinite(x) and x > 0 else None
-
-    for field_name, block, key in (("sigma_water_track", "water_track", "sigma"),
-                                   ("sigma_dvl", "dvl", "sigma"),
-                                   ("sigma_dvl_fraction", "dvl", "sigma_fraction")):
-        x = positive(block, key)
-        if x is not None:
-            changes[field_name] = x
+    fields = sensor_fields(dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {}))
+    changes = {name: fields[key] for name, key in (("sigma_water_track", "water_track_sigma"),
+                                                   ("sigma_dvl", "dvl_sigma"),
+                                                   ("sigma_dvl_fraction", "dvl_sigma_fraction"))
+               if key in fields}
     if base.sigma_ins_from_sensors:
-        density = positive("imu", "accel_noise_density")
-        if density is not None:
-            tilt = max(positive("attitude", "sigma_roll") or 0.0, positive("attitude", "sigma_pitch") or 0.0)
-            changes["sigma_ins"] = ins_sigma_from_sensors(density, base.filter_rate_hz, tilt)
+        if "accel_noise_density" in fields:
+            tilt = max(fields["attitude_sigma_rpy"][:2]) if "attitude_sigma_rpy" in fields else 0.0
+            changes["sigma_ins"] = ins_sigma_from_sensors(fields["accel_noise_density"], base.filter_rate_hz, tilt)
             changes["sigma_ins_source"] = "sensors"
         else:
             changes["sigma_ins_source"] = "fallback"

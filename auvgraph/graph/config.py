@@ -128,7 +128,7 @@ class GraphConfig:
         sensors = {}
         if mission is not None:
             sensors = dict(getattr(mission.manifest, "extra", {}).get("sensors", {}) or {})
-        updates.update(_sensor_updates(sensors))
+        updates.update(sensor_fields(sensors))
         if model is not None and getattr(model, "velocity_rms", None) is not None:
             rms = np.asarray(model.velocity_rms, dtype=float).ravel()
             if rms.size == 3 and np.all(np.isfinite(rms)) and np.all(rms > 0):
@@ -173,8 +173,12 @@ _IMU_KEYS = ("accel_noise_density", "gyro_noise_density", "accel_bias_rw", "gyro
              "accel_bias_sigma", "gyro_bias_sigma")
 
 
-def _sensor_updates(sensors: dict) -> dict:
-    """Map the manifest's ``sensors`` block to GraphConfig field updates."""
+def sensor_fields(sensors: dict) -> dict:
+    """Map the manifest's ``sensors`` block to GraphConfig field updates.
+
+    Only what the block gives (positive, finite numbers) appears; the one reader of
+    that block, for the graph and the baselines alike (see
+    :meth:`GraphConfig.from_mission` for the keys understood)."""
     out: dict = {}
 
     def num(d: dict, *names):

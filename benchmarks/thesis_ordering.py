@@ -4,7 +4,7 @@ The thesis (§5.4.2, Figure 5.8) ranks the descent methods by final position err
 % of the distance travelled: its proposed technique < conventional model-aided and
 DVL water-track aided INS < unaided INS. One shipped draw per mission says little
 about a rate, so this benchmark simulates tamar-m3..m6 (mean flow 0.30–0.86 m/s,
-Table 5.2) with ``SEEDS`` seeds each and runs ``thesis``, ``model-aided``,
+Table 5.2) with ``N_SEEDS`` seeds each and runs ``thesis``, ``model-aided``,
 ``water-track`` and ``unaided`` with the Gavia baseline model on every draw.
 
 Per scenario and pooled it reports the share of draws where
@@ -21,9 +21,11 @@ It does so for two settings of the filters' σ_INS (``CONFIGS``): the default,
 σ_INS from the mission's accelerometer noise (:func:`auvgraph.baselines.common.
 config_for_mission`, 0.0051 m/s² here), and the §5.3.3 step fluctuation 0.025
 m/s² (``sigma_ins_from_sensors=False``, the fallback without a sensors block), on
-the same draws. Measured: ordering on 19/24 draws with the default, 12/24 with
-0.025 m/s².
-Takes ~45 s (the simulation dominates). Usage: ``python -m benchmarks.thesis_ordering``
+the same draws. Measured (15 seeds each, 60 draws): the full ordering on 45/60 draws
+with the default and 40/60 with 0.025 m/s², Algorithm 1 falling back on 0/60 and 9/60,
+median thesis error 4.8 % and 7.8 % of the distance. (The earlier 19/24 against 12/24
+came from 6 seeds shared by the four scenarios, i.e. 6 independent noise draws.)
+Takes ~70 s (the simulation dominates). Usage: ``python -m benchmarks.thesis_ordering``
 (also prints every draw) or ``python -m benchmarks thesis_ordering``.
 """
 
@@ -40,9 +42,11 @@ from auvgraph.evaluate import solution_metrics
 from auvgraph.methods import SmoothOptions
 from auvgraph.model.modelfile import gavia_baseline
 from auvgraph.sim.scenarios import simulate_scenario
+from benchmarks.calibration import seeds_of
 
 SCENARIOS = ("tamar-m3", "tamar-m4", "tamar-m5", "tamar-m6")
-SEEDS = tuple(range(101, 107))  # 6 seeds; not the shipped datasets' seeds
+N_SEEDS = 15
+FIRST_SEED = 20_000  # each scenario its own block of seeds (seeds_of), none of the shipped datasets'.
 METHODS = {
     "thesis": thesis.solve,
     "model-aided": comparison.solve_model_aided,
@@ -86,17 +90,23 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
-def study(configs=CONFIGS, scenarios=SCENARIOS, seeds=SEEDS) -> dict:
-    """Every (scenario, seed) draw under each config, summarised per scenario and pooled."""
+def study(configs=CONFIGS, scenarios=SCENARIOS, n_seeds: int = N_SEEDS, first_seed: int = FIRST_SEED) -> dict:
+    """Every (scenario, seed) draw under each config, summarised per scenario and pooled.
+
+    Each scenario draws from its own block of seeds: with one seed the simulated
+    sensor noise is the same on every scenario (:func:`benchmarks.calibration.seeds_of`),
+    and the draws would not be independent."""
     rows: dict[str, list[dict]] = {label: [] for label in configs}
-    for name in scenarios:
-        for seed in seeds:
+    seeds_used: dict[str, list[int]] = {}
+    for index, name in enumerate(scenarios):
+        seeds_used[name] = list(seeds_of(index, n_seeds, first_seed))
+        for seed in seeds_used[name]:
             mission = simulate_scenario(name, seed=seed)
             for label, config in configs.items():
                 row = draw(mission, config)
                 row["scenario"], row["seed"] = name, seed
                 rows[label].append(row)
-    result: dict[str, object] = {"seeds": list(seeds)}
+    result: dict[str, object] = {"seeds": seeds_used}
     for label, got in rows.items():
         entry: dict[str, object] = {"pooled": summarise(got)}
         for name in scenarios:

@@ -87,10 +87,11 @@ eq 5.6 during the descent yields a current near zero, the forward pass decays
 from the surface value and the backward pass rises to the bottom-lock value,
 both at the step limit, the profile is V-shaped between the two anchors, and
 whether the passes meet at n/2 depends on (|c_surface| + |c_lock|) / 0.025 m/s²
-against the descent time (the shipped tamar-m4 then falls back, and 3 of 24
-seeded draws of tamar-m3..m6 did). The thesis' ordering (thesis < model-aided
-and water-track < unaided) held on 19 of 24 seeded draws of tamar-m3..m6 with
-the sensor σ_INS against 12 of 24 with 0.025 m/s² (benchmarks/thesis_ordering.py).
+against the descent time (the shipped tamar-m4 then falls back, and 9 of 60
+independently seeded draws of tamar-m3..m6 did). The thesis' ordering (thesis <
+model-aided and water-track < unaided) held on 45 of those 60 draws with the
+sensor σ_INS against 40 of 60 with 0.025 m/s², and Algorithm 1 never fell back
+with the sensor σ_INS (benchmarks/thesis_ordering.py).
 """
 
 from __future__ import annotations

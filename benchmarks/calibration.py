@@ -28,6 +28,7 @@ included).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -140,32 +141,33 @@ def causal_study(scenarios=CAUSAL_SCENARIOS, n_seeds: int = CAUSAL_SEEDS, first_
                  level: float = 0.95, **overrides) -> dict:
     """Calibration of the online smoother's causal estimate (what the vehicle knew then).
 
-    Per mission: the fraction of causal rows inside the 2-σ ellipse of the causal
-    sigmas, and d² of the causal error at the last keyframe before bottom lock."""
+    Per mission: :func:`solution_metrics` of the causal table as if it were the
+    trajectory (the same evaluated span and 2-σ test as the smoothed figures),
+    pooled with :func:`pooled_coverage`; and d² of the causal error at the last
+    keyframe before bottom lock."""
     model = gavia_baseline()
     solve = method_function("graph")
-    coverage, lock_d2 = [], []
+    rows, lock_d2 = [], []
     for index, name in enumerate(scenarios):
         for seed in seeds_of(index, n_seeds, first_seed):
             mission = simulate_scenario(name, seed=seed, **overrides)
             result = solve(mission, model, SmoothOptions(online=True))
-            causal, truth = result.extra_tables["causal.csv"], mission.truth
-            e = np.column_stack([causal[c] - np.interp(causal.t, truth.t, truth[c]) for c in ("north", "east")])
-            s = np.column_stack([causal["sigma_north"], causal["sigma_east"]])
-            d2 = np.sum((e / s) ** 2, axis=1)
-            ok = np.isfinite(d2)
-            coverage.append(float(np.mean(d2[ok] <= 4.0)))
+            causal = result.extra_tables["causal.csv"]
+            rows.append(solution_metrics(mission, dataclasses.replace(result, trajectory=causal)))
             t_lock = result.summary.get("bottom_lock_t")
-            if t_lock is not None:
-                k = int(np.searchsorted(causal.t, t_lock - 1e-9)) - 1
-                if k >= 0 and np.isfinite(d2[k]):
-                    lock_d2.append(float(d2[k]))
+            k = int(np.searchsorted(causal.t, t_lock - 1e-9)) - 1 if t_lock is not None else -1
+            if k >= 0:
+                truth = mission.truth
+                e = [causal[c][k] - np.interp(causal.t[k], truth.t, truth[c]) for c in ("north", "east")]
+                d2 = float((e[0] / causal["sigma_north"][k]) ** 2 + (e[1] / causal["sigma_east"][k]) ** 2)
+                if np.isfinite(d2):
+                    lock_d2.append(d2)
+    pooled = pooled_coverage(rows)
+    se = pooled["coverage_se"]
     n, k = len(lock_d2), int(np.sum(np.asarray(lock_d2) <= 4.0))
-    cov = np.asarray(coverage)
-    se = float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else None
-    return {"missions": len(cov), "pooled_coverage": float(cov.mean()),
-            "pooled_coverage_interval": None if se is None else [float(cov.mean()) - 1.96 * se,
-                                                                 float(cov.mean()) + 1.96 * se],
+    return {"missions": pooled["missions"], "pooled_coverage": pooled["coverage"],
+            "pooled_coverage_interval": None if se is None else [pooled["coverage"] - 1.96 * se,
+                                                                 pooled["coverage"] + 1.96 * se],
             "lock_inside": k, "lock_missions": n,
             "lock_inside_expected_range": list(binomial_acceptance(n, GAUSSIAN_2SIGMA_2D, level)),
             "mean_lock_nees": float(np.mean(lock_d2)) if n else None,

@@ -3,6 +3,9 @@ pipeline, and the online smoothers over the whole hour.
 
 Figures (``main() -> dict``), each with its target:
 
+Timed figures of the batch (end to end, bare solves) are the best of ``REPEATS``
+runs each, taken side by side.
+
 * ``end_to_end_s``: load the mission directory, ``--method graph`` exactly as the
   command line runs it (DVL false-lock pre-pass, graph, solve, sigmas), write the
   result directory (target ≤ 20 s). ``phases``: the same without the false-lock
@@ -47,6 +50,7 @@ from auvgraph.methods import SmoothOptions, method_function
 from auvgraph.model.modelfile import gavia_baseline
 
 SCENARIO = "bluewater-1h"
+REPEATS = 2  # end to end and bare solves: the best of this many, side by side
 TARGETS = {"end_to_end_s": 20.0, "end_to_end_over_bare": 2.0, "online_p99_ms": 10.0,
            "fixed_lag_rss_growth_pct": 10.0}
 
@@ -170,13 +174,18 @@ def main(fixed_lag_s: float = 30.0) -> dict:
         mission_dir = Path(tmp) / SCENARIO
         write_mission(simulate_scenario(SCENARIO), mission_dir)
 
-        out.update(_end_to_end(mission_dir, Path(tmp) / "result", model, options))
+        # best of REPEATS on both sides of the ratio (single runs varied 1.50–2.10 on this machine)
+        runs = [_end_to_end(mission_dir, Path(tmp) / f"result{i}", model, options) for i in range(REPEATS)]
+        out.update(min(runs, key=lambda r: r["end_to_end_s"]))
+        out["end_to_end_runs_s"] = [round(r["end_to_end_s"], 2) for r in runs]
         phases, mission, problem = _phases(mission_dir, model, options)
         out["phases"] = phases
 
-        bare = _bare(problem)
+        bare_runs = [_bare(problem) for _ in range(REPEATS)]
+        bare = {name: min(b[name] for b in bare_runs) for name in bare_runs[0]}
+        bare["runs"] = bare_runs
         out["bare_gtsam"] = bare
-        out["end_to_end_over_bare"] = out["end_to_end_s"] / min(bare.values())
+        out["end_to_end_over_bare"] = out["end_to_end_s"] / min(bare["lm_s"], bare["gauss_newton_s"])
         out["end_to_end_over_bare_lm"] = out["end_to_end_s"] / bare["lm_s"]
         out["target_ratio"] = TARGETS["end_to_end_over_bare"]
 

@@ -3,21 +3,34 @@ PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
+LOCK    := requirements.lock
 DEMO_MISSION := datasets/tamar-m5
 DEMO_OUT     := results/demo
 
-.PHONY: all venv demo test bench studies lint datasets table figures clean
+.PHONY: all venv lock demo test bench studies lint datasets table figures clean
 
 all: test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,archive]"
+# The environment is exactly the committed lock (every package pinned, with hashes); the
+# package itself goes in editable on top, with the build backend taken from the lock.
+$(STAMP): $(LOCK) pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
 	touch $(STAMP)
+
+# Re-resolve the lock from pyproject.toml. Pins already in the lock are kept unless named:
+# `make lock UPGRADE=rerun-sdk` moves that one package (and what it needs) to the newest
+# release the ranges allow; `make lock UPGRADE=all` moves everything. Then `make test`.
+UPGRADE ?=
+lock: | $(STAMP)
+	$(BIN)/uv pip compile pyproject.toml --extra test --extra archive --extra dev \
+	    --generate-hashes --universal --fork-strategy fewest --python-version 3.11 \
+	    --custom-compile-command "make lock" --quiet -o $(LOCK) \
+	    $(if $(filter all,$(UPGRADE)),--upgrade,$(addprefix --upgrade-package ,$(UPGRADE)))
 
 venv: $(STAMP)
 
@@ -37,7 +50,6 @@ studies: $(STAMP)
 	$(BIN)/python -m benchmarks calibration thesis_ordering
 
 lint: $(STAMP)
-	$(BIN)/python -m pip install --quiet "ruff>=0.5"
 	$(BIN)/ruff check auvgraph factors tests benchmarks
 
 datasets: $(STAMP)

@@ -58,6 +58,6 @@ def default_blueprint(labels: Sequence[str], *, truth: bool = True) -> rrb.Bluep
     )
     return rrb.Blueprint(
         rrb.Horizontal(world, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=TIMELINE, expanded=True),
+        rrb.TimePanel(timeline=TIMELINE, state="expanded"),
         collapse_panels=False,
     )

@@ -98,3 +98,26 @@ def make_tiny_mission(directory: str | Path, seconds: float = 4.0, seed: int = 0
 def tiny_mission(tmp_path: Path) -> Path:
     """Path of a valid few-second mission with every stream (see make_tiny_mission)."""
     return make_tiny_mission(tmp_path / "tiny")
+
+
+@pytest.fixture(scope="session")
+def verify_recording():
+    """``verify_recording(path)``: assert that Rerun's own ``rerun rrd verify`` accepts a
+    recording we wrote (the viewer binary ships with rerun-sdk, so its absence fails)."""
+    import os
+    import subprocess
+
+    from auvgraph.viz.view import find_rerun_binary
+
+    binary = find_rerun_binary()
+    assert binary is not None, "the rerun binary of rerun-sdk was not found"
+
+    def verify(path: Path) -> None:
+        run = subprocess.run([binary, "rrd", "verify", str(path)], capture_output=True, timeout=120,
+                             env={**os.environ, "RERUN_ANALYTICS": "0"})
+        said = run.stderr.decode()
+        assert run.returncode == 0, f"rerun rrd verify {path}: {said[-500:]}"
+        # A file that is not a recording at all is skipped with "0 files verified" and exit 0.
+        assert "1 file verified" in said, f"rerun rrd verify {path} verified nothing: {said[-300:]}"
+
+    return verify

@@ -92,11 +92,12 @@ def read_entities(path: Path) -> dict[str, dict[str, list]]:
 
 
 @pytest.fixture(scope="module")
-def written(tmp_path_factory):
+def written(tmp_path_factory, verify_recording):
     mission = make_mission()
     results = [make_result(mission, "graph", 1), make_result(mission, "thesis", 2, cov=True)]
     path = tmp_path_factory.mktemp("rrd") / "recording.rrd"
     contents = rec.write_recording(path, mission, results)
+    verify_recording(path)
     return mission, results, path, contents, read_entities(path)
 
 
@@ -252,6 +253,7 @@ def test_rerun_cli_verifies_and_compares(tmp_path):
         rec.write_recording(tmp_path / f"{name}.rrd", mission, [make_result(mission, "graph", 1)])
     verify = subprocess.run([binary, "rrd", "verify", str(tmp_path / "a.rrd")], capture_output=True, timeout=60)
     assert verify.returncode == 0, verify.stderr.decode()[-500:]
+    assert "1 file verified" in verify.stderr.decode()  # a non-recording is skipped with exit 0
     compare = subprocess.run([binary, "rrd", "compare", "--unordered", str(tmp_path / "a.rrd"),
                               str(tmp_path / "b.rrd")], capture_output=True, timeout=60)
     assert compare.returncode == 0, compare.stderr.decode()[-500:]
@@ -280,9 +282,10 @@ def test_body_to_ned_quaternion_yaw_90_points_east():
     assert Rotation.from_quat(q).apply([1.0, 0.0, 0.0])[0][2] < 0  # forward points up (down < 0)
 
 
-def test_smooth_cli_rrd_reads_back(tiny_mission, tmp_path):
+def test_smooth_cli_rrd_reads_back(tiny_mission, tmp_path, verify_recording):
     from auvgraph.cli.main import main
 
     assert main(["smooth", str(tiny_mission), "--out", str(tmp_path / "res"), "--method", "unaided", "--rrd"]) == 0
+    verify_recording(tmp_path / "res" / "recording.rrd")
     ent = read_entities(tmp_path / "res" / "recording.rrd")
     assert {"world", "world/unaided/track", "world/unaided/vehicle", "world/truth/track"} <= set(ent)

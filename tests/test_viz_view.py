@@ -90,13 +90,16 @@ def test_result_checks(tmp_path):
         view.result_recordings([a, other])
 
 
-def test_combined_blueprint_and_shared_recording_id(tmp_path):
+def test_combined_blueprint_and_shared_recording_id(tmp_path, verify_recording):
     a = make_result_dir(tmp_path, "graph")
     b = make_result_dir(tmp_path, "thesis")
+    for recording in (a / "recording.rrd", b / "recording.rrd"):
+        verify_recording(recording)
     ids = {store.recording_id for f in (a, b) for store in RrdReader(f / "recording.rrd").recordings()}
     assert len(ids) == 1  # one mission -> one recording id -> merged in the viewer
     assert view.recorded_labels(a / "recording.rrd") == ["graph"]
     out = view.write_combined_blueprint([a / "recording.rrd", b / "recording.rrd"], tmp_path / "both.rbl")
+    verify_recording(out)
     (bp,) = RrdReader(out).blueprints()
     assert bp.application_id == "auvgraph"
     text = ""

@@ -61,7 +61,8 @@ from auvgraph.model.parameters import HydroModel
 DERIVATIVE_WINDOW_S = 0.25
 DERIVATIVE_POLYORDER = 2
 
-#: |v|, |w| bound (m/s) of the fallback loop, so an unstable identified model stays finite.
+#: |v|, |w| bound (m/s) of the fallback loop, so an unstable identified model stays finite
+#: (also the surge bound of a model without ``speed_range``).
 LATERAL_BOUND = 20.0
 
 _INPUT_FIELDS = ("t", "rpm", "roll", "pitch", "yaw", "p", "q", "r", "p_dot", "q_dot", "r_dot")
@@ -308,6 +309,8 @@ def _phi1(z: float) -> float:
 
 
 def _surge_bounds(model: HydroModel) -> tuple[float, float]:
+    if model.speed_range is None:   # no fitted range: only the physical bound
+        return -LATERAL_BOUND, LATERAL_BOUND
     return model.speed_range[0] - 1.0, model.speed_range[1] + 1.0
 
 

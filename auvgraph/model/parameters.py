@@ -38,7 +38,12 @@ meaningful inside the range it was identified on, so the quadratic terms v|v| an
 w|w| are evaluated with v and w saturated at ``lateral_limit`` (0.5 m/s by
 default): beyond it the damping is the linear term plus a constant, which is
 stable whenever β4 < 0 (γ3 < 0). The surge state is clipped to
-``speed_range`` widened by 1 m/s on each side in the integrator.
+``speed_range`` widened by 1 m/s on each side in the integrator (when the model
+has a ``speed_range``).
+
+No vehicle constant lives here: the ranges default to None (unknown); an
+identified model takes them from its identification run, and the Gavia baseline's
+450–975 RPM and 0–2.8 m/s are in its model file (``auvgraph/model/data/``).
 """
 
 from __future__ import annotations
@@ -69,9 +74,11 @@ class HydroModel:
     thrust_coefficient:
         X_n in m/s² per RPM² (thrust acceleration ``X_n RPM|RPM|``).
     rpm_range:
-        RPM range over which the thrust law and the fit are valid (thesis: 450–975).
+        RPM range (min, max) the model was fitted on, from the identification run
+        itself (the Gavia baseline file says 450–975); None when unknown.
     speed_range:
-        Surge speed range (m/s) the model was fitted on.
+        Surge speed range (min, max, m/s) the model was fitted on; None when unknown
+        (the integrator then does not clip the surge).
     lateral_limit:
         |v|, |w| (m/s) beyond which the quadratic terms v|v|, w|w| are saturated.
     velocity_rms:
@@ -81,20 +88,25 @@ class HydroModel:
         ``{"alpha1": se, ...}`` standard errors of the identified parameters, or None.
     provenance:
         Free-form dict describing how the set was obtained (method, mission, ...).
+    validation:
+        The identification's validation figures (in-sample and held-out RMS per axis,
+        boundedness over the operating envelope, samples used and left out; see
+        :mod:`auvgraph.model.identification`), or None (models not identified here).
     """
 
     alpha: tuple
     beta: tuple
     gamma: tuple
     thrust_coefficient: float
-    rpm_range: tuple = (450.0, 975.0)
-    speed_range: tuple = (0.0, 2.8)
+    rpm_range: tuple | None = None
+    speed_range: tuple | None = None
     name: str = "unnamed"
     description: str = ""
     velocity_rms: tuple | None = None
     standard_errors: dict | None = None
     lateral_limit: float = 0.5
     provenance: dict | None = None
+    validation: dict | None = None
 
     def __post_init__(self) -> None:
         for attr, n in (("alpha", N_ALPHA), ("beta", N_BETA), ("gamma", N_GAMMA)):
@@ -103,8 +115,13 @@ class HydroModel:
                 raise ValueError(f"HydroModel.{attr} needs {n} values, got {len(values)}")
             object.__setattr__(self, attr, values)
         object.__setattr__(self, "thrust_coefficient", float(self.thrust_coefficient))
-        object.__setattr__(self, "rpm_range", tuple(float(x) for x in self.rpm_range))
-        object.__setattr__(self, "speed_range", tuple(float(x) for x in self.speed_range))
+        for attr in ("rpm_range", "speed_range"):
+            value = getattr(self, attr)
+            if value is not None:
+                value = tuple(float(x) for x in value)
+                if len(value) != 2:
+                    raise ValueError(f"HydroModel.{attr} needs (min, max), got {value!r}")
+                object.__setattr__(self, attr, value)
         if self.velocity_rms is not None:
             object.__setattr__(self, "velocity_rms", tuple(float(x) for x in self.velocity_rms))
 

@@ -27,7 +27,7 @@ $(STAMP): $(LOCK) pyproject.toml | $(BIN)/python
 # release the ranges allow; `make lock UPGRADE=all` moves everything. Then `make test`.
 UPGRADE ?=
 lock: | $(STAMP)
-	$(BIN)/uv pip compile pyproject.toml --extra test --extra archive --extra dev \
+	$(BIN)/uv pip compile pyproject.toml --all-extras \
 	    --generate-hashes --universal --fork-strategy fewest --python-version 3.11 \
 	    --custom-compile-command "make lock" --quiet -o $(LOCK) \
 	    $(if $(filter all,$(UPGRADE)),--upgrade,$(addprefix --upgrade-package ,$(UPGRADE)))

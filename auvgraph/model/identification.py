@@ -40,20 +40,20 @@ relative standard error exceeds 1 or its regressor column is ~zero.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from auvgraph.errors import InsufficientDataError, ModelFileError
+from auvgraph.errors import AuvgraphError, InsufficientDataError, ModelFileError
 from auvgraph.model.hydrodynamics import (
     ModelInputs,
     inputs_from_mission,
     regressors,
     simulate_water_velocity,
 )
-from auvgraph.model.modelfile import gavia_baseline
 from auvgraph.model.parameters import AXIS_NAMES, AXIS_PARAMETERS, HydroModel
 
 GRAVITY = 9.81
@@ -100,19 +100,7 @@ def _cumulative_trapezoid(t, x):
     return np.vstack([np.zeros((1, x.shape[1])), np.cumsum(steps, axis=0)])
 
 
-def reference_body_velocity(mission, max_dvl_gap: float = 2.5, rpm_jump: float = 20.0,
-                            spike_gate: float = 0.25):
-    """DVL-pinned IMU velocity and acceleration in body axes on the IMU times.
-
-    Returns ``(t, uvw, uvw_dot, valid)``: (N,), (N, 3) m/s, (N, 3) m/s², bool (N,).
-    ``valid`` is false where the nearest valid DVL fixes either side are more than
-    ``max_dvl_gap`` s apart (or outside the DVL record), and over the DVL intervals
-    around an RPM jump of more than ``rpm_jump`` between two samples: the surge
-    transient of a step (milliseconds with the baseline's stiffness) is not resolved
-    by the IMU samples, so the pinned velocity is wrong until the next DVL fix. Calm
-    water is assumed, so the DVL velocity over ground is the water-relative velocity.
-    Accelerometer spikes are removed first (:func:`reject_spikes`, gate ``spike_gate``).
-    """
+def _dvl_fixes(mission):
     if not mission.has("dvl"):
         raise InsufficientDataError(f"mission {mission.name} has no dvl.csv: identification "
                                     "needs DVL bottom lock")
@@ -121,13 +109,16 @@ def reference_body_velocity(mission, max_dvl_gap: float = 2.5, rpm_jump: float =
     ok &= np.isfinite(dvl["vx"]) & np.isfinite(dvl["vy"]) & np.isfinite(dvl["vz"])
     if ok.sum() < 2:
         raise InsufficientDataError(f"mission {mission.name} has fewer than two valid DVL fixes")
-    t_dvl = dvl.t[ok]
-    v_dvl = np.column_stack([dvl["vx"][ok], dvl["vy"][ok], dvl["vz"][ok]])
+    return dvl.t[ok], np.column_stack([dvl["vx"][ok], dvl["vy"][ok], dvl["vz"][ok]])
+
+
+def _pinned_velocity(mission, t_dvl, v_dvl, spike_gate: float):
+    """(t, v, acc, dvl_ok, n_spikes): the DVL-pinned IMU velocity (see the module doc)."""
     imu, att = mission.imu, mission.attitude
     t = imu.t
     roll = np.interp(t, att.t, att["roll"])
     pitch = np.interp(t, att.t, att["pitch"])
-    f, _ = reject_spikes(imu.as_array("fx", "fy", "fz"), spike_gate)
+    f, spikes = reject_spikes(imu.as_array("fx", "fy", "fz"), spike_gate)
     omega = imu.as_array("wx", "wy", "wz")
     g_b = gravity_body(roll, pitch)
     v = np.column_stack([np.interp(t, t_dvl, v_dvl[:, j]) for j in range(3)])
@@ -140,22 +131,143 @@ def reference_body_velocity(mission, max_dvl_gap: float = 2.5, rpm_jump: float =
     k = np.clip(np.searchsorted(t_dvl, t, side="right") - 1, 0, len(t_dvl) - 2)
     slope = (offset_fix[k + 1] - offset_fix[k]) / (t_dvl[k + 1] - t_dvl[k])[:, None]
     acc = acc + slope
-    valid = (t >= t_dvl[0]) & (t <= t_dvl[-1]) & ((t_dvl[k + 1] - t_dvl[k]) <= max_dvl_gap)
-    if mission.has("controls"):
-        ctl = mission.controls
-        jumps = ctl.t[1:][np.abs(np.diff(ctl["rpm"])) > rpm_jump]
-        if len(jumps):
-            j = np.searchsorted(t_dvl, jumps, side="right") - 1
-            lo = t_dvl[np.clip(j - 1, 0, len(t_dvl) - 1)]
-            hi = t_dvl[np.clip(j + 2, 0, len(t_dvl) - 1)]
-            bad = np.zeros(len(t) + 1, dtype=int)
-            np.add.at(bad, np.searchsorted(t, lo), 1)
-            np.add.at(bad, np.searchsorted(t, hi, side="right"), -1)
-            valid &= np.cumsum(bad)[:-1] == 0
+    return t, v, acc, k, int(np.count_nonzero(spikes))
+
+
+def _dvl_covered(t, t_dvl, k, max_dvl_gap: float) -> np.ndarray:
+    return (t >= t_dvl[0]) & (t <= t_dvl[-1]) & ((t_dvl[k + 1] - t_dvl[k]) <= max_dvl_gap)
+
+
+def _transient_mask(mission, t, t_dvl, rpm_jump: float) -> np.ndarray:
+    """True over the DVL intervals around an RPM change larger than ``rpm_jump``
+    between two logged samples (see :func:`reference_body_velocity`)."""
+    bad = np.zeros(len(t), dtype=bool)
+    if not mission.has("controls"):
+        return bad
+    ctl = mission.controls
+    jumps = ctl.t[1:][np.abs(np.diff(ctl["rpm"])) > rpm_jump]
+    if len(jumps):
+        j = np.searchsorted(t_dvl, jumps, side="right") - 1
+        lo = t_dvl[np.clip(j - 1, 0, len(t_dvl) - 1)]
+        hi = t_dvl[np.clip(j + 2, 0, len(t_dvl) - 1)]
+        count = np.zeros(len(t) + 1, dtype=int)
+        np.add.at(count, np.searchsorted(t, lo), 1)
+        np.add.at(count, np.searchsorted(t, hi, side="right"), -1)
+        bad = np.cumsum(count)[:-1] != 0
+    return bad
+
+
+def _rpm_jump(mission, config: "IdentificationConfig") -> float:
+    """The RPM-step threshold of a run: ``rpm_step_fraction`` × its median positive RPM."""
+    if not mission.has("controls"):
+        return np.inf
+    rpm = np.asarray(mission.controls["rpm"], dtype=float)
+    positive = rpm[rpm > 0]
+    return config.rpm_step_fraction * float(np.median(positive)) if positive.size else np.inf
+
+
+def reference_body_velocity(mission, max_dvl_gap: float = 2.5, rpm_jump: float | None = None,
+                            spike_gate: float = 0.25):
+    """DVL-pinned IMU velocity and acceleration in body axes on the IMU times.
+
+    Returns ``(t, uvw, uvw_dot, valid)``: (N,), (N, 3) m/s, (N, 3) m/s², bool (N,).
+    ``valid`` is false where the nearest valid DVL fixes either side are more than
+    ``max_dvl_gap`` s apart (or outside the DVL record), and over the DVL intervals
+    around an RPM jump of more than ``rpm_jump`` between two logged samples (default
+    ``IdentificationConfig.rpm_step_fraction`` × the run's median positive RPM, so the
+    threshold scales with the vehicle's propeller): a fast surge transient is not
+    resolved by the IMU samples, so the pinned velocity is wrong until the next DVL
+    fix. Calm water is assumed, so the DVL velocity over ground is the water-relative
+    velocity. Accelerometer spikes are removed first (:func:`reject_spikes`).
+    """
+    t_dvl, v_dvl = _dvl_fixes(mission)
+    t, v, acc, k, _ = _pinned_velocity(mission, t_dvl, v_dvl, spike_gate)
+    jump = _rpm_jump(mission, IdentificationConfig()) if rpm_jump is None else rpm_jump
+    valid = _dvl_covered(t, t_dvl, k, max_dvl_gap) & ~_transient_mask(mission, t, t_dvl, jump)
     return t, v, acc, valid
 
 
 # --- identification data -------------------------------------------------------------------
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """What :func:`identification_data` keeps, and the thrust identifiability test.
+
+    No field is a vehicle constant: every range is taken from the run itself.
+
+    ``rate_hz``: block-mean rate of y and H (Hz). ``max_dvl_gap``: longest interval
+    between valid DVL fixes the pinned velocity bridges (s). ``min_segment_s``:
+    shortest contiguous stretch kept (s). ``spike_gate``: accelerometer spike gate
+    (m/s², :func:`reject_spikes`). ``rpm_step_fraction``: an RPM change between two
+    logged samples larger than this fraction of the run's median RPM is a step whose
+    DVL interval is left out (0.03: 21 rpm at 700 rpm, 60 rpm at 2000 rpm).
+
+    Thrust (see :func:`thrust_identifiability`): X_n is identified when the free fit
+    gives X_n > 0 with relative standard error ≤ ``thrust_max_relative_se``, the
+    variance inflation factor of the RPM|RPM| column against the other surge columns
+    is ≤ ``thrust_max_vif``, and the simulated surge RMS of the free fit is within
+    ``thrust_tolerance`` of the held fit's. ``thrust_profile_tau``: surge time
+    constants (s) whose thrust scales the held-X_n profile tries when no start model
+    is given.
+    """
+
+    rate_hz: float = 10.0
+    max_dvl_gap: float = 2.5
+    min_segment_s: float = 5.0
+    spike_gate: float = 0.25
+    rpm_step_fraction: float = 0.03
+    thrust_max_relative_se: float = 0.1
+    thrust_max_vif: float = 1000.0
+    thrust_tolerance: float = 0.1
+    thrust_profile_tau: tuple = tuple(float(x) for x in np.round(np.logspace(-3, 2, 11), 6))
+
+
+#: Why samples are left out, in the order the reasons are assigned (each sample counts once).
+LEFT_OUT_REASONS = (
+    "no DVL fix within max_dvl_gap (DVL gap, or outside the DVL record)",
+    "RPM <= 0 (e-brake, propeller stopped or reversed)",
+    "RPM step transient (DVL interval around the step)",
+    "outside the requested segments",
+    "stretch shorter than min_segment_s",
+    "incomplete block at a stretch end",
+)
+
+
+@dataclass
+class DataUsage:
+    """What :func:`identification_data` used and left out (IMU samples).
+
+    ``total`` samples in the run, ``used`` in whole blocks of the kept stretches;
+    ``left_out`` reason → count (:data:`LEFT_OUT_REASONS`, each sample counted under
+    the first reason that applies); ``spikes_replaced`` accelerometer samples
+    interpolated (still used); ``envelope`` the operating range of the used data
+    (rpm, u, v, w, pitch, roll: [min, max]; p, q, r: max |.|) and ``rpm_step``
+    the step threshold applied.
+    """
+
+    total: int
+    used: int
+    left_out: dict
+    spikes_replaced: int
+    envelope: dict
+    rpm_step: float
+
+    def as_dict(self) -> dict:
+        return {"total": self.total, "used": self.used, "left_out": dict(self.left_out),
+                "spikes_replaced": self.spikes_replaced, "rpm_step": self.rpm_step}
+
+    def text(self) -> str:
+        lines = [f"data: {self.used} of {self.total} samples used "
+                 f"({100.0 * self.used / max(self.total, 1):.1f} %), "
+                 f"{self.spikes_replaced} accelerometer spikes replaced"]
+        for reason, n in self.left_out.items():
+            if n:
+                lines.append(f"  left out {n:7d}: {reason}")
+        env = self.envelope
+        lines.append("  envelope: " + ", ".join(
+            f"{k} {v[0]:.4g}..{v[1]:.4g}" for k, v in env.items() if isinstance(v, list)))
+        return "\n".join(lines)
+
+
 @dataclass
 class IdentificationData:
     """Block-averaged y, H per axis, and the full-rate signals for simulation.
@@ -163,7 +275,8 @@ class IdentificationData:
     ``h`` = (H_u, H_v, H_w) block means; ``acc`` (N, 3) block-mean reference
     accelerations; ``thrust`` block mean of RPM|RPM| (the thrust regressor);
     ``t`` block centre times; ``inputs``/``uvw``/``valid`` at the IMU rate;
-    ``segments`` the contiguous valid (t0, t1) intervals.
+    ``segments`` the contiguous valid (t0, t1) intervals; ``usage`` the
+    :class:`DataUsage` report.
     """
 
     t: np.ndarray
@@ -175,9 +288,23 @@ class IdentificationData:
     uvw: np.ndarray
     valid: np.ndarray
     segments: list = field(default_factory=list)
+    usage: DataUsage | None = None
 
     def __len__(self) -> int:
         return len(self.t)
+
+    def blocks(self, mask) -> "IdentificationData":
+        """The same data restricted to the blocks where ``mask`` is true (for
+        cross-validation; the full-rate signals and segments are kept)."""
+        mask = np.asarray(mask, dtype=bool)
+        return dataclasses.replace(self, t=self.t[mask], h=tuple(x[mask] for x in self.h),
+                                   acc=self.acc[mask], thrust=self.thrust[mask],
+                                   uvw_blocks=self.uvw_blocks[mask])
+
+    @property
+    def speed_scale(self) -> float:
+        """Median |u| (m/s) of the used data: the vehicle's own speed scale."""
+        return float(np.median(np.abs(self.uvw[self.valid, 0]))) if self.valid.any() else 0.0
 
 
 def _named_segments(mission, segments) -> list[tuple[float, float]] | None:
@@ -208,41 +335,77 @@ def _contiguous(t: np.ndarray, mask: np.ndarray, min_length: float) -> list[tupl
     return runs
 
 
-def identification_data(mission, model: HydroModel | None = None, rate_hz: float = 10.0,
-                        segments=None, min_segment_s: float = 5.0,
-                        max_dvl_gap: float = 2.5) -> IdentificationData:
+def _envelope(uvw, inputs: ModelInputs, used) -> dict:
+    def span(x):
+        return [float(np.min(x)), float(np.max(x))]
+
+    return {"rpm": span(inputs.rpm[used]), "u": span(uvw[used, 0]), "v": span(uvw[used, 1]),
+            "w": span(uvw[used, 2]), "pitch": span(inputs.pitch[used]),
+            "roll": span(inputs.roll[used]),
+            "p": float(np.max(np.abs(inputs.p[used]))), "q": float(np.max(np.abs(inputs.q[used]))),
+            "r": float(np.max(np.abs(inputs.r[used])))}
+
+
+def identification_data(mission, model: HydroModel | None = None, rate_hz: float | None = None,
+                        segments=None, min_segment_s: float | None = None,
+                        max_dvl_gap: float | None = None,
+                        config: IdentificationConfig | None = None) -> IdentificationData:
     """y and H (Table 2.2) of a mission, block-averaged at ``rate_hz`` (see module doc).
 
-    ``model`` supplies ``rpm_range`` (default the Gavia baseline's 450–975 RPM);
+    Every valid sample of the run is used: only samples without DVL support, with
+    RPM ≤ 0, in an RPM step's DVL interval, outside ``segments`` or in stretches
+    shorter than ``min_segment_s`` are left out, and ``usage`` counts each reason. No
+    range comes from a model: ``model`` is accepted for compatibility and not used.
     ``segments`` restricts the data to named manifest segments or (t0, t1) pairs.
+    ``rate_hz``, ``min_segment_s`` and ``max_dvl_gap`` override ``config``.
     """
-    model = model or gavia_baseline()
+    del model  # the data alone decide (no vehicle window)
+    cfg = config or IdentificationConfig()
+    cfg = dataclasses.replace(cfg, **{k: float(v) for k, v in
+                                      (("rate_hz", rate_hz), ("min_segment_s", min_segment_s),
+                                       ("max_dvl_gap", max_dvl_gap)) if v is not None})
     inputs = inputs_from_mission(mission)
-    t, uvw, acc, valid = reference_body_velocity(mission, max_dvl_gap)
-    valid = valid & (inputs.rpm >= model.rpm_range[0]) & (inputs.rpm <= model.rpm_range[1])
+    t_dvl, v_dvl = _dvl_fixes(mission)
+    t, uvw, acc, k, n_spikes = _pinned_velocity(mission, t_dvl, v_dvl, cfg.spike_gate)
+    jump = _rpm_jump(mission, cfg)
     ranges = _named_segments(mission, segments)
+    inside = np.ones(len(t), dtype=bool)
     if ranges is not None:
-        inside = np.zeros(len(t), dtype=bool)
+        inside[:] = False
         for t0, t1 in ranges:
             inside |= (t >= t0) & (t <= t1)
-        valid &= inside
-    runs = _contiguous(t, valid, min_segment_s)
+    masks = (~_dvl_covered(t, t_dvl, k, cfg.max_dvl_gap), ~(inputs.rpm > 0),
+             _transient_mask(mission, t, t_dvl, jump), ~inside)
+    left_out = {}
+    remaining = np.ones(len(t), dtype=bool)
+    for reason, bad in zip(LEFT_OUT_REASONS, masks):
+        left_out[reason] = int(np.count_nonzero(remaining & bad))
+        remaining &= ~bad
+    runs = _contiguous(t, remaining, cfg.min_segment_s)
     if not runs:
         raise InsufficientDataError(
-            f"mission {mission.name} has no stretch of {min_segment_s:g} s with DVL lock and RPM "
-            f"in {model.rpm_range[0]:g}–{model.rpm_range[1]:g}")
+            f"mission {mission.name} has no stretch of {cfg.min_segment_s:g} s with DVL lock "
+            f"and positive RPM")
     valid = np.zeros(len(t), dtype=bool)
     for i0, i1 in runs:
         valid[i0:i1] = True
+    left_out[LEFT_OUT_REASONS[4]] = int(np.count_nonzero(remaining & ~valid))
     h_u, h_v, h_w = regressors(uvw, inputs)
     rpm2 = inputs.rpm * np.abs(inputs.rpm)
     dt = float(np.median(np.diff(t)))
-    block = max(1, int(round(1.0 / (rate_hz * dt))))
+    block = max(1, int(round(1.0 / (cfg.rate_hz * dt))))
     # Blocks inside each run (whole blocks only); the means of every signal.
     starts = np.concatenate([np.arange(i0, i1 - block + 1, block) for i0, i1 in runs])
     if len(starts) < 12:
         raise InsufficientDataError(f"mission {mission.name} has too little valid data "
                                     f"({len(starts)} blocks) to identify the model")
+    used = np.zeros(len(t), dtype=bool)
+    for s in range(block):
+        used[starts + s] = True
+    left_out[LEFT_OUT_REASONS[5]] = int(np.count_nonzero(valid & ~used))
+    usage = DataUsage(total=len(t), used=int(used.sum()), left_out=left_out,
+                      spikes_replaced=n_spikes, envelope=_envelope(uvw, inputs, used),
+                      rpm_step=float(jump))
 
     def means(x):
         x2 = x.reshape(len(x), -1)
@@ -253,7 +416,7 @@ def identification_data(mission, model: HydroModel | None = None, rate_hz: float
     return IdentificationData(
         t=means(t), h=(means(h_u), means(h_v), means(h_w)), acc=means(acc), thrust=means(rpm2),
         uvw_blocks=means(uvw), inputs=inputs, uvw=uvw, valid=valid,
-        segments=[(float(t[i0]), float(t[i1 - 1])) for i0, i1 in runs])
+        segments=[(float(t[i0]), float(t[i1 - 1])) for i0, i1 in runs], usage=usage)
 
 
 # --- estimators ----------------------------------------------------------------------------
@@ -333,7 +496,10 @@ class IdentificationReport:
     (NaN for held parameters); ``identifiable`` by name (False for held or poorly
     excited parameters); ``fit_rms`` (u, v, w) m/s of the simulated velocity against
     the reference over the data segments; ``acceleration_rms`` per axis (m/s²) of the
-    regression residual; ``condition`` per axis (scaled-H condition number).
+    regression residual; ``condition`` per axis (condition number of the
+    column-scaled H, :func:`column_scale`); ``usage`` the :class:`DataUsage`;
+    ``thrust`` the :class:`ThrustDecision`; ``validation`` the
+    :class:`ValidationReport` (None when skipped).
     """
 
     model: HydroModel
@@ -347,6 +513,9 @@ class IdentificationReport:
     segments: list
     held: tuple = ()
     notes: tuple = ()
+    usage: "DataUsage | None" = None
+    thrust: "ThrustDecision | None" = None
+    validation: "ValidationReport | None" = None
 
     def text(self) -> str:
         """The printed summary: parameters, standard errors and fit per axis."""
@@ -372,6 +541,10 @@ class IdentificationReport:
                      + ("  held" if "thrust_coefficient" in self.held else
                         ("" if self.identifiable.get("thrust_coefficient") else "  unidentifiable")))
         lines += [f"note: {n}" for n in self.notes]
+        if self.usage is not None:
+            lines.append(self.usage.text())
+        if self.validation is not None:
+            lines.append(self.validation.text())
         return "\n".join(lines)
 
 
@@ -387,22 +560,38 @@ def fitted_lateral_limit(data: IdentificationData, margin: float = 1.5,
     return float(max(floor, margin * lateral.max())) if lateral.size else floor
 
 
-def _simulate_segments(model: HydroModel, data: IdentificationData, stride: int = 1):
-    """Simulated and reference velocity over the data segments (v0 from the reference).
-
-    With ``stride`` > 1 the model is driven by every ``stride``-th input sample (the
-    rate derivatives are already smoothed, so this only thins the grid).
-    """
+def _simulate_ranges(model: HydroModel, data: IdentificationData, ranges, stride: int = 1):
+    """Simulated and reference velocity over (t0, t1) ranges, each simulated open loop
+    from the reference at its start. With ``stride`` > 1 the model is driven by every
+    ``stride``-th input sample (the rate derivatives are already smoothed, so this only
+    thins the grid)."""
     sims, refs = [], []
     t = data.inputs.t
-    for t0, t1 in data.segments:
+    for t0, t1 in ranges:
         idx = np.flatnonzero((t >= t0) & (t <= t1))[::stride]
         if len(idx) < 2:
             continue
         seg = data.inputs.select(idx)
         sims.append(simulate_water_velocity(model, seg, v0=data.uvw[idx[0]]))
         refs.append(data.uvw[idx])
+    if not sims:
+        return np.empty((0, 3)), np.empty((0, 3))
     return np.vstack(sims), np.vstack(refs)
+
+
+def _simulate_segments(model: HydroModel, data: IdentificationData, stride: int = 1):
+    """Simulated and reference velocity over the data segments (v0 from the reference)."""
+    return _simulate_ranges(model, data, data.segments, stride)
+
+
+def _rms(sim: np.ndarray, ref: np.ndarray) -> tuple:
+    """Per-axis RMS of sim − ref (inf where the simulation is not finite, NaN if empty)."""
+    if len(sim) == 0:
+        return (float("nan"),) * 3
+    err = sim - ref
+    rms = np.sqrt(np.mean(np.where(np.isfinite(err), err, 0.0) ** 2, axis=0))
+    rms = np.where(np.all(np.isfinite(err), axis=0), rms, np.inf)
+    return tuple(float(x) for x in rms)
 
 
 def predicted_velocity(model: HydroModel, data: IdentificationData):
@@ -418,8 +607,7 @@ def predicted_velocity(model: HydroModel, data: IdentificationData):
 
 def fit_rms(model: HydroModel, data: IdentificationData) -> tuple:
     """RMS (u, v, w) m/s of the simulated minus the reference velocity over the segments."""
-    sim, ref = _simulate_segments(model, data)
-    return tuple(float(x) for x in np.sqrt(np.mean((sim - ref) ** 2, axis=0)))
+    return _rms(*_simulate_segments(model, data))
 
 
 def _axis_problem(data: IdentificationData, axis: str, model: HydroModel, identify_thrust: bool,
@@ -445,9 +633,24 @@ def _free_mask(axis: str, current_terms: bool, extra_held=()) -> np.ndarray:
     return free
 
 
+def column_scale(H) -> np.ndarray:
+    """RMS of each regressor column (1 for a zero column): the scaling of every fit.
+
+    Dividing each column by its RMS makes the problem invariant to the units and size
+    of the regressors: a propeller at 200 or 2000 rpm gives RPM|RPM| columns 100×
+    apart, the scaled problem (and its condition number) is the same.
+    """
+    scale = np.sqrt(np.mean(np.asarray(H, dtype=float) ** 2, axis=0))
+    return np.where(scale > 1e-12, scale, 1.0)
+
+
 def _linear_fit(data: IdentificationData, start: HydroModel, method: str, forgetting: float,
                 identify_thrust: bool, current_terms: bool, explicit_start: bool) -> dict:
-    """LS or RLS on every axis; the parameters, standard errors and diagnostics."""
+    """LS or RLS on every axis; the parameters, standard errors and diagnostics.
+
+    Both run on column-scaled regressors (:func:`column_scale`); RLS starts from the
+    thesis' Θ = 1 (in physical units) with P0 = 1e6 I in the scaled units.
+    """
     out = {"theta": {}, "se": {}, "identifiable": {}, "condition": {}, "acc_rms": [], "held": [],
            "thrust": start.thrust_coefficient, "thrust_se": float("nan")}
     for axis in AXIS_NAMES:
@@ -457,7 +660,9 @@ def _linear_fit(data: IdentificationData, start: HydroModel, method: str, forget
         theta_ls, cov, resid_rms, cond = least_squares_fit(H, y)
         se = np.sqrt(np.abs(np.diag(cov)))
         if method == "rls":
-            theta = RecursiveLeastSquares(H.shape[1], forgetting).run(H, y)[-1]
+            scale = column_scale(H)
+            rls = RecursiveLeastSquares(H.shape[1], forgetting, theta0=scale.copy())
+            theta = rls.run(H / scale, y)[-1] / scale
             resid_rms = float(np.sqrt(np.mean((y - H @ theta) ** 2)))
         else:
             theta = theta_ls
@@ -489,81 +694,434 @@ def _linear_fit(data: IdentificationData, start: HydroModel, method: str, forget
 def _model_from_fit(start: HydroModel, fit: dict, data: IdentificationData, name: str) -> HydroModel:
     return start.replace(alpha=tuple(fit["theta"]["surge"]), beta=tuple(fit["theta"]["sway"]),
                          gamma=tuple(fit["theta"]["heave"]), thrust_coefficient=fit["thrust"],
-                         name=name, standard_errors=None, velocity_rms=None,
+                         name=name, standard_errors=None, velocity_rms=None, validation=None,
                          lateral_limit=fitted_lateral_limit(data))
 
 
-def identify(mission, method: str = "ls", forgetting: float = 1.0, identify_thrust: bool = False,
-             segments=None, current_terms: bool = False, rate_hz: float = 10.0,
+def _neutral_start() -> HydroModel:
+    """The start of an identification from the data alone: zeros, no ranges."""
+    return HydroModel(alpha=(0.0,) * 11, beta=(0.0,) * 10, gamma=(0.0,) * 6,
+                      thrust_coefficient=0.0, name="data-only start")
+
+
+# --- the thrust coefficient ------------------------------------------------------------------
+def thrust_collinearity(data: IdentificationData, current_terms: bool = False) -> float:
+    """Variance inflation factor of the RPM|RPM| column against the other surge columns.
+
+    VIF = 1 / (1 − R²), R² of the (scaled) RPM|RPM| block means regressed on the free
+    surge columns and a constant. In a quasi-static surge (a surge time constant well
+    below the block period) u follows the RPM, u|u| is nearly proportional to
+    RPM|RPM| and the VIF is in the thousands (trevallyn-id: ≈ 3000); RPM steps that a
+    slower vehicle's speed follows with a visible lag bring it down (≈ 500 at a 0.5 s
+    time constant, ≈ 3 at 2 s in the same manoeuvre).
+    """
+    free = _free_mask("surge", current_terms)
+    H = data.h[0][:, free]
+    x = data.thrust / column_scale(data.thrust[:, None])[0]
+    A = np.column_stack([H / column_scale(H), np.ones(len(x))])
+    coef, *_ = np.linalg.lstsq(A, x, rcond=None)
+    resid = x - A @ coef
+    total = float(np.sum((x - x.mean()) ** 2))
+    if total <= 0:
+        return float("inf")
+    r2 = 1.0 - float(resid @ resid) / total
+    return float(1.0 / max(1.0 - r2, 1e-15))
+
+
+def _surge_rms(model: HydroModel, data: IdentificationData) -> float:
+    return fit_rms(model, data)[0]
+
+
+def _thrust_profile(data: IdentificationData, base: HydroModel, current_terms: bool,
+                    explicit_start: bool, config: IdentificationConfig) -> tuple[float, list]:
+    """Held X_n chosen by the output error when the data do not identify it.
+
+    For each surge time constant τ of ``config.thrust_profile_tau`` the thrust scale
+    X_n = ū / (2 τ RPM̄²) (quadratic drag: the thrust at the median RPM̄ balances the
+    drag at the median speed ū, and ∂u̇/∂u = −2 X_n RPM̄² / ū), the other parameters
+    are fitted by LS with that X_n held, and the surge is simulated over the segments.
+    Returns the X_n of the lowest simulated surge RMS and the rows (τ, X_n, RMS). In
+    a quasi-static surge the RMS is flat for every τ below the block period (the drag
+    terms absorb the scale) and grows for slower ones.
+    """
+    used = data.valid
+    rpm = float(np.median(np.abs(data.inputs.rpm[used])))
+    speed = max(data.speed_scale, 1e-3)
+    rows = []
+    for tau in config.thrust_profile_tau:
+        x_n = speed / (2.0 * tau * rpm ** 2)
+        st = base.replace(thrust_coefficient=x_n)
+        fit = _linear_fit(data, st, "ls", 1.0, False, current_terms, explicit_start)
+        rows.append((float(tau), float(x_n), _surge_rms(_model_from_fit(st, fit, data, "p"), data)))
+    best = min(rows, key=lambda r: (r[2] if np.isfinite(r[2]) else np.inf))
+    return best[1], rows
+
+
+@dataclass
+class ThrustDecision:
+    """How X_n was obtained: ``identified`` or held at ``value`` from ``source``;
+    the free fit's value, standard error, relative standard error, the VIF
+    (:func:`thrust_collinearity`), the simulated surge RMS of the free and held fits,
+    the checks by name and the ``profile`` rows (τ, X_n, surge RMS) when one ran."""
+
+    mode: str
+    identified: bool
+    value: float
+    source: str
+    free_value: float = float("nan")
+    free_se: float = float("nan")
+    relative_se: float = float("nan")
+    vif: float = float("nan")
+    surge_rms_free: float = float("nan")
+    surge_rms_held: float = float("nan")
+    checks: dict = field(default_factory=dict)
+    profile: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "identified": self.identified, "value": self.value,
+                "source": self.source, "free_value": self.free_value, "free_se": self.free_se,
+                "relative_se": self.relative_se, "vif": self.vif,
+                "surge_rms_free": self.surge_rms_free, "surge_rms_held": self.surge_rms_held,
+                "checks": dict(self.checks)}
+
+    def note(self) -> str:
+        if self.identified:
+            return (f"thrust coefficient identified: X_n = {self.value:.4g} ± {self.free_se:.2g} "
+                    f"(relative SE {self.relative_se:.3f}, VIF {self.vif:.3g}, surge RMS "
+                    f"{self.surge_rms_free:.4f} m/s against {self.surge_rms_held:.4f} held)")
+        if self.mode == "hold":
+            return f"thrust coefficient held at {self.value:.4g} ({self.source}; --no-thrust)"
+        failed = ", ".join(k for k, ok in self.checks.items() if not ok)
+        return (f"thrust coefficient not identifiable ({failed} failed): the fit with X_n free "
+                f"gave X_n = {self.free_value:.3g} (± {self.free_se:.2g}, VIF {self.vif:.3g}) "
+                f"and surge RMS {self.surge_rms_free:.4f} m/s against "
+                f"{self.surge_rms_held:.4f} m/s with X_n held at {self.value:.4g} "
+                f"({self.source}); kept the held value (the drag terms absorb it)")
+
+
+def _thrust_mode(identify_thrust) -> str:
+    if identify_thrust in (None, "auto"):
+        return "auto"
+    if identify_thrust is True or identify_thrust == "force":
+        return "force"
+    if identify_thrust is False or identify_thrust == "hold":
+        return "hold"
+    raise ValueError(f"identify_thrust must be 'auto', True/'force' or False/'hold', "
+                     f"got {identify_thrust!r}")
+
+
+# --- validation ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ValidationConfig:
+    """Thresholds of the validation an identified model must pass before it is written.
+
+    Relative to the vehicle's own speed scale ū (median surge speed of the run), so no
+    vehicle constant is needed: the simulated (open-loop) RMS in-sample and held out
+    must not exceed ``surge_rms_fraction`` · ū in surge (5 %: 0.10 m/s at 2 m/s) and
+    ``lateral_rms_fraction`` · ū in sway and heave (3 %: 0.06 m/s at 2 m/s).
+
+    Cross-validation: the used blocks are cut into ``folds`` × ``blocks_per_fold``
+    consecutive time blocks, dealt to the folds in turn (every fold sees every part of
+    the run); each fold is simulated with the model fitted on the other folds.
+
+    Boundedness: the model (without its surge clip) is run open loop at constant
+    inputs on an ``envelope_points`` × ``envelope_points`` grid of the RPM and pitch
+    range seen, for ``settle_time_constants`` × its slowest lateral time constant
+    (between ``settle_min_s`` and ``settle_max_s`` s), from the median speed; it is
+    bounded when every run stays finite, |u| ≤ ``bound_factor`` × the largest |u| seen,
+    |v|, |w| ≤ ``bound_factor`` × max(largest |v|, |w| seen, 5 % of ū), the final
+    surge is positive, and the last 10 % of every run moves by less than
+    ``settle_fraction`` · ū (a steady state, not a slow divergence).
+    """
+
+    surge_rms_fraction: float = 0.05
+    lateral_rms_fraction: float = 0.03
+    folds: int = 4
+    blocks_per_fold: int = 5
+    envelope_points: int = 4
+    settle_time_constants: float = 5.0
+    settle_min_s: float = 60.0
+    settle_max_s: float = 300.0
+    bound_factor: float = 2.0
+    settle_fraction: float = 0.01
+
+
+@dataclass
+class ValidationReport:
+    """Result of :func:`validate_model` (see :class:`ValidationConfig`); ``as_dict``
+    is the model file's ``validation`` object."""
+
+    speed_scale: float
+    limits: tuple
+    in_sample_rms: tuple
+    held_out_rms: tuple
+    segment_rms: list
+    bounded: bool
+    bounded_detail: str
+    passed: bool
+    reasons: list
+    config: ValidationConfig
+    samples: dict = field(default_factory=dict)
+    envelope: dict = field(default_factory=dict)
+    accepted_poor_fit: bool = False
+
+    def as_dict(self) -> dict:
+        return {"thresholds": {**dataclasses.asdict(self.config),
+                               "surge_rms_limit": self.limits[0],
+                               "lateral_rms_limit": self.limits[1]},
+                "speed_scale": self.speed_scale, "in_sample_rms": list(self.in_sample_rms),
+                "held_out_rms": list(self.held_out_rms), "segment_rms": self.segment_rms,
+                "bounded": self.bounded, "bounded_detail": self.bounded_detail,
+                "envelope": self.envelope, "samples": self.samples, "passed": self.passed,
+                "reasons": list(self.reasons), "accepted_poor_fit": self.accepted_poor_fit}
+
+    def text(self) -> str:
+        f = lambda x: " / ".join(f"{v:.4f}" for v in x)  # noqa: E731
+        lines = [f"validation (limits {self.limits[0]:.3f} m/s surge, {self.limits[1]:.3f} m/s "
+                 f"sway/heave: {100 * self.config.surge_rms_fraction:g} % / "
+                 f"{100 * self.config.lateral_rms_fraction:g} % of the median surge "
+                 f"{self.speed_scale:.3f} m/s)",
+                 f"  in-sample RMS u/v/w {f(self.in_sample_rms)} m/s over "
+                 f"{len(self.segment_rms)} segment(s)",
+                 f"  held-out RMS u/v/w  {f(self.held_out_rms)} m/s ({self.config.folds}-fold, "
+                 f"time blocks)",
+                 f"  bounded over the envelope: {'yes' if self.bounded else 'NO'} "
+                 f"({self.bounded_detail})",
+                 f"  verdict: {'passed' if self.passed else 'FAILED: ' + '; '.join(self.reasons)}"]
+        return "\n".join(lines)
+
+    def refusal(self) -> str:
+        return ("model refused: " + "; ".join(self.reasons)
+                + " (nothing written; --accept-poor-fit writes it anyway)")
+
+
+def cv_folds(data: IdentificationData, folds: int, blocks_per_fold: int) -> np.ndarray:
+    """Fold label (0..folds−1) of every block: consecutive time blocks dealt in turn."""
+    n = len(data)
+    chunks = max(1, folds * blocks_per_fold)
+    chunk = np.minimum((np.arange(n) * chunks) // max(n, 1), chunks - 1)
+    return chunk % folds, chunk
+
+
+def _fold_ranges(data: IdentificationData, chunk: np.ndarray, members) -> list:
+    """(t0, t1) ranges of the chunks in ``members`` intersected with the segments."""
+    out = []
+    for c in members:
+        tc = data.t[chunk == c]
+        if len(tc) < 2:
+            continue
+        for s0, s1 in data.segments:
+            t0, t1 = max(s0, tc[0]), min(s1, tc[-1])
+            if t1 - t0 > 1.0:
+                out.append((float(t0), float(t1)))
+    return out
+
+
+def envelope_boundedness(model: HydroModel, data: IdentificationData,
+                         config: ValidationConfig) -> tuple[bool, str]:
+    """Steady states over the RPM × pitch range seen (see :class:`ValidationConfig`)."""
+    env = data.usage.envelope if data.usage else _envelope(data.uvw, data.inputs, data.valid)
+    speed = max(data.speed_scale, 1e-3)
+    u_max = max(abs(env["u"][0]), abs(env["u"][1]), speed)
+    lat_max = max(abs(env["v"][0]), abs(env["v"][1]), abs(env["w"][0]), abs(env["w"][1]),
+                  0.05 * speed)
+    b3, g2 = model.beta[3], model.gamma[2]
+    taus = [-1.0 / x for x in (b3, g2) if x < 0]
+    duration = float(np.clip(config.settle_time_constants * max(taus, default=np.inf),
+                             config.settle_min_s, config.settle_max_s))
+    free = model.replace(speed_range=None)
+    n = max(2, config.envelope_points)
+    t = np.linspace(0.0, duration, 201)
+    tail = t >= 0.9 * duration
+    for rpm in np.linspace(env["rpm"][0], env["rpm"][1], n):
+        for pitch in np.linspace(env["pitch"][0], env["pitch"][1], n):
+            sim = simulate_water_velocity(free, ModelInputs.constant(t, rpm=rpm, pitch=pitch),
+                                          v0=(speed, 0.0, 0.0))
+            where = f"at {rpm:.0f} rpm, pitch {np.degrees(pitch):.1f} deg"
+            if not np.all(np.isfinite(sim)):
+                return False, f"not finite {where}"
+            if np.abs(sim[:, 0]).max() > config.bound_factor * u_max:
+                return False, f"|u| reaches {np.abs(sim[:, 0]).max():.2f} m/s {where}"
+            if np.abs(sim[:, 1:]).max() > config.bound_factor * lat_max:
+                return False, f"|v|, |w| reach {np.abs(sim[:, 1:]).max():.2f} m/s {where}"
+            if sim[-1, 0] <= 0:
+                return False, f"steady surge {sim[-1, 0]:.2f} m/s {where}"
+            drift = np.ptp(sim[tail], axis=0).max()
+            if drift > config.settle_fraction * speed:
+                return False, f"no steady state after {duration:.0f} s {where}"
+    return True, (f"{n}x{n} steady states, rpm {env['rpm'][0]:.0f}..{env['rpm'][1]:.0f}, pitch "
+                  f"{np.degrees(env['pitch'][0]):.1f}..{np.degrees(env['pitch'][1]):.1f} deg, "
+                  f"{duration:.0f} s")
+
+
+def validate_model(model: HydroModel, data: IdentificationData, refit=None,
+                   config: ValidationConfig | None = None) -> ValidationReport:
+    """Open-loop validation of an identified model (see :class:`ValidationConfig`).
+
+    ``refit(train_data) -> HydroModel`` fits the same model on a subset of the blocks
+    (for the held-out RMS); without it the held-out RMS is NaN and not checked.
+    """
+    cfg = config or ValidationConfig()
+    speed = data.speed_scale
+    limits = (cfg.surge_rms_fraction * speed, cfg.lateral_rms_fraction * speed)
+    segment_rms, sims, refs = [], [], []
+    for t0, t1 in data.segments:
+        sim, ref = _simulate_ranges(model, data, [(t0, t1)])
+        if len(sim):
+            sims.append(sim)
+            refs.append(ref)
+            segment_rms.append({"t0": t0, "t1": t1, "rms": list(_rms(sim, ref))})
+    in_sample = _rms(np.vstack(sims), np.vstack(refs)) if sims else (float("nan"),) * 3
+    held_out = (float("nan"),) * 3
+    if refit is not None and cfg.folds >= 2:
+        fold, chunk = cv_folds(data, cfg.folds, cfg.blocks_per_fold)
+        sims, refs = [], []
+        for k in range(cfg.folds):
+            ranges = _fold_ranges(data, chunk, np.unique(chunk[fold == k]))
+            if not ranges or np.count_nonzero(fold != k) < 12:
+                continue
+            sim, ref = _simulate_ranges(refit(data.blocks(fold != k)), data, ranges)
+            sims.append(sim)
+            refs.append(ref)
+        if sims:
+            held_out = _rms(np.vstack(sims), np.vstack(refs))
+    bounded, detail = envelope_boundedness(model, data, cfg)
+    reasons = []
+    for label, values in (("in-sample", in_sample), ("held-out", held_out)):
+        for j, axis in enumerate(AXIS_NAMES):
+            limit = limits[0] if j == 0 else limits[1]
+            frac = cfg.surge_rms_fraction if j == 0 else cfg.lateral_rms_fraction
+            x = values[j]
+            if np.isnan(x) and label == "held-out" and refit is None:
+                continue
+            if not np.isfinite(x) or x > limit:
+                reasons.append(f"{label} {axis} RMS {x:.3g} m/s > {limit:.3g} m/s "
+                               f"({100 * frac:g} % of the {speed:.3g} m/s median surge)")
+    if not bounded:
+        reasons.append(f"not bounded over the operating envelope ({detail})")
+    samples = data.usage.as_dict() if data.usage else {}
+    envelope = data.usage.envelope if data.usage else {}
+    return ValidationReport(speed_scale=speed, limits=limits, in_sample_rms=in_sample,
+                            held_out_rms=held_out, segment_rms=segment_rms, bounded=bounded,
+                            bounded_detail=detail, passed=not reasons, reasons=reasons,
+                            config=cfg, samples=samples, envelope=envelope)
+
+
+# --- identify --------------------------------------------------------------------------------
+def identify(mission, method: str = "ls", forgetting: float = 1.0, identify_thrust="auto",
+             segments=None, current_terms: bool = False, rate_hz: float | None = None,
              start: HydroModel | None = None, name: str | None = None,
              data: IdentificationData | None = None,
-             thrust_tolerance: float = 0.1) -> IdentificationReport:
-    """Identify α, β, γ (and optionally X_n) from ``mission`` with DVL lock.
+             thrust_tolerance: float | None = None, config: IdentificationConfig | None = None,
+             validation: ValidationConfig | None | bool = None) -> IdentificationReport:
+    """Identify α, β, γ and X_n from ``mission`` with DVL lock, from the data alone.
 
     ``method``: "ls" (eq 2.13), "rls" (eq 2.14, Θ0 = 1, forgetting λ) or "pem"
-    (eq 2.15, output error started from LS). ``start`` supplies the fixed thrust
-    coefficient and the RPM range (default the Gavia baseline). ``segments``: names
-    of ``mission.manifest.extra["segments"]`` or (t0, t1) pairs. Held parameters
-    (α9–α11, β8–β10 unless ``current_terms``) stay at the value of ``start`` when
-    it is given explicitly, else zero.
+    (eq 2.15, output error started from LS). Every range (RPM, speed, attitude,
+    rates) is the run's own (:func:`identification_data`). ``start`` is an optional
+    starting point: it supplies the held X_n and the held parameters (α9–α11,
+    β8–β10 unless ``current_terms``), which are zero without it. ``segments``: names
+    of ``mission.manifest.extra["segments"]`` or (t0, t1) pairs.
 
-    ``identify_thrust``: X_n RPM|RPM| becomes a regressor of the surge. With the
-    baseline's stiffness (surge time constant ≈ 4 ms) the surge is quasi-static at
-    the sample rate, so X_n and the drag terms are determined only up to a common
-    scale, and the regression (whose u-columns carry the reference's error, amplified
-    by ∂u̇/∂u ≈ −226 s⁻¹) shrinks that scale towards zero. The thrust-identified
-    fit is therefore kept only if its simulated surge RMS is within
-    ``thrust_tolerance`` (10 %) of the fixed-thrust fit and X_n > 0 with relative
-    standard error < 0.5; otherwise X_n stays at ``start``'s value, is marked
-    unidentifiable and ``report.notes`` says why. The fixed-thrust fit absorbs a
-    wrong X_n into the drag terms (same quasi-static balance).
+    ``identify_thrust``: "auto" (default) identifies X_n when the data excite it
+    (:class:`IdentificationConfig`: X_n > 0, relative SE, the VIF of
+    :func:`thrust_collinearity`, and the simulated surge of the free fit within
+    ``thrust_tolerance`` of the held fit's); True ("force", ``--thrust``) keeps the
+    free X_n whenever it is positive and passes the surge check, whatever its SE and
+    VIF; False ("hold", ``--no-thrust``) holds it. A held X_n is ``start``'s or, from
+    the data alone, the best of :func:`_thrust_profile`; ``report.notes`` say which
+    and why. In a quasi-static surge (the Gavia: time constant ≈ 4 ms) the drag terms
+    absorb any X_n, so holding it costs nothing in the fit.
+
+    ``validation``: the :class:`ValidationConfig` of :func:`validate_model` (default
+    thresholds), or False to skip it; the report and ``model.validation`` carry it.
     """
     if method not in ("ls", "rls", "pem"):
         raise ValueError(f"unknown identification method {method!r} (ls, rls, pem)")
+    mode = _thrust_mode(identify_thrust)
+    cfg = config or IdentificationConfig()
+    overrides = {k: float(v) for k, v in (("rate_hz", rate_hz), ("thrust_tolerance",
+                                                                thrust_tolerance)) if v is not None}
+    cfg = dataclasses.replace(cfg, **overrides)
     explicit_start = start is not None
-    start = start or gavia_baseline()
-    data = data or identification_data(mission, start, rate_hz, segments)
+    base = start if explicit_start else _neutral_start()
+    data = data or identification_data(mission, segments=segments, config=cfg)
     name = name or f"{mission.name}-{method}"
     notes = []
-    fit = _linear_fit(data, start, method, forgetting, False, current_terms, explicit_start)
-    model = _model_from_fit(start, fit, data, name)
-    if identify_thrust:
-        fit_t = _linear_fit(data, start, method, forgetting, True, current_terms, explicit_start)
-        model_t = _model_from_fit(start, fit_t, data, name)
-        surge_fixed = fit_rms(model, data)[0]
-        surge_thrust = fit_rms(model_t, data)[0]
-        rel_se = fit_t["thrust_se"] / abs(fit_t["thrust"]) if fit_t["thrust"] != 0 else np.inf
-        if (fit_t["thrust"] > 0 and rel_se < 0.5
-                and surge_thrust <= (1 + thrust_tolerance) * surge_fixed):
+
+    # The held X_n: the start model's, or the best of the output-error profile.
+    profile = []
+    if explicit_start:
+        held_value, source = start.thrust_coefficient, f"start model {start.name}"
+    else:
+        held_value, profile = _thrust_profile(data, base, current_terms, False, cfg)
+        source = "output-error profile over the surge time constant"
+    held_start = base.replace(thrust_coefficient=held_value)
+    fit = _linear_fit(data, held_start, method, forgetting, False, current_terms, explicit_start)
+    model = _model_from_fit(held_start, fit, data, name)
+    decision = ThrustDecision(mode=mode, identified=False, value=held_value, source=source,
+                              profile=profile)
+    if mode != "hold":
+        fit_t = _linear_fit(data, held_start, method, forgetting, True, current_terms,
+                            explicit_start)
+        model_t = _model_from_fit(held_start, fit_t, data, name)
+        x_n, se = fit_t["thrust"], fit_t["thrust_se"]
+        decision.free_value, decision.free_se = x_n, se
+        decision.relative_se = se / abs(x_n) if x_n != 0 else np.inf
+        decision.vif = thrust_collinearity(data, current_terms)
+        decision.surge_rms_held = _surge_rms(model, data)
+        decision.surge_rms_free = _surge_rms(model_t, data)
+        decision.checks = {
+            "X_n > 0": x_n > 0,
+            "surge fit": decision.surge_rms_free <= (1 + cfg.thrust_tolerance) * decision.surge_rms_held}
+        if mode == "auto":
+            decision.checks["relative SE"] = decision.relative_se <= cfg.thrust_max_relative_se
+            decision.checks["collinearity (VIF)"] = decision.vif <= cfg.thrust_max_vif
+        if all(decision.checks.values()):
             fit, model = fit_t, model_t
+            decision.identified, decision.value, decision.source = True, x_n, "identified"
         else:
             fit["identifiable"]["thrust_coefficient"] = False
-            fit["se"]["thrust_coefficient"] = fit_t["thrust_se"]
-            notes.append(
-                f"thrust coefficient not identifiable: the fit with X_n free gave "
-                f"X_n = {fit_t['thrust']:.3g} (± {fit_t['thrust_se']:.2g}) and surge RMS "
-                f"{surge_thrust:.4f} m/s against {surge_fixed:.4f} m/s with X_n held at "
-                f"{start.thrust_coefficient:.4g}; kept the held value (the drag terms absorb it)")
+            fit["se"]["thrust_coefficient"] = se
+    notes.append(decision.note())
+    thrust_free = decision.identified
     if method == "pem":
-        model = _pem(model, data, current_terms, identify_thrust and "thrust_coefficient" not in
-                     fit["held"] and fit["identifiable"].get("thrust_coefficient", False),
-                     fit["identifiable"], fit["se"])
+        model = _pem(model, data, current_terms, thrust_free, fit["identifiable"], fit["se"])
     rms = fit_rms(model, data)
+    env = data.usage.envelope
     speeds = np.abs(data.uvw[data.valid, 0])
     model = model.replace(
         velocity_rms=rms, standard_errors=fit["se"],
         description=f"identified from mission {mission.name} by {method}",
         speed_range=(float(np.floor(speeds.min() * 10) / 10), float(np.ceil(speeds.max() * 10) / 10)),
+        rpm_range=(float(np.floor(env["rpm"][0])), float(np.ceil(env["rpm"][1]))),
         provenance={"method": method, "forgetting": forgetting, "mission": mission.name,
-                    "identify_thrust": identify_thrust, "current_terms": current_terms,
-                    "rate_hz": rate_hz, "segments": [list(s) for s in data.segments],
+                    "identify_thrust": mode, "thrust": decision.as_dict(),
+                    "start": start.name if explicit_start else None,
+                    "current_terms": current_terms,
+                    "rate_hz": cfg.rate_hz, "segments": [list(s) for s in data.segments],
                     "n_samples": len(data), "reference": "DVL-pinned IMU body velocity",
                     "notes": notes})
+
+    report_validation = None
+    if validation is not False:
+        fold_method = "ls" if method == "pem" else method
+
+        def refit(train: IdentificationData) -> HydroModel:
+            st = held_start.replace(thrust_coefficient=decision.value)
+            f = _linear_fit(train, st, fold_method, forgetting, thrust_free, current_terms,
+                            explicit_start)
+            return _model_from_fit(st, f, data, name).replace(speed_range=model.speed_range)
+
+        vcfg = validation if isinstance(validation, ValidationConfig) else None
+        report_validation = validate_model(model, data, refit, vcfg)
+        model = model.replace(validation=report_validation.as_dict())
     return IdentificationReport(model=model, method=method, standard_errors=fit["se"],
                                 identifiable=fit["identifiable"], fit_rms=rms,
                                 acceleration_rms=tuple(fit["acc_rms"]), condition=fit["condition"],
                                 n_samples=len(data), segments=data.segments,
-                                held=tuple(fit["held"]), notes=tuple(notes))
+                                held=tuple(fit["held"]), notes=tuple(notes),
+                                usage=data.usage, thrust=decision, validation=report_validation)
 
 
 # --- PEM -------------------------------------------------------------------------------------
@@ -618,12 +1176,21 @@ def _pem(model: HydroModel, data: IdentificationData, current_terms: bool,
 
 
 # --- command line ---------------------------------------------------------------------------
+class PoorFitError(AuvgraphError):
+    """An identified model failed its validation (exit 2, nothing written)."""
+
+
 def run_identify(args) -> int:
     """``auvgraph identify``: identify (or with --calibrate, calibrate) and write the model.
 
-    Prints the parameters, their standard errors and the fit per axis; exit 0.
-    ``args.segments`` (``--segments run1,run2``) restricts the data to
-    named manifest segments, e.g. ``["run1", "run2", "run3", "run4"]``.
+    Prints the parameters, their standard errors, the data used and left out and the
+    validation. A model that fails its validation (:class:`ValidationConfig`) is not
+    written: :class:`PoorFitError` (exit 2, one line) unless ``--accept-poor-fit``,
+    which writes it with the failed figures in its ``validation`` field.
+    ``args.segments`` (``--segments run1,run2``) restricts the data to named manifest
+    segments; ``--start BASE.json`` is an optional starting point; ``--thrust`` /
+    ``--no-thrust`` force or hold the thrust coefficient (default: identified where
+    the data excite it).
     """
     from auvgraph.io.mission import load_mission
     from auvgraph.model.modelfile import load_model, save_model
@@ -631,6 +1198,8 @@ def run_identify(args) -> int:
     out = args.out
     if out.exists() and not getattr(args, "force", False):
         raise ModelFileError(out, "already exists; pass --force to replace it")
+    start = getattr(args, "start", None)
+    start = load_model(start) if start is not None else None
     mission = load_mission(args.mission)
     if getattr(args, "calibrate", None) is not None:
         from auvgraph.model.calibration import calibrate
@@ -638,17 +1207,32 @@ def run_identify(args) -> int:
         base = load_model(args.calibrate)
         report = calibrate(base, mission, forgetting=args.forgetting,
                            segments=getattr(args, "segments", None))
-    else:
-        report = identify(mission, method=args.method, forgetting=args.forgetting,
-                          identify_thrust=getattr(args, "thrust", False),
-                          segments=getattr(args, "segments", None))
+        print(report.text())
+        save_model(report.model, out)
+        print(f"wrote {out}", file=sys.stderr)
+        return 0
+    mode = getattr(args, "thrust_mode", None)
+    if mode is None:
+        mode = "force" if getattr(args, "thrust", False) else "auto"
+    report = identify(mission, method=args.method, forgetting=args.forgetting,
+                      identify_thrust=mode, segments=getattr(args, "segments", None), start=start)
     print(report.text())
-    save_model(report.model, out)
+    model = report.model
+    if report.validation is not None and not report.validation.passed:
+        if not getattr(args, "accept_poor_fit", False):
+            raise PoorFitError(report.validation.refusal())
+        report.validation.accepted_poor_fit = True
+        model = model.replace(validation=report.validation.as_dict())
+        print(f"warning: {'; '.join(report.validation.reasons)}; written anyway "
+              "(--accept-poor-fit)", file=sys.stderr)
+    save_model(model, out)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
 
-__all__ = ["IdentificationData", "IdentificationReport", "RecursiveLeastSquares",
-           "predicted_velocity",
+__all__ = ["DataUsage", "IdentificationConfig", "IdentificationData", "IdentificationReport",
+           "PoorFitError", "RecursiveLeastSquares", "ThrustDecision", "ValidationConfig",
+           "ValidationReport", "column_scale", "predicted_velocity", "thrust_collinearity",
+           "validate_model",
            "fit_rms", "identification_data", "identify", "least_squares_fit",
            "reference_body_velocity", "run_identify"]

@@ -104,7 +104,7 @@ def test_installed_environment_is_the_lock():
     """The versions installed here are the lock's, for every locked package."""
     differ = environment_differences(locked_pins(LOCK.read_text()))
     assert not differ, ("the environment is not the lock: " + "; ".join(differ)
-                        + " -- recreate it with `make clean test`")
+                        + " -- recreate it with `make clean && make test`")
 
 
 # --- the wheel ------------------------------------------------------------------------------
@@ -137,8 +137,9 @@ def wheel(tmp_path_factory) -> Path:
 def test_wheel_carries_the_package_data(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "factors/__init__.py" in names and "auvgraph/cli/main.py" in names
-    for folder in ("auvgraph/model/data", "auvgraph/sim/vehicles"):
-        shipped = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / folder).glob("*.json"))
+    for folder, pattern in (("auvgraph/model/data", "*.json"), ("auvgraph/sim/vehicles", "*.json"),
+                            ("auvgraph/io/maps", "*.toml")):
+        shipped = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / folder).glob(pattern))
         missing = [p for p in shipped if p not in names]
         assert not missing, f"the wheel lacks {missing}"
     assert not any(n.startswith(("tests/", "datasets/", "benchmarks/")) for n in names)

@@ -32,6 +32,7 @@ of the sway error the thesis reported in Ohau (§2.5.3).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,6 +52,7 @@ from auvgraph.model.modelfile import (
 )
 from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import currents as cur
+from auvgraph.sim.sixdof_scenarios import sixdof_scenarios
 from auvgraph.sim.sensors import ControlsConfig, DvlConfig, ImuConfig, SensorSuite, simulate_sensors
 from auvgraph.sim.vehicle import AutopilotConfig, InitialState, Leg, VehicleTruth, simulate_vehicle
 
@@ -101,6 +103,8 @@ def ohau_vehicle(base: HydroModel) -> HydroModel:
 
 def vehicle_record(model: HydroModel) -> dict:
     """The ``extra["simulation"]["vehicle"]`` dict of a true vehicle."""
+    if hasattr(model, "record"):     # a 6-DOF class (auvgraph.sim.sixdof) records itself
+        return model.record()
     return {"name": model.name, "alpha": list(model.alpha), "beta": list(model.beta),
             "gamma": list(model.gamma), "thrust_coefficient": model.thrust_coefficient,
             "lateral_limit": model.lateral_limit}
@@ -416,6 +420,9 @@ SCENARIOS: dict[str, Scenario] = {
                              "(performance)", 800, build_bluewater_1h, ("duration", "seabed_depth")),
 }
 
+# the 6-DOF vehicle classes (NPS AUV II, Delphin2): auvgraph.sim.sixdof_scenarios
+SCENARIOS.update(sixdof_scenarios())
+
 _COMMON_OPTIONS = ("vehicle", "vehicle_seed", "thrust_coefficient", "dt", "sensors")
 _SENSOR_NAMES = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp",
                  "truth_rate_hz")
@@ -447,8 +454,11 @@ def simulate_scenario(name: str, seed: int | None = None, **overrides) -> Missio
     sensor_overrides.update({k: v for k, v in overrides.items() if k in _SENSOR_NAMES})
     suite = setup.sensors.with_overrides(sensor_overrides)
     dt = float(overrides.get("dt", 0.02))
-    truth = simulate_vehicle(setup.vehicle, setup.plan, current=setup.current, seabed=setup.seabed,
-                             initial=setup.initial, autopilot=setup.autopilot, dt=dt, rng=wobble_rng)
+    fly = getattr(setup.vehicle, "simulate", None)   # a 6-DOF class flies itself
+    if fly is None:
+        fly = functools.partial(simulate_vehicle, setup.vehicle)
+    truth = fly(setup.plan, current=setup.current, seabed=setup.seabed, initial=setup.initial,
+                autopilot=setup.autopilot, dt=dt, rng=wobble_rng)
     return mission_from_truth(name, seed, setup, suite, truth, sensor_rng, dt)
 
 

@@ -52,8 +52,8 @@ from auvgraph.model.modelfile import (
 )
 from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import currents as cur
-from auvgraph.sim.sixdof_scenarios import sixdof_scenarios
 from auvgraph.sim.sensors import ControlsConfig, DvlConfig, ImuConfig, SensorSuite, simulate_sensors
+from auvgraph.sim.sixdof_scenarios import sixdof_scenarios
 from auvgraph.sim.vehicle import AutopilotConfig, InitialState, Leg, VehicleTruth, simulate_vehicle
 
 # Table 2.3, RLS on ID manoeuvre 2 (α1–α8, β1–β7, γ1–γ6).

@@ -39,6 +39,10 @@ Definitions (all horizontal quantities are north/east, NED metres and m/s):
 ``coverage_rows`` / ``coverage_inside``
     The counts behind ``coverage_2sigma`` (rows with sigmas, rows inside), so that
     the coverage can be pooled over missions (:func:`pooled_coverage`).
+``status`` / ``reasons``
+    The solution's verdict as written by ``auvgraph smooth`` (summary.json,
+    :mod:`auvgraph.graph.verdict`), shown as the table's last column, with one
+    line per result that is not "ok"; "–" for a result written before verdicts.
 ``final_nees`` / ``final_inside_2sigma``
     (Δn/σ_n)² + (Δe/σ_e)² of the final error (χ² with 2 dof for a calibrated
     Gaussian estimate: mean 2) and whether it is ≤ 2². None without sigmas.
@@ -285,7 +289,8 @@ def evaluate_results(mission, results: list, labels: list[str] | None = None) ->
     for i, result in enumerate(results):
         label = labels[i] if labels and i < len(labels) else (result.method or f"result{i + 1}")
         row = {"label": label, "method": result.method, "mission": mission.name,
-               "runtime_s": result.summary.get("runtime_s")}
+               "runtime_s": result.summary.get("runtime_s"),
+               "status": result.summary.get("status", "–"), "reasons": result.summary.get("reasons", [])}
         row.update(solution_metrics(mission, result))
         rows.append(row)
     return rows
@@ -305,6 +310,7 @@ TABLE_COLUMNS = (
     ("current_rms_mps", "current RMS (m/s)", 3),
     ("coverage_2sigma", "2σ coverage", 2),
     ("runtime_s", "runtime (s)", 2),
+    ("status", "status", None),
 )
 
 
@@ -329,6 +335,11 @@ def run_evaluate(args) -> int:
     rows = evaluate_results(mission, results, labels)
     print(f"mission {mission.name}" + ("" if mission.has("truth") else " (no truth.csv: no error metrics)"))
     print(markdown_table(rows), end="")
+    for row, result in zip(rows, results):
+        if row["status"] not in ("ok", "–"):
+            from auvgraph.graph.verdict import headline
+
+            print(f"{row['label']}: {headline(result.summary)}")
     if args.json is not None:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(_jsonable(rows), indent=2) + "\n")

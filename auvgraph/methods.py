@@ -7,6 +7,7 @@ command line, ``evaluate`` and the archive runner find each method in one place.
 
 from __future__ import annotations
 
+import functools
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,10 +37,41 @@ class SmoothOptions:
 
 
 def method_function(name: str) -> Callable:
-    """The ``solve`` function of method ``name`` (ValueError naming the choices)."""
+    """The ``solve`` function of method ``name`` (ValueError naming the choices).
+
+    Every returned function leaves a verdict in the result's summary (``status``
+    and ``reasons``, :mod:`auvgraph.graph.verdict`): the graph computes its own;
+    for the other methods :func:`with_verdict` adds the checks that apply to them.
+    """
     try:
         target = METHODS[name]
     except KeyError:
         raise ValueError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}") from None
     module, func = target.split(":")
-    return getattr(importlib.import_module(module), func)
+    solve = getattr(importlib.import_module(module), func)
+
+    @functools.wraps(solve)
+    def solve_with_verdict(mission, model, options, *args, **kwargs):
+        return with_verdict(mission, model, solve(mission, model, options, *args, **kwargs))
+
+    return solve_with_verdict
+
+
+def with_verdict(mission, model, result):
+    """Add ``status`` / ``reasons`` to a result that has none (the baselines).
+
+    Their checks: finite states, plausible speeds and currents against the
+    mission's envelope (the model's fitted speeds included), the trajectory against
+    the surface GPS fixes and the DVL bottom track (:func:`auvgraph.graph.verdict.anchor_checks`),
+    and, for the methods that run the model, the model's open-loop divergence.
+    """
+    from auvgraph.graph import verdict
+
+    summary = result.summary
+    if "status" in summary:
+        return result
+    envelope = verdict.speed_envelope(mission, model)
+    reasons = verdict.trajectory_checks(mission, result, envelope, expects_sigmas=False)
+    reasons += verdict.anchor_checks(mission, result)
+    verdict.apply(summary, reasons)
+    return result

@@ -12,7 +12,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="compare results against the mission's truth",
         description="Final position error (m and %% of distance travelled), horizontal velocity "
         "RMS, current-profile RMS and 2-sigma coverage of each RESULT against MISSION's "
-        "truth; prints a Markdown table, one row per result.",
+        "truth, and each result's verdict (status ok / suspect / failed); prints a Markdown "
+        "table, one row per result, then one line per result that is not ok.",
     )
     p.add_argument("mission", type=Path, help="mission directory with truth.csv")
     p.add_argument("results", type=Path, nargs="+", help="result directories")

@@ -1,12 +1,24 @@
-"""``auvgraph smooth MISSION --out RESULT [--model MODEL.json] [--method NAME] [--online] [--rrd]``."""
+"""``auvgraph smooth MISSION --out RESULT [--model MODEL.json] [--method NAME] [--online] [--rrd] [--keep-failed]``.
+
+Every solution carries a verdict (summary.json ``status``: "ok", "suspect" or
+"failed", with its ``reasons``; :mod:`auvgraph.graph.verdict`). Exit status:
+0 written ("ok" or "suspect"; a suspect solution is also announced in one line
+on stderr), 2 bad input (nothing written), 3 the solution failed its verdict
+(one line on stderr; nothing written unless ``--keep-failed``, which writes it
+with status "failed" for inspection and still exits 3).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 from auvgraph.methods import METHODS, SmoothOptions
+
+#: Exit status of a run whose solution failed its verdict (docs/reliability.md).
+EXIT_FAILED_SOLUTION = 3
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="re-localise a mission (batch factor graph by default)",
         description="Re-localise MISSION and write a result directory (trajectory.csv, "
         "currents.csv, summary.json, optionally recording.rrd). Nothing is written "
-        "to RESULT unless the run succeeds.",
+        "to RESULT unless the run succeeds. Every solution gets a verdict (summary.json "
+        "status ok / suspect / failed); exit status 3 when it failed (nothing written "
+        "without --keep-failed), 2 on bad input.",
     )
     p.add_argument("mission", type=Path, help="mission directory (FORMAT.md)")
     p.add_argument("--out", type=Path, required=True, help="result directory to create")
@@ -37,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--geojson", type=Path, default=None, metavar="FILE",
                    help="also write the tracks as GeoJSON (WGS-84; needs the mission's origin)")
     p.add_argument("--force", action="store_true", help="replace RESULT if it exists")
+    p.add_argument("--keep-failed", action="store_true",
+                   help="write RESULT even when the solution fails its verdict (status \"failed\" in "
+                        "summary.json, for inspection); the exit status stays 3")
     p.set_defaults(func=run)
 
 
@@ -79,6 +96,17 @@ def _run(args: argparse.Namespace, stages) -> int:
     result.summary["mission"] = mission.name
     result.summary["runtime_s"] = runtime
     result.summary.update(solution_metrics(mission, result))
+    status = result.summary.get("status", "ok")
+    if status != "ok":
+        from auvgraph.graph.verdict import headline
+
+        tail = ""
+        if status == "failed":
+            tail = "; written for inspection (--keep-failed)" if args.keep_failed else \
+                "; nothing written (--keep-failed writes it)"
+        print(f"auvgraph smooth: {headline(result.summary)}{tail}", file=sys.stderr)
+        if status == "failed" and not args.keep_failed:
+            return EXIT_FAILED_SOLUTION
 
     recording = None
     if args.rrd:
@@ -93,5 +121,5 @@ def _run(args: argparse.Namespace, stages) -> int:
         from auvgraph.viz.geojson import write_geojson
 
         write_geojson(args.geojson, mission, [result])
-    print(f"{args.method}: wrote {args.out} in {runtime:.2f} s")
-    return 0
+    print(f"{args.method}: wrote {args.out} in {runtime:.2f} s ({status})")
+    return EXIT_FAILED_SOLUTION if status == "failed" else 0

@@ -41,6 +41,8 @@ from scipy.spatial.transform import Rotation
 from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import depth_rate, keyframe_times, nearest_keyframe, rotations_at, split_imu, time_runs
+from auvgraph.graph import initial as initial_values
+from auvgraph.graph import model_check, verdict
 from factors import anchors, current_layers, imu, model_velocity, water
 from factors.keys import B, C, V, X
 
@@ -115,6 +117,7 @@ class GraphProblem:
     has_model: bool = False
     imu_pims: list = field(default_factory=list)  # pim of interval k (keyframe k → k+1)
     c_surface: np.ndarray = field(default_factory=lambda: np.zeros(2))  # initial current guess (NED m/s)
+    model_check: object | None = None     # auvgraph.graph.model_check.ModelCheck (None without a model)
 
     @property
     def n_keyframes(self) -> int:
@@ -339,6 +342,19 @@ def build_graph(mission, model, config: GraphConfig, *,
                                            "no model-velocity prior there"})
             model_ok &= ~stale
 
+    # ---- the mission checks the model: σ inflated, prior dropped where not credible ----
+    check = None
+    if has_model:
+        check = model_check.check_model(mission, model, t_kf, R_kf, v_model, config, model_ok,
+                                        dvl_rows=dvl_rows, gps_rows=gps_rows)
+        config = check.graph_config(config)
+        model_ok &= check.keyframe_ok
+        if not check.credible:
+            notes.append("model prior dropped: the mission says the model is not credible (see the verdict)")
+            v_model, has_model = None, False
+            model_ok = np.zeros(K, bool)
+    v_model_use = check.keyframe_ok if check is not None else np.ones(K, bool)
+
     # ---- depth: a stuck sensor's repeated readings are rejected -------------------
     if has_model:
         v_down_kf = np.einsum("kj,kj->k", R_kf[:, 2, :], np.nan_to_num(v_model))
@@ -405,9 +421,18 @@ def build_graph(mission, model, config: GraphConfig, *,
     layer_state_kf = np.array([state_of.get((int(e), int(j)), -1) for e, j in zip(epoch_kf, layer_kf)])
     usage = np.zeros(len(states), int)
 
-    # ---- initial values (dead reckoning with the model + surface current) ---
+    # ---- IMU outlier gate (its clean specific force also feeds the initial values) ----
+    f_raw = mission.imu.as_array("fx", "fy", "fz")
+    w_raw = mission.imu.as_array("wx", "wy", "wz")
+    rate = 1.0 / float(np.median(np.diff(imu_t)))
+    f_clean, imu_rej = gate_imu(f_raw, rate, config)
+
+    # ---- initial values (bounded dead reckoning: model, DVL, water track, GPS, INS) ---
     c_surface = _surface_current(mission, gps_rows, t_kf, R_kf, v_model)
-    init_v = _initial_velocity(mission, t_kf, R_kf, depth_kf, v_model, c_surface, dvl_rows)
+    envelope = check.envelope if check is not None else verdict.speed_envelope(mission, model)
+    init_v = initial_values.initial_velocity(mission, t_kf, R_kf, depth_kf, v_model, v_model_use, c_surface, dvl_rows,
+                                      f_clean, config.gravity,
+                                      max_speed=verdict.DEFAULT.model_speed_factor * max(envelope, _top_speed(model)))
     init_p = _initial_position(mission, gps_rows, t_kf, init_v, depth_kf)
     initial = gtsam.Values()
     for k in range(K):
@@ -425,10 +450,6 @@ def build_graph(mission, model, config: GraphConfig, *,
     # ---- IMU ----------------------------------------------------------------
     noise = imu_noise(config)
     params = imu.preintegration_params(noise, config.gravity)
-    f_raw = mission.imu.as_array("fx", "fy", "fz")
-    w_raw = mission.imu.as_array("wx", "wy", "wz")
-    rate = 1.0 / float(np.median(np.diff(imu_t)))
-    f_clean, imu_rej = gate_imu(f_raw, rate, config)
     imu_rej = np.asarray(imu_rej, bool)
     if imu_rej.any():
         for t0, t1 in _runs(imu_t, imu_rej, 1.0):  # spikes less than 1 s apart: one entry
@@ -600,7 +621,12 @@ def build_graph(mission, model, config: GraphConfig, *,
         layer_usage=usage, factor_type=book.types, factor_time=np.asarray(book.times),
         factor_step=np.asarray(book.steps, dtype=np.int64), key_step=key_step, rejected=rejected,
         imu_outliers_t=imu_t[imu_rej], notes=notes, config=config, has_model=has_model,
-        imu_pims=pims, c_surface=c_surface)
+        imu_pims=pims, c_surface=c_surface, model_check=check)
+
+
+def _top_speed(model) -> float:
+    """The model's fitted top speed (m/s), 0 without a model."""
+    return float(model.speed_range[1]) if model is not None and hasattr(model, "speed_range") else 0.0
 
 
 def _has_rows(mission, stream: str) -> bool:
@@ -710,24 +736,6 @@ def _surface_current(mission, gps_rows, t_kf, R_kf, v_model) -> np.ndarray:
         return np.zeros(2)
     v_water_ned = np.einsum("kij,kj->ki", R_kf[inside], np.nan_to_num(v_model[inside]))
     return slope - v_water_ned[:, :2].mean(axis=0)
-
-
-def _initial_velocity(mission, t_kf, R_kf, depth_kf, v_model, c_surface, dvl_rows) -> np.ndarray:
-    """Dead-reckoned NED velocity at the keyframes: R v_model + surface current,
-    DVL bottom track where it is valid, ḋ for the down component."""
-    K = len(t_kf)
-    v = np.zeros((K, 3))
-    if v_model is not None:
-        v = np.einsum("kij,kj->ki", R_kf, np.nan_to_num(v_model))
-        v[:, :2] += c_surface
-    if len(dvl_rows):
-        d = mission.dvl
-        vb = d.as_array("vx", "vy", "vz")[dvl_rows]
-        k_of, shift = nearest_keyframe(t_kf, d.t[dvl_rows])
-        close = np.abs(shift) < 0.5
-        v[k_of[close]] = np.einsum("kij,kj->ki", R_kf[k_of[close]], vb[close])
-    v[:, 2] = np.gradient(depth_kf, t_kf) if K > 1 else 0.0
-    return v
 
 
 def _initial_position(mission, gps_rows, t_kf, v, depth_kf) -> np.ndarray:

@@ -46,6 +46,7 @@ class BatchSolution:
     final_error: float
     tree: gtsam.GaussianBayesTree | None = None  # QR Bayes tree at the last linearisation point
     method: str = "gauss-newton"                 # "gauss-newton", or "levenberg-marquardt" after a fallback
+    converged: bool = True                       # stopped on its tests, not on the iteration limit
 
 
 def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bool = False
@@ -84,6 +85,7 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         raise ValueError(f"method must be 'gauss-newton' or 'lm', not {method!r}")
     values, error = initial, e0
     tree = None
+    converged = False
     for iteration in range(1, int(max_iterations) + 1):
         tree = bayes_tree(graph, values)
         delta = tree.optimize()
@@ -97,16 +99,18 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         decrease = error - new_error
         values, error = candidate, new_error
         if step <= step_tol or decrease <= relative_tol * error:
+            converged = True
             break
     return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
-                         tree=tree, method="gauss-newton")
+                         tree=tree, method="gauss-newton", converged=converged)
 
 
 def _solve_lm(graph, initial, e0: float, max_iterations: int) -> BatchSolution:
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm_params(max_iterations))
     values = optimizer.optimize()
     return BatchSolution(values=values, iterations=int(optimizer.iterations()), initial_error=e0,
-                         final_error=float(graph.error(values)), tree=None, method="levenberg-marquardt")
+                         final_error=float(graph.error(values)), tree=None, method="levenberg-marquardt",
+                         converged=int(optimizer.iterations()) < int(max_iterations))
 
 
 def bayes_tree(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.GaussianBayesTree:

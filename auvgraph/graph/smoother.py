@@ -24,6 +24,7 @@ from auvgraph.errors import InsufficientDataError
 from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import online as online_solver
+from auvgraph.graph import verdict
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, run_labels, time_runs
@@ -236,8 +237,31 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
                              reported, cur_cov)
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
                    "residuals": residuals, "rejected": rejected, "problem": problem}
-    return Result(trajectory=trajectory_table(problem.t_kf, position, velocity, pos_cov),
-                  currents=currents, summary=summary, diagnostics=diagnostics)
+    result = Result(trajectory=trajectory_table(problem.t_kf, position, velocity, pos_cov),
+                    currents=currents, summary=summary, diagnostics=diagnostics)
+    return _with_verdict(mission, problem, result, residuals, sol.initial_error, sol.final_error,
+                         verdict.solver_checks(sol.converged, sol.iterations, sol.method))
+
+
+def _with_verdict(mission, problem: GraphProblem, result: Result, residuals: dict, initial_error, final_error,
+                  extra: list[dict], vconfig: verdict.VerdictConfig = verdict.DEFAULT) -> Result:
+    """summary.json's ``status`` and ``reasons`` (:mod:`auvgraph.graph.verdict`) and the model check."""
+    check = problem.model_check
+    model_reasons = list(check.reasons) if check is not None else []
+    envelope = check.envelope if check is not None else verdict.speed_envelope(mission)
+    if check is not None and problem.has_model:
+        # the model's fitted speeds are part of the envelope when it is used
+        envelope = max(envelope, float(np.max(np.abs(check.record.get("open_loop_max_speed") or 0.0))))
+    reasons = model_reasons + list(extra)
+    reasons += verdict.trajectory_checks(mission, result, envelope, expects_sigmas=True, config=vconfig)
+    found, costs = verdict.factor_checks(residuals, initial_error, final_error, vconfig) if residuals else ([], {})
+    reasons += found
+    summary = result.summary
+    summary.update(costs)
+    if check is not None:
+        summary["model_check"] = check.record
+    verdict.apply(summary, reasons)
+    return result
 
 
 def _solve_online(mission, problem: GraphProblem, options) -> Result:
@@ -278,9 +302,12 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
                               sigma=sol.causal_sigma, name="causal")
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
                    "residuals": residuals, "rejected": rejected, "latency_ms": lat, "problem": problem}
-    return Result(trajectory=trajectory_table(problem.t_kf, sol.final_position, sol.final_velocity, pos_cov),
-                  currents=currents, summary=summary, extra_tables={"causal.csv": causal},
-                  diagnostics=diagnostics)
+    result = Result(trajectory=trajectory_table(problem.t_kf, sol.final_position, sol.final_velocity, pos_cov),
+                    currents=currents, summary=summary, extra_tables={"causal.csv": causal},
+                    diagnostics=diagnostics)
+    initial_error = float(problem.graph.error(problem.initial)) if lag is None else None
+    return _with_verdict(mission, problem, result, residuals, initial_error,
+                         final_error if lag is None else None, [])
 
 
 def _load_notes(mission) -> list[dict]:

@@ -358,6 +358,7 @@ def _log_velocities(w: _Writer, label: str, table: Table, color: tuple[int, int,
 
 def _log_result(w: _Writer, label: str, result: Result, mission: Mission,
                 color: tuple[int, int, int]) -> np.ndarray:
+    _log_status(w, label, result)
     traj = result.trajectory
     if len(traj) == 0:
         return np.zeros(0, dtype=int)
@@ -395,6 +396,21 @@ def _log_result(w: _Writer, label: str, result: Result, mission: Mission,
                  np.asarray(rt, dtype=float), np.asarray(rv, dtype=float),
                  f"{label} {factor_type}", color, points=True)
     return rows
+
+
+#: Rerun text-log level of each verdict status.
+STATUS_LEVELS = {"ok": "INFO", "suspect": "WARN", "failed": "ERROR"}
+
+
+def _log_status(w: _Writer, label: str, result: Result) -> None:
+    """The solution's verdict (summary ``status`` and ``reasons``) as a static text log, ``status/<label>``."""
+    status = result.summary.get("status")
+    if status is None:
+        return
+    level = getattr(rr.TextLogLevel, STATUS_LEVELS.get(status, "WARN"))
+    lines = [f"{label}: {status}"] + [f"{r.get('level')}: {r.get('code')}: {r.get('message')}"
+                                      for r in result.summary.get("reasons", [])]
+    w.static(f"status/{entity_label(label)}", rr.TextLog("\n".join(lines), level=level))
 
 
 def _log_mission(w: _Writer, mission: Mission) -> None:

@@ -140,3 +140,63 @@ def mean_flow_from_truth(m, depth):
     ct = m.current_truth
     grid = ct["depth"] <= depth
     return float(np.mean(np.hypot(ct["cn"][grid], ct["ce"][grid])))
+
+
+# --- the 6-DOF vehicle classes (auvgraph.sim.sixdof_scenarios) -------------------
+
+SIXDOF_CLASSES = {"npsauv": (300.0, 1500.0), "delphin2": (100.0, 360.0)}
+SIXDOF_KINDS = ("id", "val", "uniform", "shear", "opposed", "growing")
+
+
+def test_sixdof_scenarios_are_registered():
+    for cls in SIXDOF_CLASSES:
+        for kind in SIXDOF_KINDS:
+            assert f"{cls}-{kind}" in SCENARIOS
+    with pytest.raises(TypeError, match="6-DOF class"):
+        simulate_scenario("npsauv-uniform", vehicle_seed=3)
+
+
+@pytest.mark.parametrize("cls", SIXDOF_CLASSES)
+def test_sixdof_identification_run_is_locked_and_spans_the_class_rpm_range(tmp_path, cls):
+    mission = simulate_scenario(f"{cls}-id", time_scale=0.3)
+    loaded = load_mission(write_mission(mission, tmp_path / cls))
+    lo, hi = SIXDOF_CLASSES[cls]
+    rpm = loaded.controls["rpm"]
+    assert rpm.min() == pytest.approx(lo, abs=0.05 * (hi - lo)) and rpm.max() == pytest.approx(hi, abs=1e-6)
+    assert np.all(loaded.dvl["valid"] == 1)                      # bottom lock throughout
+    assert [s["name"] for s in loaded.manifest.extra["segments"]] == ["yaw-zigzag", "pitch-zigzag", "rpm-steps"]
+    sim = loaded.manifest.extra["simulation"]
+    assert sim["vehicle"]["class"] == cls and sim["vehicle"]["rpm_range"] == [lo, hi]
+    assert "Runge-Kutta 4" in sim["integrator"]["method"]
+    yaw = np.degrees(np.ptp(np.unwrap(loaded.attitude["yaw"])))
+    assert yaw > 20.0 and np.degrees(np.ptp(loaded.attitude["pitch"])) > 8.0
+
+
+@pytest.mark.parametrize("name", ["npsauv-opposed", "delphin2-growing"])
+def test_sixdof_descent_goes_from_gps_to_bottom_lock(tmp_path, name):
+    mission = simulate_scenario(name, surface_run=40.0, level_run=20.0, adcp=None, imu={"rate_hz": 25.0})
+    loaded = load_mission(write_mission(mission, tmp_path / name))
+    seg = {s["name"]: s for s in loaded.manifest.extra["segments"]}
+    assert loaded.gps.t.max() <= seg["descent"]["t0"] + 8.0 and len(loaded.gps) >= 30   # NPS: 4 s to 0.5 m
+    valid = loaded.dvl["valid"] == 1
+    assert not valid[loaded.dvl.t < seg["descent"]["t0"]].any()
+    assert np.all(valid[loaded.dvl.t > seg["level"]["t0"]])
+    cls = name.split("-")[0]
+    lo, hi = SIXDOF_CLASSES[cls]
+    assert lo <= loaded.controls["rpm"].min() and loaded.controls["rpm"].max() <= hi
+    ct = loaded.current_truth
+    if name.endswith("growing"):
+        assert "t" in ct
+        first, last = ct["t"] == ct["t"].min(), ct["t"] == ct["t"].max()
+        assert np.hypot(ct["cn"][last], ct["ce"][last]).mean() > 3 * np.hypot(ct["cn"][first], ct["ce"][first]).mean()
+    else:   # two opposed layers: the current reverses with depth
+        top, bottom = ct.as_array("cn", "ce")[0], ct.as_array("cn", "ce")[-1]
+        assert top @ bottom < -0.9 * (top @ top)
+
+
+def test_sixdof_scenario_is_byte_identical_for_a_seed(tmp_path):
+    a = write_mission(simulate_scenario("delphin2-val", time_scale=0.1), tmp_path / "a")
+    b = write_mission(simulate_scenario("delphin2-val", time_scale=0.1), tmp_path / "b")
+    names = sorted(p.name for p in a.iterdir())
+    match, mismatch, errors = filecmp.cmpfiles(a, b, names, shallow=False)
+    assert mismatch == [] and errors == [] and "imu.csv" in match

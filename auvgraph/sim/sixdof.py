@@ -39,7 +39,7 @@ the water-relative velocity)::
 Autopilot (per class gains in the parameter file, section ``autopilot``): heading
 by the rudder, r_d = sat(k_ψ wrap(ψ_c − ψ), r_max), desired yaw moment
 M₆₆ ω_r (r_d − r); pitch by the stern plane, q_d = sat(k_θ (θ_c − θ), q_max), desired
-moment M₅₅ (ω_q (q_d − q) + k_i ∫(θ_c − θ) dt) (the integral, clamped, holds the trim
+moment M₅₅ (ω_q (q_d − q) + k_i ∫(θ_c − θ) dt) (k_i in 1/s³; the integral, clamped, holds the trim
 against restoring and Munk moments); each desired moment is divided by the fin's
 moment per u_r² δ to give the deflection command. Depth and altitude legs command
 θ_c = sat(k_z (d − d_c) + k_ż ḋ, ±θ_max). Heading and pitch commands carry a seeded
@@ -324,7 +324,7 @@ def vehicle_from_spec(spec: dict, scale: Scale = Scale()) -> SixDofVehicle:
     for key in ("yaw_gain", "pitch_gain", "yaw_rate_bandwidth", "pitch_rate_bandwidth",
                 "yaw_rate_max_deg", "pitch_rate_max_deg", "depth_rate_gain"):
         ap[key] = float(ap[key]) * rate
-    ap["pitch_integral_gain"] = float(ap["pitch_integral_gain"]) * rate ** 2
+    ap["pitch_integral_gain"] = float(ap["pitch_integral_gain"]) * rate ** 3   # 1/s³ on ∫(θ_c − θ) dt
     ap["pitch_integral_limit"] = float(ap["pitch_integral_limit"]) * math.sqrt(lam)
     ap["depth_gain"] = float(ap["depth_gain"]) / lam
     ap["min_control_speed"] = float(ap["min_control_speed"]) * math.sqrt(lam)
@@ -415,8 +415,10 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
     M_RB = veh.rigid_body_mass()
     MA = veh.added_mass
     Minv = np.linalg.inv(veh.mass_matrix()).tolist()
-    mrb = M_RB.tolist()
-    ma = MA.tolist()
+    # sparse rows of the two mass matrices (most entries are zero)
+    mrb_rows = [[(j, float(M_RB[k, j])) for j in range(6) if M_RB[k, j] != 0.0] for k in range(6)]
+    ma_rows = [[(j, float(MA[k, j])) for j in range(6) if MA[k, j] != 0.0] for k in range(6)]
+    mrb_lin = [(k, tuple(float(x) for x in M_RB[k, :3])) for k in range(6) if np.any(M_RB[k, :3] != 0.0)]
     prods = [(k, i, j, c) for (k, i, j), c in veh.products.items()]
     absp = [(k, i, j, c) for (k, i, j), c in veh.abs_products.items()]
     lin = [(k, i, c) for (k, i), c in veh.linear.items()]
@@ -489,13 +491,8 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
         nu = (ur + ucb, vr + vcb, wr + wcb, p, q, r)
         tau = [0.0] * 6
         # -C(M, ν) ν for the rigid body (ground ν) and the added mass (relative ν_r)
-        for Mm, x in ((mrb, nu), (ma, nu_r)):
-            a0 = sum(Mm[0][j] * x[j] for j in range(6))
-            a1 = sum(Mm[1][j] * x[j] for j in range(6))
-            a2 = sum(Mm[2][j] * x[j] for j in range(6))
-            b0 = sum(Mm[3][j] * x[j] for j in range(6))
-            b1 = sum(Mm[4][j] * x[j] for j in range(6))
-            b2 = sum(Mm[5][j] * x[j] for j in range(6))
+        for rows, x in ((mrb_rows, nu), (ma_rows, nu_r)):
+            a0, a1, a2, b0, b1, b2 = [sum([c_ * x[j] for j, c_ in row]) for row in rows]
             x0, x1, x2, x3, x4, x5 = x
             tau[0] += a1 * x5 - a2 * x4
             tau[1] += a2 * x3 - a0 * x5
@@ -504,9 +501,8 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
             tau[4] += a2 * x0 - a0 * x2 + b2 * x3 - b0 * x5
             tau[5] += a0 * x1 - a1 * x0 + b0 * x4 - b1 * x3
         # the rigid body accelerates with the current's change: −M_RB ν̇_c
-        for k in range(6):
-            row = mrb[k]
-            tau[k] -= row[0] * ucd + row[1] * vcd + row[2] * wcd
+        for k, (m0, m1, m2) in mrb_lin:
+            tau[k] -= m0 * ucd + m1 * vcd + m2 * wcd
         for k, i, j, cf in prods:
             tau[k] += cf * nu_r[i] * nu_r[j]
         for k, i, j, cf in absp:
@@ -552,7 +548,9 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
         tau[3] += (yg * W - yb * B) * cth * cph - (zg * W - zb * B) * cth * sph
         tau[4] -= (zg * W - zb * B) * sth + (xg * W - xb * B) * cth * cph
         tau[5] += (xg * W - xb * B) * cth * sph + (yg * W - yb * B) * sth
-        acc = [sum(Minv[k][j] * tau[j] for j in range(6)) for k in range(6)]
+        t0_, t1_, t2_, t3_, t4_, t5_ = tau
+        acc = [m0 * t0_ + m1 * t1_ + m2 * t2_ + m3 * t3_ + m4 * t4_ + m5 * t5_
+               for m0, m1, m2, m3, m4, m5 in Minv]
         # kinematics
         tth = sth / cth
         dph = p + (q * sph + r * cph) * tth

@@ -84,10 +84,10 @@ NPSAUV_RUNS = (
     ManoeuvreRun("npsauv", "NPS AUV II calm-water identification: yaw zig-zag +-25 deg, pitch "
                  "zig-zag 15-27 m, RPM steps 300-1500 (~15 min, DVL locked)", 1401,
                  seabed_depth=60.0, dvl_max_range=60.0, depth=20.0, cruise_rpm=1100.0,
-                 yaw_amplitude_deg=25.0, yaw_leg_s=30.0, yaw_legs=10,
-                 pitch_depths=(27.0, 15.0), pitch_max_deg=12.0, pitch_leg_s=40.0, pitch_legs=8,
-                 rpm_steps=(300.0, 450.0, 600.0, 750.0, 900.0, 1050.0, 1200.0, 1350.0, 1500.0),
-                 rpm_step_s=35.0),
+                 yaw_amplitude_deg=25.0, yaw_leg_s=30.0, yaw_legs=8,
+                 pitch_depths=(27.0, 15.0), pitch_max_deg=12.0, pitch_leg_s=40.0, pitch_legs=6,
+                 rpm_steps=(1500.0, 1300.0, 1100.0, 900.0, 700.0, 500.0, 300.0),
+                 rpm_step_s=60.0),   # 60 s steps: the surge time constant is 40-140 s
     ManoeuvreRun("npsauv", "NPS AUV II validation run: pitch zig-zag, yaw zig-zag +-15 deg, RPM "
                  "steps 1450-350 (~10 min, DVL locked)", 1402,
                  seabed_depth=60.0, dvl_max_range=60.0, depth=22.0, cruise_rpm=1250.0,

@@ -154,7 +154,7 @@ def test_integrator_converges_when_the_step_is_halved(vehicle):
         return (np.abs(runs[dt].position - ref.position[::k]).max(),
                 np.abs(runs[dt].euler - ref.euler[::k]).max())
 
-    (p8, a8), (p4, a4), (p2, a2) = err(0.08), err(0.04), err(0.02)
+    (p8, _), (p4, a4), (p2, a2) = err(0.08), err(0.04), err(0.02)
     assert p4 < p8 / 4                # RK4: 12-22x per halving, down to the floor set by the
     assert a4 < 1e-5 and a2 < 1e-6    # autopilot's saturation kinks (~1e-7 rad)
     assert p2 < 1e-5                  # the default step: ~1 µm over 40 s

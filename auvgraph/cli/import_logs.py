@@ -1,0 +1,65 @@
+"""``auvgraph import bag BAG --map MAP.toml --out MISSION`` and ``auvgraph import pd0 FILE --map MAP.toml --out DIR``.
+
+Converts vehicle logs to a mission directory (FORMAT.md) as a map file describes
+them (docs/import.md). Bad maps and bags give one line naming the file and topic,
+exit status 2, and nothing written; rejected samples (e.g. GPS fixes without a fix)
+are listed on stderr and in mission.json ``import.rejected``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("import", help="convert vehicle logs (ROS bags, RDI PD0) to a mission",
+                       description="Convert vehicle logs to a mission directory as MAP.toml describes "
+                       "them (docs/import.md). Nothing is written unless the conversion succeeds.")
+    kinds = p.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    b = kinds.add_parser("bag", help="a ROS 2 bag (MCAP or sqlite3 directory) or a ROS 1 .bag file",
+                         description="Convert the topics MAP.toml names to a mission directory.")
+    b.add_argument("bag", type=Path, help="ROS 2 bag directory, or ROS 1 .bag file")
+    b.add_argument("--map", type=Path, required=True, help="map file (TOML; docs/import.md)")
+    b.add_argument("--out", type=Path, required=True, help="mission directory to create")
+    b.add_argument("--force", action="store_true", help="replace MISSION if it exists")
+    b.set_defaults(func=run_bag)
+    d = kinds.add_parser("pd0", help="a Teledyne RDI PD0 file (DVL bottom track, water track, ADCP)",
+                         description="Convert an RDI PD0 file to dvl.csv, water_track.csv and adcp.csv "
+                         "(with the [pd0] table of MAP.toml: mounting rotation, time offset).")
+    d.add_argument("file", type=Path, help="PD0 file")
+    d.add_argument("--map", type=Path, required=True, help="map file (TOML; docs/import.md)")
+    d.add_argument("--out", type=Path, required=True, help="directory of the three stream files to create")
+    d.add_argument("--force", action="store_true", help="replace DIR if it exists")
+    d.set_defaults(func=run_pd0)
+
+
+def _print_report(report) -> None:
+    for r in report.rejected:
+        print(f"auvgraph import: rejected {r['rows']} {r['stream']} message(s) on {r['topic']}: {r['reason']}",
+              file=sys.stderr)
+    for note in report.notes:
+        print(f"auvgraph import: {note}", file=sys.stderr)
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    from auvgraph.io.bags import import_bag
+
+    if args.out.exists() and not args.force:
+        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
+    out, report = import_bag(args.bag, args.map, args.out, overwrite=args.force)
+    _print_report(report)
+    counts = ", ".join(f"{k} {v}" for k, v in report.counts.items())
+    print(f"imported {args.bag}: wrote {out} ({counts})")
+    return 0
+
+
+def run_pd0(args: argparse.Namespace) -> int:
+    from auvgraph.io.pd0 import import_pd0
+
+    if args.out.exists() and not args.force:
+        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
+    out, counts = import_pd0(args.file, args.map, args.out, overwrite=args.force)
+    print(f"imported {args.file}: wrote {out} ({', '.join(f'{k} {v}' for k, v in counts.items())})")
+    return 0

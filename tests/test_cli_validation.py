@@ -222,6 +222,33 @@ def test_identify_refuses_defects_with_one_line(tiny_mission, tmp_path, capsys, 
     assert_one_line_error(err, "identify", file, line, fragment)
 
 
+def test_identify_refuses_a_poor_fit_with_one_line(tmp_path, capsys):
+    """A run whose RPM log does not drive its speed (reversed): the identified model
+    fails its validation, so identify exits 2 with one line and writes nothing;
+    --accept-poor-fit writes it with the failed figures."""
+    from auvgraph.io.mission import write_mission
+    from auvgraph.model.modelfile import gavia_baseline, load_model
+    from auvgraph.model.synthetic import synthetic_id_mission
+
+    mission = synthetic_id_mission(gavia_baseline(), duration=120.0, seed=2)
+    mission.controls.columns["rpm"] = mission.controls["rpm"][::-1].copy()
+    path = write_mission(mission, tmp_path / "m")
+    out_dir = tmp_path / "models"
+    out_dir.mkdir()
+    out = out_dir / "model.json"
+    argv = ["--quiet", "identify", str(path), "--out", str(out), "--method", "ls"]
+    err = run_cli_expecting_bad_input(argv, out, capsys).strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("auvgraph identify: error: model refused:")
+    assert "surge RMS" in err[0] and "--accept-poor-fit" in err[0]
+    assert main(argv + ["--accept-poor-fit"]) == 0
+    assert "written anyway" in capsys.readouterr().err
+    v = load_model(out).validation
+    assert v["accepted_poor_fit"] and not v["passed"] and v["reasons"]
+    assert v["in_sample_rms"][0] > v["thresholds"]["surge_rms_limit"]
+    assert v["thresholds"]["surge_rms_limit"] == pytest.approx(0.05 * v["speed_scale"])
+
+
 @pytest.mark.parametrize("defect", ["nan", "time-goes-back", "depth-sign"])
 def test_evaluate_refuses_defects_with_one_line(tiny_mission, tmp_path, capsys, defect):
     corrupt, file, line, fragment = DEFECTS[defect]

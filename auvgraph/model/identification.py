@@ -207,7 +207,7 @@ class IdentificationConfig:
     is ≤ ``thrust_max_vif``, and the simulated surge RMS of the free fit is within
     ``thrust_tolerance`` of the held fit's. ``thrust_profile_tau``: surge time
     constants (s) whose thrust scales the held-X_n profile tries when no start model
-    is given.
+    is given, ``thrust_profile_tolerance`` its plateau tolerance (:func:`_thrust_profile`).
     """
 
     rate_hz: float = 10.0
@@ -219,6 +219,7 @@ class IdentificationConfig:
     thrust_max_vif: float = 1000.0
     thrust_tolerance: float = 0.1
     thrust_profile_tau: tuple = tuple(float(x) for x in np.round(np.logspace(-3, 2, 11), 6))
+    thrust_profile_tolerance: float = 0.01
 
 
 #: Why samples are left out, in the order the reasons are assigned (each sample counts once).
@@ -728,8 +729,13 @@ def thrust_collinearity(data: IdentificationData, current_terms: bool = False) -
     return float(1.0 / max(1.0 - r2, 1e-15))
 
 
-def _surge_rms(model: HydroModel, data: IdentificationData) -> float:
-    return fit_rms(model, data)[0]
+def _surge_rms(model: HydroModel, data: IdentificationData, stride: int = 1) -> float:
+    return _rms(*_simulate_segments(model, data, stride))[0]
+
+
+def _stride(data: IdentificationData, rate_hz: float) -> int:
+    dt = float(np.median(np.diff(data.inputs.t)))
+    return max(1, int(round(1.0 / (rate_hz * dt))))
 
 
 def _thrust_profile(data: IdentificationData, base: HydroModel, current_terms: bool,
@@ -739,21 +745,33 @@ def _thrust_profile(data: IdentificationData, base: HydroModel, current_terms: b
     For each surge time constant τ of ``config.thrust_profile_tau`` the thrust scale
     X_n = ū / (2 τ RPM̄²) (quadratic drag: the thrust at the median RPM̄ balances the
     drag at the median speed ū, and ∂u̇/∂u = −2 X_n RPM̄² / ū), the other parameters
-    are fitted by LS with that X_n held, and the surge is simulated over the segments.
-    Returns the X_n of the lowest simulated surge RMS and the rows (τ, X_n, RMS). In
-    a quasi-static surge the RMS is flat for every τ below the block period (the drag
-    terms absorb the scale) and grows for slower ones.
+    are fitted by LS with that X_n held, and the surge is simulated over the segments
+    (inputs thinned to ``config.rate_hz``).
+    Returns the X_n of the smallest τ whose simulated surge RMS is within
+    ``config.thrust_profile_tolerance`` (1 %) of the lowest, and the rows (τ, X_n,
+    RMS). In a quasi-static surge the RMS is flat for every τ below the block period
+    (the drag terms absorb the scale) and grows for slower ones; on trevallyn-id the
+    plateau spans 1–10 ms within 0.02 %.
     """
     used = data.valid
     rpm = float(np.median(np.abs(data.inputs.rpm[used])))
     speed = max(data.speed_scale, 1e-3)
     rows = []
+    stride = _stride(data, config.rate_hz)
     for tau in config.thrust_profile_tau:
         x_n = speed / (2.0 * tau * rpm ** 2)
         st = base.replace(thrust_coefficient=x_n)
         fit = _linear_fit(data, st, "ls", 1.0, False, current_terms, explicit_start)
-        rows.append((float(tau), float(x_n), _surge_rms(_model_from_fit(st, fit, data, "p"), data)))
-    best = min(rows, key=lambda r: (r[2] if np.isfinite(r[2]) else np.inf))
+        model = _model_from_fit(st, fit, data, "profile")
+        rows.append((float(tau), float(x_n), _surge_rms(model, data, stride)))
+    finite = [r for r in rows if np.isfinite(r[2])]
+    if not finite:
+        return rows[0][1], rows
+    lowest = min(r[2] for r in finite)
+    # On the quasi-static plateau the RMS differs by noise only: take the stiffest τ
+    # within the tolerance (the data show no lag, the model should not add one).
+    best = min((r for r in finite if r[2] <= (1 + config.thrust_profile_tolerance) * lowest),
+               key=lambda r: r[0])
     return best[1], rows
 
 

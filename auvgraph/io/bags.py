@@ -200,10 +200,6 @@ def _typestore(bagmap: BagMap, bag: Path):
 def _read_topics(bag: Path, bagmap: BagMap) -> tuple[dict[str, _Messages], str]:
     from rosbags.highlevel import AnyReader
 
-    try:
-        from rosbags.highlevel import AnyReaderError
-    except ImportError:  # pragma: no cover
-        AnyReaderError = Exception
     if not bag.exists():
         raise BagImportError(bag, "bag does not exist")
     store = _typestore(bagmap, bag)
@@ -212,16 +208,11 @@ def _read_topics(bag: Path, bagmap: BagMap) -> tuple[dict[str, _Messages], str]:
         alt = s.get("altitude_topic")
         if alt:
             wanted.setdefault(alt, StreamMap(s.name + ".altitude", alt, s.get("altitude_type", ""), s.time))
-    paths = [bag]
-    if bag.is_file() and bag.suffix in (".mcap", ".db3") and not (bag.parent / "metadata.yaml").exists():
-        paths = [bag]
-    elif bag.is_file() and bag.suffix in (".mcap", ".db3"):
-        paths = [bag.parent]
     out: dict[str, _Messages] = {}
-    try:
-        reader = AnyReader(paths, default_typestore=store)
+    try:  # a rosbag2 directory, a bare .mcap file, or a ROS 1 .bag file
+        reader = AnyReader([bag], default_typestore=store)
         reader.open()
-    except (AnyReaderError, Exception) as exc:
+    except Exception as exc:  # rosbags raises its own error types and OSError variants
         raise BagImportError(bag, f"cannot be read as a ROS bag ({exc})") from None
     try:
         connections = {}

@@ -53,6 +53,7 @@ from auvgraph.model.hydrodynamics import (
     inputs_from_mission,
     regressors,
     simulate_water_velocity,
+    steady_surge,
 )
 from auvgraph.model.parameters import AXIS_NAMES, AXIS_PARAMETERS, HydroModel
 
@@ -573,7 +574,10 @@ def _simulate_ranges(model: HydroModel, data: IdentificationData, ranges, stride
         if len(idx) < 2:
             continue
         seg = data.inputs.select(idx)
-        sims.append(simulate_water_velocity(model, seg, v0=data.uvw[idx[0]]))
+        try:
+            sims.append(simulate_water_velocity(model, seg, v0=data.uvw[idx[0]]))
+        except (OverflowError, FloatingPointError):   # a diverging candidate model
+            sims.append(np.full((len(idx), 3), np.inf))
         refs.append(data.uvw[idx])
     if not sims:
         return np.empty((0, 3)), np.empty((0, 3))
@@ -645,31 +649,67 @@ def column_scale(H) -> np.ndarray:
     return np.where(scale > 1e-12, scale, 1.0)
 
 
+#: (quadratic, linear) damping columns of the lateral axes: v|v|, v (β3, β4); w|w|, w (γ2, γ3).
+DAMPING_COLUMNS = {"sway": (2, 3), "heave": (1, 2)}
+
+
+def anti_damped(linear: float, quadratic: float, limit: float) -> bool:
+    """True when ẋ = linear·x + quadratic·x|x| + ... is not damped for some 0 < |x| ≤ limit
+    (the saturation of the quadratic term): linear ≥ 0, or linear + quadratic·limit ≥ 0."""
+    return linear >= 0 or linear + quadratic * limit >= 0
+
+
 def _linear_fit(data: IdentificationData, start: HydroModel, method: str, forgetting: float,
                 identify_thrust: bool, current_terms: bool, explicit_start: bool) -> dict:
     """LS or RLS on every axis; the parameters, standard errors and diagnostics.
 
     Both run on column-scaled regressors (:func:`column_scale`); RLS starts from the
     thesis' Θ = 1 (in physical units) with P0 = 1e6 I in the scaled units.
+
+    Damping rule: a sway or heave fit whose quadratic term makes the axis anti-damped
+    inside the fitted range (:func:`anti_damped` up to ``fitted_lateral_limit``) is
+    refitted with that quadratic term held at zero (``out["stability_held"]``). A
+    poorly excited v|v| or w|w| column (|v|, |w| of a few cm/s) otherwise takes a
+    large positive value that the acceleration residual cannot refute, and the open
+    loop diverges to the saturation (NPS AUV II heave: γ2 = +13.7 against γ3 = −0.44,
+    simulated |w| 2.8 m/s where the run's stays below 0.05 m/s).
     """
     out = {"theta": {}, "se": {}, "identifiable": {}, "condition": {}, "acc_rms": [], "held": [],
-           "thrust": start.thrust_coefficient, "thrust_se": float("nan")}
+           "thrust": start.thrust_coefficient, "thrust_se": float("nan"), "stability_held": []}
+    limit = fitted_lateral_limit(data)
     for axis in AXIS_NAMES:
         names = AXIS_PARAMETERS[axis]
         free = _free_mask(axis, current_terms)
-        H, y = _axis_problem(data, axis, start, identify_thrust, free)
-        theta_ls, cov, resid_rms, cond = least_squares_fit(H, y)
-        se = np.sqrt(np.abs(np.diag(cov)))
-        if method == "rls":
-            scale = column_scale(H)
-            rls = RecursiveLeastSquares(H.shape[1], forgetting, theta0=scale.copy())
-            theta = rls.run(H / scale, y)[-1] / scale
-            resid_rms = float(np.sqrt(np.mean((y - H @ theta) ** 2)))
-        else:
-            theta = theta_ls
+
+        def solve(free, axis=axis):
+            H, y = _axis_problem(data, axis, start, identify_thrust, free)
+            theta_ls, cov, resid_rms, cond = least_squares_fit(H, y)
+            se = np.sqrt(np.abs(np.diag(cov)))
+            if method == "rls":
+                scale = column_scale(H)
+                rls = RecursiveLeastSquares(H.shape[1], forgetting, theta0=scale.copy())
+                theta = rls.run(H / scale, y)[-1] / scale
+                resid_rms = float(np.sqrt(np.mean((y - H @ theta) ** 2)))
+            else:
+                theta = theta_ls
+            return H, theta, se, resid_rms, cond
+
+        H, theta, se, resid_rms, cond = solve(free)
+        forced = np.zeros(len(names), dtype=bool)
+        if axis in DAMPING_COLUMNS:
+            kq, kl = DAMPING_COLUMNS[axis]
+            full_theta = np.zeros(len(names))
+            full_theta[free] = theta[: free.sum()]
+            if free[kq] and full_theta[kq] > 0 and anti_damped(full_theta[kl], full_theta[kq], limit):
+                free = free.copy()
+                free[kq] = False
+                forced[kq] = True
+                out["stability_held"].append(names[kq])
+                H, theta, se, resid_rms, cond = solve(free)
         col_rms = np.sqrt(np.mean(H ** 2, axis=0))
         ok = (col_rms > 1e-9) & np.isfinite(se) & (se < np.abs(theta))
         full = np.array(start.axis_parameters(axis)) if explicit_start else np.zeros(len(names))
+        full[forced] = 0.0
         full[free] = theta[: free.sum()]
         out["theta"][axis] = full
         for k, n in enumerate(n for n, f in zip(names, free) if f):
@@ -844,8 +884,9 @@ class ValidationConfig:
 
     Boundedness: the model (without its surge clip) is run open loop at constant
     inputs on an ``envelope_points`` × ``envelope_points`` grid of the RPM and pitch
-    range seen, for ``settle_time_constants`` × its slowest lateral time constant
-    (between ``settle_min_s`` and ``settle_max_s`` s), from the median speed; it is
+    range seen, for ``settle_time_constants`` × its slowest time constant (sway,
+    heave, and the surge linearised at its steady state; between ``settle_min_s`` and
+    ``settle_max_s`` s), from the level steady surge of that point; it is
     bounded when every run stays finite, |u| ≤ ``bound_factor`` × the largest |u| seen,
     |v|, |w| ≤ ``bound_factor`` × max(largest |v|, |w| seen, 5 % of ū), the final
     surge is positive, and the last 10 % of every run moves by less than
@@ -859,7 +900,7 @@ class ValidationConfig:
     envelope_points: int = 4
     settle_time_constants: float = 5.0
     settle_min_s: float = 60.0
-    settle_max_s: float = 300.0
+    settle_max_s: float = 600.0
     bound_factor: float = 2.0
     settle_fraction: float = 0.01
 
@@ -943,30 +984,40 @@ def envelope_boundedness(model: HydroModel, data: IdentificationData,
     u_max = max(abs(env["u"][0]), abs(env["u"][1]), speed)
     lat_max = max(abs(env["v"][0]), abs(env["v"][1]), abs(env["w"][0]), abs(env["w"][1]),
                   0.05 * speed)
-    b3, g2 = model.beta[3], model.gamma[2]
-    taus = [-1.0 / x for x in (b3, g2) if x < 0]
+    n = max(2, config.envelope_points)
+    rpms, pitches = np.meshgrid(np.linspace(env["rpm"][0], env["rpm"][1], n),
+                                np.linspace(env["pitch"][0], env["pitch"][1], n), indexing="ij")
+    a = model.alpha
+    with np.errstate(all="ignore"):
+        u_ss = steady_surge(model, rpms, pitches)
+        slope = 3 * a[3] * u_ss ** 2 + 2 * a[4] * np.abs(u_ss) + a[5]   # ∂u̇/∂u there
+    taus = [-1.0 / x for x in (model.beta[3], model.gamma[2]) if x < 0]
+    taus += [float(-1.0 / x) for x in slope.ravel() if np.isfinite(x) and x < 0]
     duration = float(np.clip(config.settle_time_constants * max(taus, default=np.inf),
                              config.settle_min_s, config.settle_max_s))
     free = model.replace(speed_range=None)
-    n = max(2, config.envelope_points)
     t = np.linspace(0.0, duration, 201)
     tail = t >= 0.9 * duration
-    for rpm in np.linspace(env["rpm"][0], env["rpm"][1], n):
-        for pitch in np.linspace(env["pitch"][0], env["pitch"][1], n):
+    for (i, j), rpm in np.ndenumerate(rpms):
+        pitch = pitches[i, j]
+        u0 = u_ss[i, j] if np.isfinite(u_ss[i, j]) and 0 < u_ss[i, j] < 10 * u_max else speed
+        try:
             sim = simulate_water_velocity(free, ModelInputs.constant(t, rpm=rpm, pitch=pitch),
-                                          v0=(speed, 0.0, 0.0))
-            where = f"at {rpm:.0f} rpm, pitch {np.degrees(pitch):.1f} deg"
-            if not np.all(np.isfinite(sim)):
-                return False, f"not finite {where}"
-            if np.abs(sim[:, 0]).max() > config.bound_factor * u_max:
-                return False, f"|u| reaches {np.abs(sim[:, 0]).max():.2f} m/s {where}"
-            if np.abs(sim[:, 1:]).max() > config.bound_factor * lat_max:
-                return False, f"|v|, |w| reach {np.abs(sim[:, 1:]).max():.2f} m/s {where}"
-            if sim[-1, 0] <= 0:
-                return False, f"steady surge {sim[-1, 0]:.2f} m/s {where}"
-            drift = np.ptp(sim[tail], axis=0).max()
-            if drift > config.settle_fraction * speed:
-                return False, f"no steady state after {duration:.0f} s {where}"
+                                          v0=(u0, 0.0, 0.0))
+        except (OverflowError, FloatingPointError):
+            sim = np.full((len(t), 3), np.inf)
+        where = f"at {rpm:.0f} rpm, pitch {np.degrees(pitch):.1f} deg"
+        if not np.all(np.isfinite(sim)):
+            return False, f"not finite {where}"
+        if np.abs(sim[:, 0]).max() > config.bound_factor * u_max:
+            return False, f"|u| reaches {np.abs(sim[:, 0]).max():.2f} m/s {where}"
+        if np.abs(sim[:, 1:]).max() > config.bound_factor * lat_max:
+            return False, f"|v|, |w| reach {np.abs(sim[:, 1:]).max():.2f} m/s {where}"
+        if sim[-1, 0] <= 0:
+            return False, f"steady surge {sim[-1, 0]:.2f} m/s {where}"
+        drift = np.ptp(sim[tail], axis=0).max()
+        if drift > config.settle_fraction * speed:
+            return False, f"no steady state after {duration:.0f} s {where}"
     return True, (f"{n}x{n} steady states, rpm {env['rpm'][0]:.0f}..{env['rpm'][1]:.0f}, pitch "
                   f"{np.degrees(env['pitch'][0]):.1f}..{np.degrees(env['pitch'][1]):.1f} deg, "
                   f"{duration:.0f} s")

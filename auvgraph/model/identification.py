@@ -28,8 +28,24 @@ acceleration plus the offset's slope; the regressors use the fused velocity.
 
 y and every column of H are computed at the IMU rate and averaged over blocks of
 1/``rate_hz`` s: the same linear filter on both sides keeps y = HΘ exact while the
-noise is averaged. Samples with RPM outside ``model.rpm_range`` (negative RPM is the
-e-brake) or without a DVL fix within ``max_dvl_gap`` s on both sides are dropped.
+noise is averaged.
+
+Any vehicle (decision)
+----------------------
+Nothing here knows the Gavia. Every range is the run's own: all samples are used
+except those without a DVL fix within ``max_dvl_gap`` s on both sides, with RPM ≤ 0
+(e-brake, stopped), in the DVL interval of an RPM step (a step is a change larger
+than 3 % of the run's median RPM) or outside the requested segments, and the report
+counts each reason (:class:`DataUsage`). Regressor columns are scaled to unit RMS
+(:func:`column_scale`) before LS and RLS, so a 200 rpm and a 2000 rpm propeller give
+the same conditioning. The thrust coefficient is identified where the data excite
+it (:class:`IdentificationConfig`, :func:`thrust_collinearity`) and otherwise held
+(at ``--start``'s value or the output-error profile's, :func:`_thrust_profile`).
+Before a model is written it is validated (:func:`validate_model`: open loop over
+every segment, 4-fold cross-validation by time blocks, steady states over the RPM ×
+pitch envelope seen) against thresholds relative to the run's median speed
+(:class:`ValidationConfig`); ``auvgraph identify`` refuses a failed model (exit 2)
+unless ``--accept-poor-fit``.
 
 As in the thesis baseline (§2.5.1), the current and static-force terms α9–α11 and
 β8–β10 are held at zero unless ``current_terms=True``; γ6 is always identified.
@@ -1153,6 +1169,9 @@ def identify(mission, method: str = "ls", forgetting: float = 1.0, identify_thru
             fit["identifiable"]["thrust_coefficient"] = False
             fit["se"]["thrust_coefficient"] = se
     notes.append(decision.note())
+    if fit.get("stability_held"):
+        notes.append(f"held at zero (anti-damped the axis inside the fitted range, see "
+                     f"_linear_fit): {', '.join(fit['stability_held'])}")
     thrust_free = decision.identified
     if method == "pem":
         model = _pem(model, data, current_terms, thrust_free, fit["identifiable"], fit["se"])

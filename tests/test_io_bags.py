@@ -506,3 +506,14 @@ def test_receive_time_is_an_option(tmp_path):
     obj["streams"]["controls"]["time"] = "receive"
     mission, _ = read_bag(bag, parse_map(obj))
     assert mission.controls.t == pytest.approx([0.0, 0.2, 0.4, 0.6])
+
+
+@pytest.mark.parametrize("map_file", sorted((REPO / "auvgraph" / "io" / "maps").glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_maps_load_and_their_types_parse(map_file):
+    from auvgraph.io.bags import _typestore
+
+    bagmap = load_map(map_file)
+    store = _typestore(bagmap, map_file)
+    for stream in bagmap.streams.values():
+        assert stream.msgtype in store.fielddefs, stream.msgtype
+        assert stream.body in ("FLU", "FRD") and stream.world in ("ENU", "NED")

@@ -1,4 +1,4 @@
-"""``auvgraph import bag BAG --map MAP.toml --out MISSION`` and ``auvgraph import pd0 FILE --map MAP.toml --out DIR``.
+"""``auvgraph import bag BAG --map MAP.toml --out MISSION``.
 
 Converts vehicle logs to a mission directory (FORMAT.md) as a map file describes
 them (docs/import.md). Bad maps and bags give one line naming the file and topic,
@@ -14,7 +14,7 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("import", help="convert vehicle logs (ROS bags, RDI PD0) to a mission",
+    p = sub.add_parser("import", help="convert vehicle logs (ROS 2 / ROS 1 bags) to a mission",
                        description="Convert vehicle logs to a mission directory as MAP.toml describes "
                        "them (docs/import.md). Nothing is written unless the conversion succeeds.")
     kinds = p.add_subparsers(dest="source", metavar="SOURCE", required=True)
@@ -25,14 +25,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--out", type=Path, required=True, help="mission directory to create")
     b.add_argument("--force", action="store_true", help="replace MISSION if it exists")
     b.set_defaults(func=run_bag)
-    d = kinds.add_parser("pd0", help="a Teledyne RDI PD0 file (DVL bottom track, water track, ADCP)",
-                         description="Convert an RDI PD0 file to dvl.csv, water_track.csv and adcp.csv "
-                         "(with the [pd0] table of MAP.toml: mounting rotation, time offset).")
-    d.add_argument("file", type=Path, help="PD0 file")
-    d.add_argument("--map", type=Path, required=True, help="map file (TOML; docs/import.md)")
-    d.add_argument("--out", type=Path, required=True, help="directory of the three stream files to create")
-    d.add_argument("--force", action="store_true", help="replace DIR if it exists")
-    d.set_defaults(func=run_pd0)
 
 
 def _print_report(report) -> None:
@@ -54,12 +46,3 @@ def run_bag(args: argparse.Namespace) -> int:
     print(f"imported {args.bag}: wrote {out} ({counts})")
     return 0
 
-
-def run_pd0(args: argparse.Namespace) -> int:
-    from auvgraph.io.pd0 import import_pd0
-
-    if args.out.exists() and not args.force:
-        raise FileExistsError(f"{args.out} exists; choose another --out or pass --force")
-    out, counts = import_pd0(args.file, args.map, args.out, overwrite=args.force)
-    print(f"imported {args.file}: wrote {out} ({', '.join(f'{k} {v}' for k, v in counts.items())})")
-    return 0

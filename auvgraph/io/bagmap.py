@@ -1,4 +1,4 @@
-"""The map file of ``auvgraph import bag`` / ``import pd0`` (TOML; docs/import.md).
+"""The map file of ``auvgraph import bag`` (TOML; docs/import.md).
 
 A map names, for each mission stream, the topic, the message type, optional field
 paths and the frames its vectors are stated in. Frames are never guessed: every
@@ -75,7 +75,6 @@ class BagMap:
     origin: tuple[float, float] | None  # None: the first accepted GPS fix
     time_zero: str                      # "start" or "none"
     sensors: dict
-    pd0: dict
     #: rosbags type store of the standard messages, for bags that store no definitions.
     typestore: str = "ros2_humble"
 
@@ -112,7 +111,7 @@ def load_map(path: str | Path) -> BagMap:
 
 def parse_map(obj: dict, file: str | Path = "<map>") -> BagMap:
     """Check a parsed map (a dict as TOML gives it) and build the :class:`BagMap`."""
-    known = {"mission", "frames", "streams", "types", "sensors", "pd0"}
+    known = {"mission", "frames", "streams", "types", "sensors"}
     unknown = sorted(set(obj) - known)
     if unknown:
         raise MapError(file, f"unknown table [{unknown[0]}] (known: {', '.join(sorted(known))})")
@@ -172,12 +171,11 @@ def parse_map(obj: dict, file: str | Path = "<map>") -> BagMap:
         if required not in streams:
             raise MapError(file, f"[streams.{required}] is missing; a mission needs imu, attitude and depth")
     sensors = _table(obj, "sensors", file)
-    pd0 = _table(obj, "pd0", file)
     typestore = mission.get("typestore", "ros2_humble")
     if not isinstance(typestore, str):
         raise MapError(file, "mission.typestore must be a name such as \"ros2_humble\"")
     return BagMap(Path(str(file)), name, description, streams, dict(types), origin_value,
-                  time_zero, sensors, pd0, typestore)
+                  time_zero, sensors, typestore)
 
 
 def _table(obj: dict, key: str, file) -> dict:

@@ -517,3 +517,31 @@ def test_shipped_maps_load_and_their_types_parse(map_file):
     for stream in bagmap.streams.values():
         assert stream.msgtype in store.fielddefs, stream.msgtype
         assert stream.body in ("FLU", "FRD") and stream.world in ("ENU", "NED")
+
+
+def test_twist_bottom_track_takes_its_altitude_from_a_range_topic(tmp_path):
+    msgs = []
+    for k in range(40):
+        ns = EPOCH + k * 10**8
+        msgs.append(("/imu", "sensor_msgs/msg/Imu", ns, _imu_msg((0, 0, 9.81), (0, 0, 0))))
+        msgs.append(("/pressure", "sensor_msgs/msg/FluidPressure", ns, _pressure_msg(101325.0)))
+    for k in range(4):
+        ns = EPOCH + k * 10**9
+        msgs.append(("/tw", "geometry_msgs/msg/TwistWithCovarianceStamped", ns, lambda T, h: T[
+            "geometry_msgs/msg/TwistWithCovarianceStamped"](header=h, twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=T["geometry_msgs/msg/Twist"](linear=_v3(T, 1.0, 0, 0), angular=_v3(T, 0, 0, 0)),
+                covariance=np.eye(6).ravel() * 1e-4))))
+    for k in range(5):  # ranges half a second before each ping, and one after the last
+        ns = EPOCH + k * 10**9 - 5 * 10**8
+        msgs.append(("/alt", "sensor_msgs/msg/Range", ns, lambda T, h, k=k: T["sensor_msgs/msg/Range"](
+            header=h, radiation_type=1, field_of_view=0.1, min_range=0.3, max_range=50.0, range=np.float32(10.0 + k))))
+    bag = _write(tmp_path / "tw", sorted(msgs, key=lambda m: m[2]))
+    table = {"topic": "/tw", "type": "geometry_msgs/msg/TwistWithCovarianceStamped", "track": "bottom",
+             "altitude_topic": "/alt", "altitude_type": "sensor_msgs/msg/Range"}
+    mission, _ = read_bag(bag, parse_map(_small_map(dvl=table)))
+    # Ranges of 10 … 14 m at −0.5 … 3.5 s, interpolated to the pings at 0 … 3 s.
+    assert mission.dvl["valid"].tolist() == [1.0, 1.0, 1.0, 1.0]
+    assert mission.dvl["altitude"] == pytest.approx([10.5, 11.5, 12.5, 13.5])
+    del table["track"]
+    with pytest.raises(MapError, match="does not say which track"):
+        read_bag(bag, parse_map(_small_map(dvl=table)))

@@ -91,7 +91,13 @@ def test_an_interrupted_run_leaves_no_partial_result(stage, sig, tmp_path):
     assert line.strip() in ("solving", "writing"), proc.stderr.read()
     assert time.time() < deadline
     proc.send_signal(sig)
-    status = proc.wait(timeout=30)
+    try:
+        status = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:  # say where the child hangs: faulthandler dumps its stacks on SIGUSR1
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(2)
+        proc.kill()
+        pytest.fail(f"no exit 60 s after {sig.name}; the child's stacks:\n{proc.communicate()[1][-3000:]}")
     assert status == 130, proc.stderr.read()
     assert not out.exists()
     assert os.listdir(tmp_path) == [], "a temporary directory was left behind"

@@ -215,8 +215,12 @@ def check_stream_path(root: Path, rel: str, stream: str, manifest_file: str | Pa
         raise MissionFormatError(manifest_file, f"stream {stream!r}: file {rel!r} leaves the mission directory (paths may not use '..')")
     path = root / rel_path
     try:
-        inside = path.resolve().is_relative_to(root.resolve())
-    except (OSError, RuntimeError, ValueError):  # RuntimeError: a symlink loop
+        try:
+            resolved = path.resolve(strict=True)
+        except FileNotFoundError:  # missing, or a dangling link: still refuse one that leads out
+            resolved = path.resolve()
+        inside = resolved.is_relative_to(root.resolve())
+    except (OSError, RuntimeError, ValueError):  # a symlink loop: RuntimeError up to 3.12, ELOOP from 3.13
         raise MissionFormatError(manifest_file, f"stream {stream!r}: file {rel!r} cannot be resolved (a symbolic link loop?)") from None
     if not inside:
         raise MissionFormatError(manifest_file, f"stream {stream!r}: file {rel!r} points outside the mission directory")

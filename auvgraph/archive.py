@@ -3,7 +3,11 @@
 A mission is any directory below the archive root that holds a ``mission.json``.
 Each one is loaded (validated), solved and written to the same relative path
 below the output directory. A mission that fails validation (or whose solution
-fails with an input error) is skipped and reported; the others go on.
+fails with an input error) is skipped and reported; the others go on. Every
+solution's verdict (summary.json ``status``, :mod:`auvgraph.graph.verdict`) is
+kept in its outcome: a "failed" solution is not written (status "rejected", the
+verdict's headline as the message), as ``auvgraph smooth`` does without
+``--keep-failed``; a "suspect" one is written and says so.
 
 Work is spread over a Dask cluster: a local one of ``workers`` single-threaded
 processes by default (the solvers hold the GIL, so processes, not threads), or
@@ -24,11 +28,12 @@ class ArchiveOutcome:
     """What happened to one mission of an archive."""
 
     mission: str            # path relative to the archive root
-    status: str             # "ok", "invalid" (input error) or "failed" (unexpected)
+    status: str             # "ok", "invalid" (input error), "rejected" (verdict "failed") or "failed" (unexpected)
     message: str = ""
     runtime_s: float = 0.0
     final_error_m: float | None = None
     final_error_pct_distance: float | None = None
+    verdict: str = ""       # the solution's summary.json status ("ok", "suspect", "failed"), when solved
 
 
 def find_missions(root: str | Path) -> list[Path]:
@@ -42,6 +47,7 @@ def smooth_one(mission_dir: str, out_dir: str, rel: str, method: str, options: S
     """Load, solve and write one mission; never raises for bad input."""
     from auvgraph.errors import AuvgraphError
     from auvgraph.evaluate import solution_metrics
+    from auvgraph.graph.verdict import headline
     from auvgraph.io.mission import load_mission
     from auvgraph.io.results import write_result
     from auvgraph.methods import method_function
@@ -56,14 +62,17 @@ def smooth_one(mission_dir: str, out_dir: str, rel: str, method: str, options: S
         result.summary["mission"] = mission.name
         result.summary["runtime_s"] = time.perf_counter() - start
         result.summary.update(solution_metrics(mission, result))
-        write_result(result, out_dir, overwrite=True)
+        verdict = result.summary.get("status", "ok")
+        if verdict != "failed":
+            write_result(result, out_dir, overwrite=True)
     except AuvgraphError as exc:
         return ArchiveOutcome(rel, "invalid", str(exc), time.perf_counter() - start)
     except Exception as exc:  # reported, not raised: one broken log must not stop the archive
         return ArchiveOutcome(rel, "failed", f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
     s = result.summary
-    return ArchiveOutcome(rel, "ok", "", time.perf_counter() - start,
-                          s.get("final_error_m"), s.get("final_error_pct_distance"))
+    return ArchiveOutcome(rel, "rejected" if verdict == "failed" else "ok",
+                          "" if verdict == "ok" else headline(s), time.perf_counter() - start,
+                          s.get("final_error_m"), s.get("final_error_pct_distance"), verdict)
 
 
 def smooth_archive(root: str | Path, out: str | Path, *, workers: int = 2, scheduler: str | None = None,
@@ -104,13 +113,21 @@ def smooth_archive(root: str | Path, out: str | Path, *, workers: int = 2, sched
 
 def outcomes_table(outcomes: list[ArchiveOutcome]) -> str:
     """A Markdown table of the outcomes, one row per mission."""
-    lines = ["| mission | status | runtime (s) | final error (m) | % distance | message |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| mission | status | verdict | runtime (s) | final error (m) | % distance | message |",
+             "|---|---|---|---|---|---|---|"]
     for o in outcomes:
         fe = "" if o.final_error_m is None else f"{o.final_error_m:.2f}"
         pct = "" if o.final_error_pct_distance is None else f"{o.final_error_pct_distance:.2f}"
-        lines.append(f"| {o.mission} | {o.status} | {o.runtime_s:.1f} | {fe} | {pct} | {o.message} |")
+        lines.append(f"| {o.mission} | {o.status} | {o.verdict} | {o.runtime_s:.1f} | {fe} | {pct} | {o.message} |")
     return "\n".join(lines)
+
+
+def exit_status(outcomes: list[ArchiveOutcome]) -> int:
+    """2 when a mission was skipped (bad input or an unexpected error), else 3 when a
+    solution failed its verdict, else 0 (suspect solutions are written and listed)."""
+    if any(o.status in ("invalid", "failed") for o in outcomes):
+        return 2
+    return 3 if any(o.status == "rejected" for o in outcomes) else 0
 
 
 def outcomes_json(outcomes: list[ArchiveOutcome]) -> list[dict]:

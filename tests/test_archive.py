@@ -47,3 +47,33 @@ def test_archive_solves_the_valid_missions_and_reports_the_invalid_one(tmp_path,
         assert json.loads((out / good / "summary.json").read_text())["mission"].startswith("tamar-m")
     assert not (out / "2026-12-02" / "dive-c").exists()
     assert "2 of 3 missions solved; 1 skipped: 2026-12-02/dive-c" in text
+
+
+def test_a_failed_verdict_is_not_written_and_a_suspect_one_says_so(tmp_path, monkeypatch):
+    """smooth_one keeps the solution's verdict: "failed" is rejected unwritten, as smooth does."""
+    import auvgraph.methods as methods
+    from auvgraph.archive import exit_status, smooth_one
+    from auvgraph.methods import SmoothOptions
+
+    real = methods.method_function("unaided")
+
+    def with_verdict(level):
+        def solve(mission, model, options):
+            result = real(mission, model, options)
+            result.summary["status"] = level
+            result.summary["reasons"] = [{"code": "test", "level": level, "message": f"made {level}"}]
+            return result
+        return solve
+
+    outcomes = {}
+    for level in ("failed", "suspect"):
+        monkeypatch.setattr(methods, "method_function", lambda name, level=level: with_verdict(level))
+        outcomes[level] = smooth_one(str(DATASETS / "tamar-m1"), str(tmp_path / level), level, "unaided",
+                                     SmoothOptions())
+    assert outcomes["failed"].status == "rejected" and outcomes["failed"].verdict == "failed"
+    assert outcomes["failed"].message == "failed: made failed"
+    assert not (tmp_path / "failed").exists()
+    assert outcomes["suspect"].status == "ok" and outcomes["suspect"].message == "suspect: made suspect"
+    assert json.loads((tmp_path / "suspect" / "summary.json").read_text())["status"] == "suspect"
+    assert exit_status(list(outcomes.values())) == 3
+    assert exit_status([outcomes["suspect"]]) == 0

@@ -16,7 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Find every mission (a directory with mission.json) below DIR, solve each on a "
         "Dask cluster (a local one by default, or the scheduler at ADDRESS) and write the results "
         "to the same relative paths below OUT. Missions that fail validation are skipped and "
-        "reported; the others go on. Exit status 2 if any mission was skipped.",
+        "reported; the others go on. A solution that fails its verdict (summary.json status) is "
+        "not written. Exit status 2 if any mission was skipped, else 3 if any solution failed "
+        "its verdict, else 0.",
     )
     p.add_argument("archive", type=Path, help="directory tree of missions")
     p.add_argument("--out", type=Path, required=True, help="output directory for the results")
@@ -29,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from auvgraph.archive import find_missions, outcomes_json, outcomes_table, smooth_archive
+    from auvgraph.archive import exit_status, find_missions, outcomes_json, outcomes_table, smooth_archive
     from auvgraph.errors import AuvgraphError
     from auvgraph.progress import Progress
 
@@ -50,4 +52,7 @@ def run(args: argparse.Namespace) -> int:
     bad = [o for o in outcomes if o.status != "ok"]
     ok = len(outcomes) - len(bad)
     print(f"{ok} of {len(outcomes)} missions solved; {len(bad)} skipped" + (": " + ", ".join(o.mission for o in bad) if bad else ""))
-    return 2 if bad else 0
+    suspect = [o.mission for o in outcomes if o.verdict == "suspect"]
+    if suspect:
+        print(f"{len(suspect)} suspect (see their summary.json reasons): " + ", ".join(suspect))
+    return exit_status(outcomes)

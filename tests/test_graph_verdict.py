@@ -74,12 +74,31 @@ def test_window_rms_removes_white_noise_and_keeps_a_bias():
     t = np.arange(0.0, 200.0, 1.0)
     sigma = 0.3
     noise = rng.normal(0.0, sigma, (t.size, 1))
-    rms, floor, windows = window_rms(t, noise, np.full(t.size, sigma), 10.0)
+    rms, floor, windows, resolved = window_rms(t, noise, np.full(t.size, sigma), 10.0)
     assert windows == 20
-    assert rms[0] <= floor[0]           # pure noise is not resolved as a model error
-    rms, floor, _ = window_rms(t, noise + 0.5, np.full(t.size, sigma), 10.0)
+    assert not resolved[0]              # pure noise is not resolved as a model error
+    rms, floor, _, resolved = window_rms(t, noise + 0.5, np.full(t.size, sigma), 10.0)
     # window means have σ 0.3/√10 ≈ 0.095; over 20 windows the RMS is good to about ±0.05
-    assert abs(rms[0] - 0.5) < 0.06 and rms[0] > floor[0]
+    assert abs(rms[0] - 0.5) < 0.06 and resolved[0] and rms[0] > floor[0]
+
+
+def test_window_rms_false_alarms_stay_rare_with_unequal_windows():
+    """A surface run of 2 m GPS fixes: six 10 s windows and a short last one of 4 fixes.
+    The short window's slope is ~4× noisier; the test weighs each window by its own noise,
+    so white noise alone resolves a "model error" at about RESOLVE_P (1e-3) per draw."""
+    from auvgraph.graph.model_check import RESOLVE_P
+
+    rng = np.random.default_rng(11)
+    sizes = [10] * 6 + [4]
+    sxx = np.array([np.sum((np.arange(n) - (n - 1) / 2) ** 2) for n in sizes])
+    s = 2.0 / np.sqrt(sxx) * np.sqrt(2.0)           # the 2-D slope error's σ, both axes together
+    draws, alarms = 2000, 0
+    for _ in range(draws):
+        h = np.hypot(*(rng.normal(0.0, 1.0, (2, len(sizes))) * s / np.sqrt(2.0)))[:, None]
+        alarms += bool(window_rms(np.arange(len(sizes), dtype=float), h, s, 1.0, dof_per_sample=2)[3][0])
+    assert alarms <= 5 * RESOLVE_P * draws + 3      # 2 expected; the old 'above the floor' rule gave ~3 %
+    h = np.full((len(sizes), 1), 1.0)               # a 1 m/s error in every window is resolved
+    assert window_rms(np.arange(len(sizes), dtype=float), h, s, 1.0, dof_per_sample=2)[3][0]
 
 
 def test_a_good_synthetic_solution_is_ok():

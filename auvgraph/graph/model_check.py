@@ -16,8 +16,15 @@ Residuals are averaged over windows of the model error's correlation time τ
 (``GraphConfig.model_error_correlation_s``), which keeps the slowly varying model
 error and averages the sensor's white noise down; the measured RMS per axis is
 sqrt(max(0, mean(window mean²) − mean(σ²/n))) with σ the sensor's 1-σ and n the
-samples of a window, and its noise floor sqrt(2 √(2/W) mean(σ²/n)) for W windows.
-Of the sources, the largest estimate counts.
+samples of a window. A source *resolves* a model error on an axis only when the
+window means are inconsistent with the sensor's noise alone: T = Σ_w m_w² / (σ²/n)_w
+against the χ² quantile of probability 1 − ``RESOLVE_P`` (a test per source and axis,
+so windows of unequal length, such as a short last window of a surface run, weigh
+by their own noise); the noise floor reported beside it is the RMS that equal
+windows would need to pass that test. Of the resolving sources, the largest
+estimate counts. (With "above a floor of about 2.8 σ of the RMS estimator", the
+earlier rule, a 63 s surface run of 2 m GPS fixes measured 0.64 m/s of "model
+error" on a model whose true surge error there was 0.024 m/s.)
 
 Decisions (thresholds in :class:`auvgraph.graph.verdict.VerdictConfig`):
 the model-velocity σ is inflated to the measured level; keyframes whose RPM lies
@@ -55,8 +62,23 @@ class ModelCheck:
         return replace(config, model_velocity_rms=tuple(float(x) for x in self.sigma_rms))
 
 
-def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float) -> tuple:
-    """(measured RMS (D,), noise floor (D,), windows W) of residuals ``e`` (N,D) with 1-σ ``sigma`` (N,) or (N,D)."""
+#: False-alarm probability of the per-source, per-axis test that a model error is resolved.
+RESOLVE_P = 1e-3
+_Z_RESOLVE = 3.0902  # the standard normal quantile of 1 − RESOLVE_P
+
+
+def chi2_quantile(dof: float) -> float:
+    """The χ²(dof) quantile of probability 1 − RESOLVE_P (Wilson–Hilferty; within 1 % for dof ≥ 2)."""
+    k = max(float(dof), 1.0)
+    return k * (1.0 - 2.0 / (9.0 * k) + _Z_RESOLVE * np.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float,
+               dof_per_sample: int = 1) -> tuple:
+    """(measured RMS (D,), noise floor (D,), windows W, resolved (D,) bool) of residuals ``e``
+    (N,D) with 1-σ ``sigma`` (N,) or (N,D) (module docstring). ``dof_per_sample``: the
+    degrees of freedom of one residual (2 for the magnitude of a 2-D error, whose squared
+    noise ``sigma²`` is then the sum over both axes)."""
     e = np.atleast_2d(np.asarray(e, dtype=float))
     sigma = np.broadcast_to(np.asarray(sigma, dtype=float).reshape(len(e), -1), e.shape)
     w = np.floor((t - t[0]) / window_s).astype(np.int64)
@@ -67,8 +89,12 @@ def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float)
     noise = np.column_stack([np.bincount(w, weights=sigma[:, i] ** 2) / n ** 2 for i in range(e.shape[1])])
     noise2 = noise.mean(axis=0)
     rms = np.sqrt(np.maximum(0.0, np.mean(mean ** 2, axis=0) - noise2))
-    floor = np.sqrt(2.0 * np.sqrt(2.0 / W) * noise2)
-    return rms, floor, W
+    dof = dof_per_sample * W
+    statistic = dof_per_sample * np.sum(mean ** 2 / np.where(noise > 0, noise, np.inf), axis=0)
+    quantile = chi2_quantile(dof)
+    resolved = statistic > quantile
+    floor = np.sqrt(max(quantile / dof - 1.0, 0.0) * noise2)
+    return rms, floor, W, resolved
 
 
 def rpm_at(mission, t: np.ndarray) -> np.ndarray | None:
@@ -130,25 +156,27 @@ def check_model(mission, model, t_kf: np.ndarray, R_kf: np.ndarray, v_model: np.
 
     measured = np.full(3, np.nan)
     floor = np.full(3, np.nan)
+    resolved = np.zeros(3, bool)
     sources: dict = {}
     if not diverges and use.any():
-        for name, (rms, fl, W, n) in _sources(mission, t_kf, R_kf, v_model, use, config,
-                                              dvl_rows, gps_rows).items():
-            sources[name] = {"samples": n, "windows": W, "rms": [None if not np.isfinite(x) else float(x) for x in rms]}
-            # per axis the largest estimate, a resolved one (above its noise floor) first
-            resolved_new = np.isfinite(rms) & (rms > fl)
-            resolved_old = np.isfinite(measured) & (measured > np.nan_to_num(floor))
-            better = np.isfinite(rms) & ((resolved_new & (~resolved_old | (rms > measured)))
-                                         | (~resolved_new & ~resolved_old & ~(rms <= np.nan_to_num(measured, nan=-1.0))))
+        for name, (rms, fl, W, n, res_new) in _sources(mission, t_kf, R_kf, v_model, use, config,
+                                                       dvl_rows, gps_rows).items():
+            res_new = np.isfinite(rms) & res_new
+            sources[name] = {"samples": n, "windows": W, "rms": [None if not np.isfinite(x) else float(x) for x in rms],
+                             "resolved": [bool(x) for x in res_new]}
+            # per axis the largest estimate, a resolved one first
+            better = np.isfinite(rms) & ((res_new & (~resolved | (rms > measured)))
+                                         | (~res_new & ~resolved & ~(rms <= np.nan_to_num(measured, nan=-1.0))))
             measured[better] = rms[better]
             floor[better] = fl[better]
+            resolved[better] = res_new[better]
     record.update({"measured_rms": [None if not np.isfinite(x) else float(x) for x in measured],
                    "noise_floor": [None if not np.isfinite(x) else float(x) for x in floor],
+                   "resolved": [bool(x) for x in resolved],
                    "sources": sources, "speed_envelope": envelope})
 
     sigma = stated.copy()
     credible = not diverges
-    resolved = np.isfinite(measured) & (measured > np.nan_to_num(floor))
     if credible and resolved.any():
         horiz = float(np.hypot(*np.nan_to_num(measured[:2])))
         ref_speed = _measured_speed(mission)
@@ -196,7 +224,7 @@ def _measured_speed(mission) -> float | None:
 
 
 def _sources(mission, t_kf, R_kf, v_model, use, config, dvl_rows, gps_rows) -> dict:
-    """{source: (rms (3,), floor (3,), windows, samples)} of the measurable sources."""
+    """{source: (rms (3,), floor (3,), windows, samples, resolved (3,))} of the measurable sources."""
     out = {}
     tau = max(float(config.model_error_correlation_s), 2.0 / config.keyframe_rate_hz)
     att = mission.attitude
@@ -218,8 +246,8 @@ def _sources(mission, t_kf, R_kf, v_model, use, config, dvl_rows, gps_rows) -> d
         ok &= near_use(wt.t)
         if ok.sum() >= 10:
             e = vb[ok] - model_at(wt.t[ok])
-            rms, fl, W = window_rms(wt.t[ok], e, np.full(int(ok.sum()), config.water_track_sigma), tau)
-            out["water_track"] = (rms, fl, W, int(ok.sum()))
+            rms, fl, W, res = window_rms(wt.t[ok], e, np.full(int(ok.sum()), config.water_track_sigma), tau)
+            out["water_track"] = (rms, fl, W, int(ok.sum()), res)
     if dvl_rows is not None and len(dvl_rows) >= 10:
         d = mission.dvl
         t = d.t[dvl_rows]
@@ -242,8 +270,8 @@ def _sources(mission, t_kf, R_kf, v_model, use, config, dvl_rows, gps_rows) -> d
             if good.sum() >= 10:
                 e = np.einsum("kji,kj->ki", R[good], ground[good] - c[good]) - vm[good]
                 sig = config.dvl_sigma_body(vb[good])
-                rms, fl, W = window_rms(t[good], e, sig, tau)
-                out["dvl"] = (rms, fl, W, int(good.sum()))
+                rms, fl, W, res = window_rms(t[good], e, sig, tau)
+                out["dvl"] = (rms, fl, W, int(good.sum()), res)
     if gps_rows is not None and len(gps_rows) >= 6:
         g = mission.gps
         t = g.t[gps_rows]
@@ -275,7 +303,7 @@ def _sources(mission, t_kf, R_kf, v_model, use, config, dvl_rows, gps_rows) -> d
                 res -= np.median(res, axis=0)
                 h = np.hypot(res[:, 0], res[:, 1])[:, None]
                 s = np.asarray(s_res) * np.sqrt(2.0)
-                rms, fl, W = window_rms(np.arange(len(h), dtype=float), h, s, 1.0)
+                rms, fl, W, ok2 = window_rms(np.arange(len(h), dtype=float), h, s, 1.0, dof_per_sample=2)
                 out["gps"] = (np.array([rms[0], np.nan, np.nan]), np.array([fl[0], np.nan, np.nan]), W,
-                              int(tr.size))
+                              int(tr.size), np.array([ok2[0], False, False]))
     return out

@@ -54,6 +54,7 @@ from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import currents as cur
 from auvgraph.sim.sensors import ControlsConfig, DvlConfig, ImuConfig, SensorSuite, simulate_sensors
 from auvgraph.sim.sixdof_scenarios import sixdof_scenarios
+from auvgraph.sim.survey import survey_scenarios
 from auvgraph.sim.vehicle import AutopilotConfig, InitialState, Leg, VehicleTruth, simulate_vehicle
 
 # Table 2.3, RLS on ID manoeuvre 2 (α1–α8, β1–β7, γ1–γ6).
@@ -422,6 +423,8 @@ SCENARIOS: dict[str, Scenario] = {
 
 # the 6-DOF vehicle classes (NPS AUV II, Delphin2): auvgraph.sim.sixdof_scenarios
 SCENARIOS.update(sixdof_scenarios())
+# multi-hour survey days (performance): auvgraph.sim.survey
+SCENARIOS.update(survey_scenarios())
 
 _COMMON_OPTIONS = ("vehicle", "vehicle_seed", "thrust_coefficient", "dt", "sensors")
 _SENSOR_NAMES = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp",

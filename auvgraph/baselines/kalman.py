@@ -38,8 +38,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 #: Thesis' process noise per step (§5.3.4).
 THESIS_PROCESS_NOISE = 1e-8
@@ -164,6 +162,8 @@ def steady_state_gain(dt: float, sigma_ins: float, sigma_aid: float,
     H = np.eye(2)
     Q = q * np.eye(2)
     R = np.diag([sigma_ins ** 2, sigma_aid ** 2])
+    import scipy.linalg  # imported where used, not at start-up (docs/performance.md)
+
     P = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
     return P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
 
@@ -208,6 +208,8 @@ def _iir_response(A: np.ndarray, b: np.ndarray, row: int, u: np.ndarray) -> np.n
         num = np.array([b[0], -A[1, 1] * b[0] + A[0, 1] * b[1], 0.0])
     else:
         num = np.array([b[1], A[1, 0] * b[0] - A[0, 0] * b[1], 0.0])
+    import scipy.signal  # imported where used, not at start-up (docs/performance.md)
+
     return scipy.signal.lfilter(num, den, u)
 
 

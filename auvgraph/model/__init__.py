@@ -6,20 +6,34 @@ files), ``simulate_water_velocity``/``model_velocity`` (the water-relative body 
 of a mission), ``identify`` and ``calibrate`` (see their modules).
 """
 
-from auvgraph.model.calibration import CalibrationReport, RealTimeCalibration, calibrate
-from auvgraph.model.hydrodynamics import (
-    ModelInputs,
-    accelerations,
-    inputs_from_mission,
-    model_velocity,
-    regressors,
-    simulate_water_velocity,
-    steady_surge,
-    step_water_velocity,
-)
-from auvgraph.model.identification import IdentificationReport, RecursiveLeastSquares, identify
-from auvgraph.model.modelfile import gavia_baseline, load_model, save_model
-from auvgraph.model.parameters import HydroModel
+import importlib
+
+# The names are resolved on first use (PEP 562), so that ``from auvgraph.model.modelfile
+# import gavia_baseline`` on the smoothing path does not import identification (and
+# scipy.optimize) with the package; docs/performance.md.
+_SOURCES = {
+    "calibration": ("CalibrationReport", "RealTimeCalibration", "calibrate"),
+    "hydrodynamics": ("ModelInputs", "accelerations", "inputs_from_mission", "model_velocity", "regressors",
+                      "simulate_water_velocity", "steady_surge", "step_water_velocity"),
+    "identification": ("IdentificationReport", "RecursiveLeastSquares", "identify"),
+    "modelfile": ("gavia_baseline", "load_model", "save_model"),
+    "parameters": ("HydroModel",),
+}
+_MODULE_OF = {name: module for module, names in _SOURCES.items() for name in names}
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'auvgraph.model' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"auvgraph.model.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_MODULE_OF))
+
 
 __all__ = [
     "CalibrationReport", "HydroModel", "IdentificationReport", "ModelInputs", "RealTimeCalibration",

@@ -51,7 +51,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.signal import lfilter, savgol_filter
 
 from auvgraph.errors import InsufficientDataError
 from auvgraph.frames import interpolate_euler, wrap_angle
@@ -164,6 +163,8 @@ def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
     if window <= polyorder:
         d = np.gradient(xg, grid)
     else:
+        from scipy.signal import savgol_filter  # imported here, not at start-up (docs/performance.md)
+
         d = savgol_filter(xg, window, polyorder, deriv=1, delta=dt, mode="interp")
     return d if uniform else np.interp(t, grid, d)
 
@@ -372,6 +373,8 @@ def _lateral_axis(linear: float, quadratic: float, forcing: np.ndarray, h: float
     z = min(linear * h, 50.0)
     c = math.exp(z)
     gain = h * _phi1(z)
+    from scipy.signal import lfilter  # imported here, not at start-up (docs/performance.md)
+
     mean_force = 0.5 * (forcing[1:] + forcing[:-1])
     x = np.full(len(forcing), float(x0))
     for _ in range(max_iter):

@@ -27,7 +27,8 @@ from auvgraph.graph import online as online_solver
 from auvgraph.graph import verdict
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, run_labels, time_runs
+from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
+from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
 from factors.keys import C, V, X
@@ -71,7 +72,7 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     ``checks.dvl_gate_chi2_water`` and the water hypothesis fits clearly better
     (d²_w · ``checks.dvl_gate_water_ratio`` < d²_g) while the two are
     distinguishable (ĈᵀS⁻¹Ĉ ≥ ``checks.dvl_gate_separation``), or when its whole
-    run of pings fits the water better on average (:func:`_water_runs`). Measured (seeded
+    run of pings fits the water better on average (:func:`auvgraph.graph.streams.dvl.water_runs`). Measured (seeded
     scenarios; tamar with a 10 s level run): false locks on tamar-m5 (0.7 m/s current) d²_g
     230–300, d²_w ≤ 4; tamar-m3 (0.3 m/s) d²_g 28–53, d²_w ≤ 4; bluewater-500 at
     210 m depth (0.18 m/s) d²_g 18–27, d²_w ≤ 4; true pings d²_g ≤ 13 (tamar-m5),
@@ -119,77 +120,18 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     att = mission.attitude
     R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
     vb = vb_all[rows]
-    v_dvl = np.einsum("kij,kj->ki", R, vb)
-    sig = np.hypot(config.dvl_sigma_body(vb), config.alignment_accel_mps2 * np.abs(shift)[:, None])
-    S = P + np.einsum("kij,kj,klj->kil", R, sig ** 2, R)
-    ok = np.all(np.isfinite(S), axis=(1, 2))
-    d2_g, d2_w, sep = (np.full(rows.size, np.nan) for _ in range(3))
-    S_ok = S[ok]
-    d2_g[ok] = _mahalanobis2(v_dvl[ok] - v_hat[ok], S_ok)
-    d2_w[ok] = _mahalanobis2(v_dvl[ok] - (v_hat[ok] - c_hat[ok]), S_ok)
-    sep[ok] = _mahalanobis2(c_hat[ok], S_ok)
-    bad = ok & ((d2_g > checks.dvl_gate_chi2)
-                | ((d2_g > checks.dvl_gate_chi2_water) & (d2_w * checks.dvl_gate_water_ratio < d2_g)
-                   & (sep >= checks.dvl_gate_separation)))
-    bad |= _water_runs(d.t[rows], d2_g, d2_w, sep, ok, checks)
+    bad, ok, d2_g, d2_w, sep = dvl_stream.ping_tests(R, vb, v_hat, c_hat, P, dvl_stream.sigma(config, vb, shift),
+                                                     checks)
+    bad |= dvl_stream.water_runs(d.t[rows], d2_g, d2_w, sep, ok, checks)
     exclude = np.zeros(len(d), bool)
     exclude[rows[bad]] = True
-    reports = []
-    for t0, t1 in time_runs(d.t[rows[bad]], 5.0):
-        sel = bad & (d.t[rows] >= t0) & (d.t[rows] <= t1)
-        reports.append({"stream": "dvl", "t0": t0, "t1": t1,
-                        "reason": f"bottom track rejected as a false lock: {int(sel.sum())} valid ping(s) "
-                                  f"disagree with the smoother's prediction without DVL (median d² "
-                                  f"{float(np.median(d2_g[sel])):.0f} as ground velocity, "
-                                  f"{float(np.median(d2_w[sel])):.0f} as water-relative velocity)"})
+    reports = dvl_stream.false_lock_reports(d.t[rows], bad, d2_g, d2_w)
     return exclude, reports
 
 
-def _lock_run_onsets(t: np.ndarray, window_s: float) -> np.ndarray:
-    """(N,) bool: pings within ``window_s`` of the start of their lock run.
-
-    A run is a sequence of valid pings without a gap over 5 s (or 3 median intervals).
-    """
-    if t.size == 0:
-        return np.zeros(0, bool)
-    step = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    run = run_labels(t, max(5.0, 3.0 * step))
-    starts = t[np.concatenate([[0], np.flatnonzero(np.diff(run)) + 1])]
-    return t <= starts[run] + window_s
-
-
-def _water_runs(t: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarray, ok: np.ndarray,
-                checks: FaultChecks) -> np.ndarray:
-    """(N,) bool: pings of lock runs that read the water on average (the weak-current case).
-
-    A run is a sequence of tested pings without a gap over 3 median ping intervals.
-    Its pings are rejected when, over the run's testable pings (at least 3), mean d²_g
-    exceeds ``checks.dvl_gate_run_chi2``, mean d²_w · ``checks.dvl_gate_run_ratio``
-    is below mean d²_g and the mean separation ĈᵀS⁻¹Ĉ is at least
-    ``checks.dvl_gate_run_separation``: one ping says little when the current is
-    weak, a run of them says which hypothesis fits (tamar-m1, 0.08 m/s: a false run
-    had means 6.9 vs 1.9, separation 5.6; the true lock 3.7 vs 5.5; bluewater-500's
-    true lock 5.5 vs 7.9). Where the current is within the prediction's own
-    uncertainty (tamar-m2, 0.10 m/s: separation ≈ 2) nothing can be told apart.
-    """
-    out = np.zeros(t.size, bool)
-    if t.size < 3:
-        return out
-    run = run_labels(t, 3.0 * float(np.median(np.diff(t))))
-    for r in np.unique(run):
-        sel = (run == r) & ok
-        if sel.sum() < 3:
-            continue
-        g, w = float(np.mean(d2_g[sel])), float(np.mean(d2_w[sel]))
-        if (g > checks.dvl_gate_run_chi2 and w * checks.dvl_gate_run_ratio < g
-                and float(np.mean(sep[sel])) >= checks.dvl_gate_run_separation):
-            out[run == r] = True
-    return out
-
-
-def _mahalanobis2(e: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """eᵀ S⁻¹ e per row of (N,3) ``e`` with (N,3,3) ``S``."""
-    return np.einsum("ki,ki->k", e, np.linalg.solve(S, e[..., None])[..., 0])
+_lock_run_onsets = dvl_stream.lock_run_onsets
+_water_runs = dvl_stream.water_runs
+_mahalanobis2 = dvl_stream.mahalanobis2
 
 
 def _optimise(mission, problem: GraphProblem, **solver_options) -> batch_solver.BatchSolution:

@@ -1,0 +1,105 @@
+"""One handler per sensor stream: which rows it accepts, its checks, the factors it makes.
+
+Each module here owns one stream of the mission format (``imu``, ``attitude``,
+``depth``, ``controls``, ``gps``, ``dvl``, ``water_track``, ``adcp``) and exposes
+
+* its checks, as functions of the rows seen so far (causal; where a check needs a
+  few samples after the one it judges, the module states that fixed latency);
+* ``emit(book, layout, ...)``: the factors of the rows given, built by the
+  :mod:`factors` module that owns the relation, each with its type name, time and
+  availability step (the keyframe at which it is known onboard).
+
+The batch assembly (:func:`auvgraph.graph.assembly.build_graph`) calls ``emit``
+once per stream over whole arrays; the streaming navigator
+(:class:`auvgraph.graph.navigator.Navigator`) calls the same ``emit`` with the rows
+that have become complete at each new keyframe. A row at time t with
+t_(k-1) < t ≤ t_k is emitted when keyframe k is committed, with the keyframes
+0..k, so its nearest keyframe and its step are the ones the batch finds. Adding a
+sensor (USBL ranges, say) means adding one module with its checks and ``emit``
+and registering its name in :data:`STREAMS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from auvgraph.graph.keyframes import rotations_at
+
+#: Streams of the mission format with a handler, in the order their factors are emitted.
+STREAMS = ("imu", "attitude", "depth", "gps", "dvl", "controls", "water_track", "adcp")
+
+
+class FactorBook:
+    """Collects factors with their type, time and availability step."""
+
+    def __init__(self) -> None:
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.types: list[str] = []
+        self.times: list[float] = []
+        self.steps: list[int] = []
+
+    def add(self, factor, kind: str, t: float, step: int) -> None:
+        self.graph.add(factor)
+        self.types.append(kind)
+        self.times.append(float(t))
+        self.steps.append(int(step))
+
+    def __len__(self) -> int:
+        return len(self.types)
+
+    def items(self, start: int = 0):
+        """(factor, type, time, step) of the factors from index ``start`` on."""
+        for i in range(start, len(self.types)):
+            yield self.graph.at(i), self.types[i], self.times[i], self.steps[i]
+
+
+@dataclass
+class Layout:
+    """The keyframes the handlers attach their rows to (all of them in batch, those so far online).
+
+    ``nav_p``/``nav_v``: the position and velocity guess at each keyframe (batch: the
+    initial values; online: the smoother's prediction), used where a factor needs a
+    linearisation-free value (the attitude prior's free translation, the GPS σ of a
+    fix moved to its keyframe). ``state_of`` maps (epoch, layer) to the layer-state
+    index; ``usage`` counts the model and water factors on each state.
+    """
+
+    t_kf: np.ndarray
+    R_kf: np.ndarray
+    depth_kf: np.ndarray
+    nav_p: np.ndarray
+    nav_v: np.ndarray
+    layer_state_kf: np.ndarray
+    epoch_kf: np.ndarray
+    bias_of_kf: np.ndarray
+    attitude: tuple            # (t, roll, pitch, yaw) arrays of the INS attitude rows known
+    config: object
+    state_of: dict = field(default_factory=dict)
+    usage: dict = field(default_factory=dict)
+
+    @property
+    def K(self) -> int:
+        return len(self.t_kf)
+
+    def step_at(self, t) -> np.ndarray:
+        """First keyframe at or after each time (when a sample taken then has arrived)."""
+        t = np.asarray(t, dtype=float)
+        return np.minimum(np.searchsorted(self.t_kf, t - 1e-9), self.K - 1).astype(np.int64)
+
+    def rotations(self, t) -> np.ndarray:
+        """INS attitude R_nb (N,3,3) at times ``t`` (slerp of the attitude rows)."""
+        ta, roll, pitch, yaw = self.attitude
+        return rotations_at(ta, roll, pitch, yaw, np.asarray(t, dtype=float))
+
+    def use(self, state: int, n: int = 1) -> None:
+        self.usage[int(state)] = self.usage.get(int(state), 0) + n
+
+
+def runs(times: np.ndarray, mask: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
+    """(t0, t1) of the runs of ``mask`` true, runs closer than ``max_gap`` merged."""
+    from auvgraph.graph.keyframes import time_runs
+
+    return time_runs(np.asarray(times)[np.asarray(mask, bool)], max_gap)

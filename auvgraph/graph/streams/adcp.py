@@ -1,0 +1,98 @@
+"""ADCP stream (``adcp.csv``: t, bin, range, ux, uy, uz, valid): water velocity of the layers around the vehicle.
+
+Rows accepted: valid = 1, finite, within ``GraphConfig.adcp_max_range_m``. The bins
+of a ping (rows less than 50 ms apart) are averaged per layer (:func:`groups`);
+pings are thinned to one per ``adcp_ping_interval_s`` per head (and per
+``adcp_ping_interval_locked_s`` within 1 s of a valid bottom-track ping), the
+first ping of each slot kept, which is causal. The layers a ping sees create
+layer states (they extend the profile). Factor: ``adcp``
+(:func:`factors.water.adcp_bin_factor`) per (ping, layer) group on V_k and the
+layer's state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from auvgraph.graph.keyframes import nearest_keyframe
+from factors import current_layers, water
+from factors.keys import C, V
+
+NAME = "adcp"
+COLUMNS = ("bin", "range", "ux", "uy", "uz", "valid")
+#: bins of one ping differ in time by the echo delay only (2·range/c ≈ 13 ms over 10 m)
+PING_GAP_S = 0.05
+
+
+def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndarray,
+           dvl_t: np.ndarray | None = None, taken: set | None = None) -> dict | None:
+    """Valid ADCP bins averaged per (ping, layer): time, keyframe, layer, body u_rel, σ, R_nb.
+
+    ``dvl_t``: times of valid bottom-track pings (pings within 1 s of one are
+    "locked"); ``taken``: thinning slots already used by earlier calls (the
+    navigator passes its set, updated in place)."""
+    config = layout.config
+    t_kf = layout.t_kf
+    ok = (valid > 0.5) & np.all(np.isfinite(u), axis=1) & (t >= t_kf[0]) & (t <= t_kf[-1])
+    ok &= np.abs(rng) <= config.adcp_max_range_m
+    if not ok.any():
+        return None
+    t, u, rng = t[ok], u[ok], rng[ok]
+    R = layout.rotations(t)
+    d_vehicle = np.interp(t, t_kf, layout.depth_kf)
+    d_bin = d_vehicle + R[:, 2, 2] * rng  # body z projected on down
+    layer = current_layers.layer_of_depth(np.maximum(d_bin, 0.0), config.layer_thickness_m)
+    order = np.argsort(t, kind="stable")
+    t, u, rng, R, d_vehicle, layer = t[order], u[order], rng[order], R[order], d_vehicle[order], layer[order]
+    ping = np.concatenate([[0], np.cumsum(np.diff(t) > PING_GAP_S)])
+    locked = np.zeros(t.size, bool)
+    if dvl_t is not None and dvl_t.size:
+        j = np.clip(np.searchsorted(dvl_t, t), 1, dvl_t.size - 1)
+        locked = np.minimum(np.abs(dvl_t[j] - t), np.abs(dvl_t[j - 1] - t)) <= 1.0
+    if config.adcp_ping_interval_s > 0 or (config.adcp_ping_interval_locked_s > 0 and locked.any()):
+        # thin the pings, each head separately (up and down see different layers):
+        # ADCP rows dominate the QR elimination cost on long missions (4.4x on bluewater-500)
+        head = (rng > 0).astype(int)
+        interval = np.where(locked, config.adcp_ping_interval_locked_s, config.adcp_ping_interval_s)
+        ping_t0 = np.full(ping.max() + 1, np.inf)
+        np.minimum.at(ping_t0, ping, t)
+        thin = interval > 0
+        slot = np.where(thin, np.floor((ping_t0[ping] - t_kf[0]) / np.where(thin, interval, 1.0)), -1 - ping)
+        key = (slot.astype(np.int64) * 2 + head) * 2 + locked.astype(int)
+        uniq, key_idx = np.unique(key, return_inverse=True)
+        first_ping = np.full(uniq.size, np.iinfo(np.int64).max)
+        np.minimum.at(first_ping, key_idx.ravel(), ping)
+        keep = ping == first_ping[key_idx.ravel()]
+        if taken is not None:
+            thinned = thin & keep
+            old = np.isin(key, np.fromiter(taken, np.int64, len(taken))) if taken else np.zeros(t.size, bool)
+            keep &= ~(thinned & old)
+            taken.update(int(x) for x in np.unique(key[thinned]))
+        t, u, rng, R, d_vehicle, layer, ping = (x[keep] for x in (t, u, rng, R, d_vehicle, layer, ping))
+        if t.size == 0:
+            return None
+    gid, inv = np.unique(np.column_stack([ping, layer]), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    n = np.bincount(inv)
+    u_mean = np.column_stack([np.bincount(inv, weights=u[:, i]) / n for i in range(3)])
+    first = np.full(len(gid), -1)
+    first[inv[::-1]] = np.arange(len(inv))[::-1]
+    tg = t[first]
+    k_of, shift = nearest_keyframe(t_kf, tg)
+    sig = np.hypot(config.adcp_sigma / np.sqrt(n), config.alignment_accel_mps2 * np.abs(shift))
+    return {"t": tg, "k": k_of, "layer": layer[first], "u": u_mean,
+            "sigma": np.repeat(sig[:, None], 3, axis=1), "R": R[first]}
+
+
+def emit(book, layout, grp: dict | None) -> None:
+    if grp is None:
+        return
+    config = layout.config
+    step = np.maximum(grp["k"], layout.step_at(grp["t"]))
+    for i in range(len(grp["k"])):
+        k = int(grp["k"][i])
+        s = layout.state_of[(int(layout.epoch_kf[k]), int(grp["layer"][i]))]
+        layout.use(s)
+        book.add(water.adcp_bin_factor(V(k), C(s), grp["R"][i], grp["u"][i], grp["sigma"][i],
+                                       robust_kernel=config.robust_kernel),
+                 "adcp", grp["t"][i], int(step[i]))

@@ -1,0 +1,79 @@
+"""Controls stream (``controls.csv``: t, rpm, …): the hydrodynamic model's velocity prior.
+
+The model (:mod:`auvgraph.model.hydrodynamics`) turns the RPM, the INS attitude and
+the IMU rates into the water-relative body velocity v_m; the factor is thesis eq
+5.6, V_k − C_j − R_nb v_m = 0 on the keyframe's layer state, σ inflated for the
+model error's time correlation (:func:`factors.model_velocity.correlated_sigma`).
+
+Checks:
+
+* stale RPM: a keyframe whose latest controls sample is older than
+  ``FaultChecks.controls_stale_s`` (and 10 median intervals of the log, a log
+  written on change only has long intervals by design) gets no prior. Causal by
+  construction (the age of the latest sample); online the median interval is that
+  of the samples so far.
+* a non-finite model velocity (inputs missing) gets no prior.
+* the model check (:mod:`auvgraph.graph.model_check`): batch only, because it
+  compares the model with the whole mission's DVL, water track and GPS. The
+  navigator uses the model's stated σ and its per-keyframe RPM range during the
+  run; the smoothed solution of ``finish()`` is assembled with the check.
+
+Factor: ``model_velocity`` (Gaussian, not robust).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factors import model_velocity
+from factors.keys import C, V
+
+NAME = "controls"
+COLUMNS = ("rpm",)
+
+
+def velocity_at(mission, model, t: np.ndarray) -> np.ndarray | None:
+    """The model's water-relative body-axes velocity (N,3) at times ``t``, or None without controls."""
+    if model is None or not mission.has("controls") or len(mission.controls) < 2:
+        return None
+    from auvgraph.model import hydrodynamics
+
+    inputs = hydrodynamics.inputs_from_mission(mission)
+    return np.asarray(hydrodynamics.simulate_water_velocity(model, inputs, t), dtype=float)
+
+
+def age(t_controls: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Seconds since the latest controls sample at each time ``t`` (inf before the first)."""
+    i = np.searchsorted(t_controls, t, side="right") - 1
+    out = np.full(len(t), np.inf)
+    seen = i >= 0
+    out[seen] = t[seen] - t_controls[i[seen]]
+    return out
+
+
+def stale_limit(t_controls: np.ndarray, checks) -> float:
+    """The age beyond which the RPM is stale (s): the check's or 10 median intervals of the log."""
+    if len(t_controls) > 1:
+        return max(checks.controls_stale_s, 10.0 * float(np.median(np.diff(t_controls))))
+    return checks.controls_stale_s
+
+
+def stale_reason(limit: float) -> str:
+    return f"controls (RPM) log stale for more than {limit:g} s: no model-velocity prior there"
+
+
+NOT_FINITE_REASON = "model velocity not finite (inputs missing)"
+
+
+def sigma(config, dt_kf: float) -> np.ndarray:
+    return model_velocity.correlated_sigma(np.asarray(config.model_velocity_rms, dtype=float),
+                                           config.model_error_correlation_s, dt_kf)
+
+
+def emit(book, layout, ks: np.ndarray, v_model: np.ndarray, sig_model: np.ndarray) -> None:
+    """Model-velocity priors on keyframes ``ks`` with body velocities ``v_model`` (len(ks),3)."""
+    for k, v in zip(np.asarray(ks, dtype=int).tolist(), v_model):
+        s = int(layout.layer_state_kf[k])
+        layout.use(s)
+        book.add(model_velocity.model_velocity_factor(V(k), C(s), layout.R_kf[k], v, sig_model),
+                 "model_velocity", layout.t_kf[k], k)

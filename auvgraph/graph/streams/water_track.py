@@ -1,0 +1,39 @@
+"""Water-track stream (``water_track.csv``: t, vx, vy, vz, valid): velocity relative to the vehicle's layer.
+
+Rows accepted: valid = 1 and a finite velocity; no further check (the robust
+kernel carries single bad pings). Factor: ``water_track``
+(:func:`factors.water.water_track_factor`) on V_k and the current state of the
+keyframe's layer, σ inflated by the acceleration bound times the time shift.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from auvgraph.graph.keyframes import nearest_keyframe
+from factors import water
+from factors.keys import C, V
+
+NAME = "water_track"
+COLUMNS = ("vx", "vy", "vz", "valid")
+
+
+def usable(valid: np.ndarray, vb: np.ndarray) -> np.ndarray:
+    return (valid > 0.5) & np.all(np.isfinite(vb), axis=1)
+
+
+def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
+    if len(t) == 0:
+        return
+    config = layout.config
+    R_ping = layout.rotations(t)
+    k_of, shift = nearest_keyframe(layout.t_kf, t)
+    sig = np.hypot(config.water_track_sigma, config.alignment_accel_mps2 * np.abs(shift))
+    step = np.maximum(k_of, layout.step_at(t))
+    for i in range(len(t)):
+        k = int(k_of[i])
+        s = int(layout.layer_state_kf[k])
+        layout.use(s)
+        book.add(water.water_track_factor(V(k), C(s), R_ping[i], vb[i], np.full(3, sig[i]),
+                                          robust_kernel=config.robust_kernel),
+                 "water_track", t[i], int(step[i]))

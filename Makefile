@@ -62,6 +62,9 @@ table: $(STAMP)
 	$(BIN)/auvgraph identify datasets/trevallyn-id --out results/models/trevallyn-id.json --force > results/models-identify.log 2>&1 || (cat results/models-identify.log; false)
 	$(BIN)/python -m auvgraph.experiments --missions $(TABLE_MISSIONS) --out results/table --readme README.md \
 	    --extra-model "trevallyn-id model=results/models/trevallyn-id.json"
+	for c in npsauv delphin2; do \
+	    $(BIN)/python -m auvgraph.experiments --vehicle-class $$c --out results/table-$$c --readme README.md || exit 1; \
+	done
 
 # The README's figures: every method on tamar-m5, plotted by `auvgraph evaluate --plot`.
 FIGURE_METHODS := graph thesis model-aided water-track unaided dvl

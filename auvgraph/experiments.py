@@ -11,6 +11,14 @@ writes ``table.md`` (one section per mission plus a summary of the final error i
 goes on. A ``--missions`` entry that is not a directory but a scenario name of
 :mod:`auvgraph.sim.scenarios` is simulated in memory with its shipped seed.
 ``--save-results`` also writes each result directory under ``OUT/results``.
+
+``--vehicle-class NAME`` (e.g. ``npsauv``, ``delphin2``: the 6-DOF classes of
+:mod:`auvgraph.sim.sixdof_scenarios`) does what a user with a new vehicle does, with
+default options only: it simulates ``NAME-id`` and identifies the model from it
+(:func:`auvgraph.model.identification.identify`), measures the model's open-loop RMS
+on the separate run ``NAME-val``, and runs the methods on the class's descents
+(``--missions`` defaults to ``NAME-uniform NAME-shear NAME-opposed NAME-growing``)
+with that model; ``--readme`` then replaces the README block of that class.
 """
 
 from __future__ import annotations
@@ -56,7 +64,7 @@ def run_method(mission, model, method: str, options: SmoothOptions, save_to: Pat
         result.summary.update(metrics)
         row.update(metrics)
         row["runtime_s"] = runtime
-        for key in ("flow_profile", "imu_rejected_fraction"):
+        for key in ("flow_profile", "imu_rejected_fraction", "status"):
             if key in result.summary:
                 row[key] = result.summary[key]
         if save_to is not None:
@@ -144,31 +152,73 @@ def write_tables(rows: list[dict], methods: list[str], missions: list[str], out:
     (out / "table.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
 
 
-README_START = "<!-- methods-x-missions:start -->"
-README_END = "<!-- methods-x-missions:end -->"
+README_BLOCK = "methods-x-missions"
+README_START = f"<!-- {README_BLOCK}:start -->"
+README_END = f"<!-- {README_BLOCK}:end -->"
+
+
+def replace_block(readme: Path, name: str, body: str) -> None:
+    """Replace the text between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` of ``readme``."""
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    text = readme.read_text()
+    if start not in text or end not in text:
+        raise SystemExit(f"{readme}: no {start} ... {end} block to replace")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(f"{head}{start}\n{body}{end}{tail}")
 
 
 def update_readme(readme: Path, rows: list[dict], methods: list[str], missions: list[str], spec: str) -> None:
     """Replace the README block between the table markers with the final-error table."""
-    text = readme.read_text()
-    if README_START not in text or README_END not in text:
-        raise SystemExit(f"{readme}: no {README_START} ... {README_END} block to replace")
-    block = (f"{README_START}\n"
-             "Final position error, % of the distance travelled from the descent start (`make table`):\n\n"
-             + summary_table(rows, methods, missions)
-             + "\nCurrent-profile RMS (m/s):\n\n"
-             + summary_table(rows, methods, missions, key="current_rms_mps")
-             + "\n2-σ coverage of the reported uncertainty " + COVERAGE_NOTE + ":\n\n"
-             + coverage_table(rows, methods, missions)
-             + f"{README_END}")
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
-    readme.write_text(head + block + tail)
+    replace_block(readme, README_BLOCK,
+                  "Final position error, % of the distance travelled from the descent start (`make table`):\n\n"
+                  + summary_table(rows, methods, missions)
+                  + "\nCurrent-profile RMS (m/s):\n\n"
+                  + summary_table(rows, methods, missions, key="current_rms_mps")
+                  + "\n2-σ coverage of the reported uncertainty " + COVERAGE_NOTE + ":\n\n"
+                  + coverage_table(rows, methods, missions))
+
+
+VEHICLE_DESCENTS = ("uniform", "shear", "opposed", "growing")
+
+
+def identified_class_model(vehicle_class: str):
+    """(model, validation RMS (u, v, w) on ``CLASS-val``, report) identified from ``CLASS-id``."""
+    from auvgraph.model.identification import fit_rms, identification_data, identify
+    from auvgraph.sim.scenarios import simulate_scenario
+
+    report = identify(simulate_scenario(f"{vehicle_class}-id"))
+    rms = fit_rms(report.model, identification_data(simulate_scenario(f"{vehicle_class}-val")))
+    return report.model, tuple(float(x) for x in rms), report
+
+
+def vehicle_block(vehicle_class: str, rms: tuple, rows: list[dict], methods: list[str],
+                  missions: list[str]) -> str:
+    """The README block of one vehicle class: identification, errors, verdicts, thesis ÷ graph."""
+    by = {(r["mission"], r["method"]): r for r in rows}
+
+    def cells(fn):
+        return " | ".join(fn(by.get((m, "graph"), {}), by.get((m, "thesis"), {})) for m in missions)
+
+    def ratio(g, t):
+        a, b = g.get("final_error_pct_distance"), t.get("final_error_pct_distance")
+        return "–" if a is None or b is None or a <= 0 else f"{b / a:.1f}"
+
+    verdicts = "| graph verdict | " + cells(lambda g, t: g.get("status", "error" if "error" in g else "–")) + " |\n"
+    ratios = "| thesis ÷ graph | " + cells(ratio) + " |\n"
+    return (f"Model identified from `{vehicle_class}-id` with default options; open-loop RMS on the separate "
+            f"run `{vehicle_class}-val`: u / v / w = {rms[0]:.3f} / {rms[1]:.3f} / {rms[2]:.3f} m/s. "
+            "Final position error, % of the distance travelled from the descent start "
+            f"(`python -m auvgraph.experiments --vehicle-class {vehicle_class}`):\n\n"
+            + summary_table(rows, methods, missions) + verdicts + ratios)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m auvgraph.experiments", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--missions", nargs="+", required=True, help="mission directories or scenario names")
+    parser.add_argument("--missions", nargs="+", default=None,
+                        help="mission directories or scenario names (required without --vehicle-class)")
+    parser.add_argument("--vehicle-class", default=None, metavar="NAME",
+                        help="identify NAME-id, validate on NAME-val, run the methods on NAME's descents")
     parser.add_argument("--out", type=Path, required=True, help="directory for table.md and table.json")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS),
                         help="methods to run (default: all)")
@@ -183,8 +233,17 @@ def main(argv: list[str] | None = None) -> int:
     from auvgraph.errors import AuvgraphError
     from auvgraph.model.modelfile import gavia_baseline, load_model
 
+    if args.missions is None and args.vehicle_class is None:
+        parser.error("--missions is required without --vehicle-class")
+    vehicle_rms = None
     try:
-        model = load_model(args.model) if args.model else gavia_baseline()
+        if args.vehicle_class:
+            args.missions = args.missions or [f"{args.vehicle_class}-{d}" for d in VEHICLE_DESCENTS]
+            model, vehicle_rms, _ = identified_class_model(args.vehicle_class)
+            print(f"{args.vehicle_class}: identified; open-loop RMS on {args.vehicle_class}-val u/v/w "
+                  + " / ".join(f"{x:.3f}" for x in vehicle_rms) + " m/s", flush=True)
+        else:
+            model = load_model(args.model) if args.model else gavia_baseline()
         missions = [load_or_simulate(m) for m in args.missions]
     except AuvgraphError as exc:
         print(f"experiments: error: {exc}", file=sys.stderr)
@@ -216,7 +275,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{mission.name:16s} {name:12s} {row.get('error') or 'done'}", flush=True)
                 rows.append(row)
     write_tables(rows, methods, [m.name for m in missions], args.out)
-    if args.readme is not None:
+    if args.readme is not None and args.vehicle_class:
+        replace_block(args.readme, f"vehicle-{args.vehicle_class}",
+                      vehicle_block(args.vehicle_class, vehicle_rms, rows, methods, [m.name for m in missions]))
+    elif args.readme is not None:
         update_readme(args.readme, rows, methods, [m.name for m in missions], " ".join(args.missions))
     print(f"wrote {args.out / 'table.md'} and {args.out / 'table.json'}")
     return 0

@@ -8,13 +8,21 @@ runs each, taken side by side.
 
 * ``end_to_end_s``: load the mission directory, ``--method graph`` exactly as the
   command line runs it (DVL false-lock pre-pass, graph, solve, sigmas), write the
-  result directory (target ≤ 20 s). ``phases``: the same without the false-lock
-  pre-pass, split into load / build / solve (Gauss–Newton) / marginal sigmas
-  (one pass over the Bayes tree) / residual report.
+  result directory (target ≤ 10 s, issue 18; it was 20 s). ``phases``: the same
+  path split into load / false-lock pre-pass / build / solve (Gauss–Newton) /
+  marginal sigmas (one pass over the Bayes tree) / residual report / verdict /
+  write, and what the split leaves unaccounted against the end-to-end run.
 * ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
-  optimizers with MULTIFRONTAL_QR and no auvgraph code around them — LM (relative
-  tolerance 1e-7, as the project used before) and Gauss–Newton (same tolerance) —
-  and ``end_to_end_over_bare`` against the faster of the two (target ≤ 2).
+  with the pipeline's own solver (auvgraph.graph.batch): Gauss–Newton, each
+  iteration linearise → COLAMD ordering → multifrontal QR, for the same number of
+  iterations as the pipeline took (``gauss_newton_s``: ``gtsam.GaussNewtonOptimizer``
+  with MULTIFRONTAL_QR, COLAMD, its tolerances at zero and ``maxIterations`` = the
+  pipeline's count, so both do the same eliminations; ``gauss_newton_loop_s``: the
+  same iteration written with bare GTSAM calls and the pipeline's stopping rule,
+  max |δ| ≤ 2 cm or a relative decrease ≤ 1e-7). ``end_to_end_over_bare`` is the
+  end-to-end time over ``gauss_newton_s`` (target ≤ 1.3, issue 18; it was 2):
+  everything above 1 is our overhead (pre-pass, build, sigmas, checks, I/O). LM
+  (relative tolerance 1e-7, the earlier reference) is kept as ``lm_s``.
 * ``thesis``: the thesis pipeline (``--method thesis``) on the same mission, its
   time and final error beside ours.
 * ``isam2`` / ``fixed_lag``: per-keyframe update latency median / p99 / max (ms)
@@ -23,7 +31,8 @@ runs each, taken side by side.
   hour (fixed lag: growth within 10 %). Each runs in its own subprocess (graph
   built there, then fed keyframe by keyframe), so its memory figures are its own.
 
-Run: ``python -m benchmarks smoothing`` or ``python -m benchmarks.smoothing``.
+Run: ``python -m benchmarks smoothing`` or ``python -m benchmarks.smoothing``
+(``--batch-only``: the batch figures alone, without the thesis and online runs).
 """
 
 from __future__ import annotations
@@ -51,7 +60,7 @@ from auvgraph.model.modelfile import gavia_baseline
 
 SCENARIO = "bluewater-1h"
 REPEATS = 2  # end to end and bare solves: the best of this many, side by side
-TARGETS = {"end_to_end_s": 20.0, "end_to_end_over_bare": 2.0, "online_p99_ms": 10.0,
+TARGETS = {"end_to_end_s": 10.0, "end_to_end_over_bare": 1.3, "online_p99_ms": 10.0,
            "fixed_lag_rss_growth_pct": 10.0}
 
 
@@ -79,44 +88,87 @@ def _end_to_end(mission_dir: Path, out_dir: Path, model, options) -> dict:
             "final_error_pct_distance": _final_error_pct(mission, result)}
 
 
-def _phases(mission_dir: Path, model, options) -> tuple[dict, object, object]:
-    """The batch pipeline without the false-lock pre-pass, phase by phase."""
+def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, object, object, int]:
+    """The batch pipeline of ``solve`` phase by phase (internal functions of auvgraph.graph)."""
+    from auvgraph.graph import smoother
+    from auvgraph.io.results import Result
+    from factors.keys import C
+
     t = [time.perf_counter()]
     mission = load_mission(mission_dir)
     t.append(time.perf_counter())
-    problem = build_graph(mission, model, GraphConfig.from_mission(mission, options, model))
+    config = GraphConfig.from_mission(mission, options, model)
+    exclude, reports = smoother.dvl_false_lock_gate(mission, model, config)
+    t.append(time.perf_counter())
+    problem = build_graph(mission, model, config, dvl_exclude=exclude, dvl_exclude_reports=reports)
     t.append(time.perf_counter())
     sol = batch_solver.solve_batch(problem.graph, problem.initial)
     t.append(time.perf_counter())
-    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, sol.values)
-    batch_solver.position_covariances(tree, sol.values, problem.n_keyframes)
-    batch_solver.current_covariances(tree, problem.layer_states[reported_layer_states(problem)])
+    values = sol.values
+    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
+    pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
+    reported = reported_layer_states(problem)
+    cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
     t.append(time.perf_counter())
-    residual_report(problem, sol.values)
+    residuals, _ = residual_report(problem, values)
     t.append(time.perf_counter())
-    names = ("load_s", "build_s", "solve_s", "sigmas_s", "residuals_s")
+    position, velocity = smoother._states(values, problem.n_keyframes)
+    currents = smoother.current_table(problem, {int(s): values.atVector(C(int(s))) for s in problem.layer_states},
+                                      reported, cur_cov)
+    result = Result(trajectory=smoother.trajectory_table(problem.t_kf, position, velocity, pos_cov),
+                    currents=currents, summary=smoother._summary(problem, "graph", []),
+                    diagnostics={"position_cov": pos_cov})
+    smoother._with_verdict(mission, problem, result, residuals, sol.initial_error, sol.final_error, [])
+    t.append(time.perf_counter())
+    write_result(result, out_dir)
+    t.append(time.perf_counter())
+    names = ("load_s", "false_lock_prepass_s", "build_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
+             "write_s")
     phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
     phases["total_s"] = t[-1] - t[0]
     phases.update({"iterations": sol.iterations, "solver": sol.method, "keyframes": problem.n_keyframes,
                    "factors": int(problem.graph.size()), "layer_states": int(len(problem.layer_states))})
-    return phases, mission, problem
+    return phases, mission, problem, int(sol.iterations)
 
 
-def _bare(problem) -> dict:
-    """The same graph solved by bare GTSAM optimizers (no auvgraph code)."""
-    out = {}
+def _bare(problem, iterations: int) -> dict:
+    """The same graph solved by bare GTSAM with the pipeline's solver (see the module docstring)."""
+    out = {"iterations": iterations}
+    gn = gtsam.GaussNewtonParams()
+    gn.setLinearSolverType("MULTIFRONTAL_QR")
+    gn.setOrderingType("COLAMD")
+    gn.setMaxIterations(int(iterations))
+    gn.setRelativeErrorTol(0.0)
+    gn.setAbsoluteErrorTol(0.0)
+    gn.setErrorTol(0.0)
+    t0 = time.perf_counter()
+    optimizer = gtsam.GaussNewtonOptimizer(problem.graph, problem.initial, gn)
+    optimizer.optimize()
+    out["gauss_newton_s"] = time.perf_counter() - t0
+    out["gauss_newton_iterations"] = int(optimizer.iterations())
+
+    t0 = time.perf_counter()
+    values, error, done = problem.initial, problem.graph.error(problem.initial), 0
+    while done < 100:
+        done += 1
+        delta = problem.graph.linearize(values).eliminateMultifrontal(
+            gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR).optimize()
+        values = values.retract(delta)
+        new_error = problem.graph.error(values)
+        step = float(np.max(np.abs(delta.vector())))
+        stop = step <= 0.02 or error - new_error <= 1e-7 * new_error
+        error = new_error
+        if stop:
+            break
+    out["gauss_newton_loop_s"] = time.perf_counter() - t0
+    out["gauss_newton_loop_iterations"] = done
+
     lm = gtsam.LevenbergMarquardtParams()
     lm.setLinearSolverType("MULTIFRONTAL_QR")
     lm.setRelativeErrorTol(1e-7)
     t0 = time.perf_counter()
     gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.initial, lm).optimize()
     out["lm_s"] = time.perf_counter() - t0
-    gn = gtsam.GaussNewtonParams()
-    gn.setLinearSolverType("MULTIFRONTAL_QR")
-    gn.setRelativeErrorTol(1e-7)
-    t0 = time.perf_counter()
-    gtsam.GaussNewtonOptimizer(problem.graph, problem.initial, gn).optimize()
-    out["gauss_newton_s"] = time.perf_counter() - t0
     return out
 
 
@@ -164,10 +216,10 @@ def _rss_now_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
-def main(fixed_lag_s: float = 30.0) -> dict:
+def main(fixed_lag_s: float = 30.0, batch_only: bool = False) -> dict:
     from auvgraph.sim.scenarios import simulate_scenario
 
-    out: dict = {"scenario": SCENARIO}
+    out: dict = {"scenario": SCENARIO, "load_average_start": list(os.getloadavg())}
     model = gavia_baseline()
     options = SmoothOptions()
     with tempfile.TemporaryDirectory(prefix="auvgraph-bench-") as tmp:
@@ -178,25 +230,30 @@ def main(fixed_lag_s: float = 30.0) -> dict:
         runs = [_end_to_end(mission_dir, Path(tmp) / f"result{i}", model, options) for i in range(REPEATS)]
         out.update(min(runs, key=lambda r: r["end_to_end_s"]))
         out["end_to_end_runs_s"] = [round(r["end_to_end_s"], 2) for r in runs]
-        phases, mission, problem = _phases(mission_dir, model, options)
+        phases, mission, problem, iterations = _phases(mission_dir, Path(tmp) / "phases", model, options)
+        phases["unaccounted_s"] = out["end_to_end_s"] - phases["total_s"]
         out["phases"] = phases
 
-        bare_runs = [_bare(problem) for _ in range(REPEATS)]
+        bare_runs = [_bare(problem, iterations) for _ in range(REPEATS)]
         bare = {name: min(b[name] for b in bare_runs) for name in bare_runs[0]}
         bare["runs"] = bare_runs
         out["bare_gtsam"] = bare
-        out["end_to_end_over_bare"] = out["end_to_end_s"] / min(bare["lm_s"], bare["gauss_newton_s"])
+        out["end_to_end_over_bare"] = out["end_to_end_s"] / bare["gauss_newton_s"]
+        out["end_to_end_over_bare_loop"] = out["end_to_end_s"] / bare["gauss_newton_loop_s"]
         out["end_to_end_over_bare_lm"] = out["end_to_end_s"] / bare["lm_s"]
+        out["solve_over_bare"] = phases["solve_s"] / bare["gauss_newton_s"]
         out["target_ratio"] = TARGETS["end_to_end_over_bare"]
 
-        t0 = time.perf_counter()
-        thesis = method_function("thesis")(mission, model, options)
-        out["thesis"] = {"wall_s": time.perf_counter() - t0,
-                         "final_error_pct_distance": _final_error_pct(mission, thesis)}
+        if not batch_only:
+            t0 = time.perf_counter()
+            thesis = method_function("thesis")(mission, model, options)
+            out["thesis"] = {"wall_s": time.perf_counter() - t0,
+                             "final_error_pct_distance": _final_error_pct(mission, thesis)}
 
-        out["isam2"] = _online(mission_dir, None)
-        out["fixed_lag"] = _online(mission_dir, fixed_lag_s)
-        out["fixed_lag"]["target_rss_growth_pct"] = TARGETS["fixed_lag_rss_growth_pct"]
+            out["isam2"] = _online(mission_dir, None)
+            out["fixed_lag"] = _online(mission_dir, fixed_lag_s)
+            out["fixed_lag"]["target_rss_growth_pct"] = TARGETS["fixed_lag_rss_growth_pct"]
+    out["load_average_end"] = list(os.getloadavg())
     for key, value in out.items():
         print(f"{key}: {value}")
     return out
@@ -206,4 +263,4 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "--online":
         print(json.dumps(online_run(sys.argv[2], float(sys.argv[3]) or None)))
     else:
-        main()
+        main(batch_only="--batch-only" in sys.argv[1:])

@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in SUBCOMMANDS:
         importlib.import_module(f"auvgraph.cli.{name}").register(sub)
     # Commands beyond FORMAT.md's five register themselves here when present.
-    for name in ("smooth_archive", "import_logs", "export"):
+    for name in ("smooth_archive", "import_logs", "export", "follow", "replay"):
         try:
             module = importlib.import_module(f"auvgraph.cli.{name}")
         except ModuleNotFoundError:

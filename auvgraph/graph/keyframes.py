@@ -69,6 +69,8 @@ def _thin(times: np.ndarray, gap: float) -> np.ndarray:
 def nearest_keyframe(t_kf: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the keyframe nearest each time and the shift δt = t_kf[idx] − t (s)."""
     t = np.asarray(t, dtype=float)
+    if len(t_kf) == 1:  # the first keyframe of a streaming run
+        return np.zeros(t.shape, dtype=np.int64), t_kf[0] - t
     j = np.clip(np.searchsorted(t_kf, t), 1, len(t_kf) - 1)
     left_closer = (t - t_kf[j - 1]) <= (t_kf[j] - t)
     idx = np.where(left_closer, j - 1, j)

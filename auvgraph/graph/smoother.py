@@ -42,11 +42,21 @@ DOWNWEIGHT_REPORT_SIGMAS = 3.0
 def solve(mission, model, options, checks: FaultChecks = FaultChecks()) -> Result:
     """Smooth ``mission`` with the factor graph; batch unless ``options.online``.
 
+    Online, the rows go through :class:`auvgraph.graph.navigator.Navigator` in time
+    order (causal checks, ``causal.csv`` the onboard estimate); its smoothed solution
+    is this batch solve on every row (full iSAM2) or the fixed-lag window estimates.
+
     Valid DVL bottom-track pings first pass the false-lock test
     (:func:`dvl_false_lock_gate`); the rejected ones stay out of the graph and are
     reported. Raises InsufficientDataError when the data cannot determine a solution.
     """
     config = GraphConfig.from_mission(mission, options, model)
+    if options is not None and getattr(options, "online", False):
+        # onboard: the mission's rows pushed in time order through the streaming navigator
+        from auvgraph.graph.navigator import run_mission
+
+        return run_mission(mission, model, options, checks=checks, lag_s=getattr(options, "fixed_lag_s", None),
+                           config=config)[1]
     exclude, reports = dvl_false_lock_gate(mission, model, config, checks)
     problem = build_graph(mission, model, config, checks=checks, dvl_exclude=exclude,
                           dvl_exclude_reports=reports)

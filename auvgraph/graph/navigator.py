@@ -1,0 +1,912 @@
+"""The streaming navigator: sensor rows in as they arrive, the onboard estimate out at any moment.
+
+    nav = Navigator(model, config)               # GraphConfig (None: the defaults)
+    nav.push("imu", t, [fx, fy, fz, wx, wy, wz])  # rows of any stream, in arrival order
+    nav.estimate()                               # position, velocity, current, covariances, health
+    result = nav.finish()                        # the smoothed solution (an auvgraph Result)
+
+Rows are those of the mission format (FORMAT.md; ``values`` in the columns of
+``STREAM_COLUMNS`` after ``t``). The navigator keeps every stream in a buffer and
+commits keyframes (the batch's grid at ``keyframe_rate_hz`` with the GPS and DVL
+times inserted) once the IMU and the attitude have arrived ``latency_s`` past them;
+at each commit the stream handlers of :mod:`auvgraph.graph.streams` emit the
+factors of the rows that have become complete, exactly the functions the batch
+assembly calls over whole arrays, and one iSAM2 update (the machinery of
+:mod:`auvgraph.graph.online`: relinearisation thresholds, the re-weighting of
+robust factors, the layers at the root, the handover fixed lag, the recovery from
+a failed update) gives the causal estimate.
+
+Latency and tolerance. ``latency_s`` (default 0.5 s) is the fixed delay between a
+keyframe's time and its commit; it covers the IMU gate's half window (0.25 s), the
+anchors that may still move a grid point (0.375 s at 2 Hz) and the rows of other
+streams that arrive late. A row older than the last committed keyframe arrives
+too late for the graph: it is dropped and reported (``rejected``). A row whose
+time repeats or goes back within its own stream (a logger or sensor restart
+replaying rows) is dropped and counted.
+
+Causal checks, each reported when decided (``rejected`` entries carry
+``"decided_t"``): IMU outliers (Hampel over the samples so far, with the latency),
+IMU gaps, stale RPM (the age of the latest controls row), stuck depth (the run so
+far, :func:`auvgraph.graph.streams.depth.stuck_rows` with ``causal=True``), GPS fixes
+taken deep, the DVL false lock (each onset ping against the navigator's own
+prediction of the velocity and its covariance, and its run's means so far) and the
+surface current (from the fixes so far). What the batch decides differently with
+hindsight is listed in docs/online.md.
+
+``finish()``: with full iSAM2 the smoothed solution is the batch smoother
+(:func:`auvgraph.graph.smoother.solve`) on every row received, i.e. with the
+hindsight checks (false-lock pre-pass, model check); its ``causal.csv`` is the
+navigator's estimate at each keyframe. With a fixed lag the buffers are trimmed
+to the window and the result is each keyframe's estimate when it left the window.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import gtsam
+import numpy as np
+
+from auvgraph.errors import InsufficientDataError
+from auvgraph.graph import online as online_solver
+from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
+from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
+from auvgraph.graph.streams import FactorBook, Layout
+from auvgraph.graph.streams import adcp as adcp_stream
+from auvgraph.graph.streams import attitude as attitude_stream
+from auvgraph.graph.streams import controls as controls_stream
+from auvgraph.graph.streams import depth as depth_stream
+from auvgraph.graph.streams import dvl as dvl_stream
+from auvgraph.graph.streams import gps as gps_stream
+from auvgraph.graph.streams import imu as imu_stream
+from auvgraph.graph.streams import water_track as water_track_stream
+from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Mission, Table
+from factors import current_layers
+from factors.keys import B, C, V, X
+
+#: Streams the navigator takes (truth and current_truth are for evaluation only).
+INPUT_STREAMS = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp")
+#: Seconds of history the fixed-lag navigator keeps beyond the lag (gate windows, model inputs).
+HISTORY_MARGIN_S = 30.0
+#: Handover period of the fixed-lag engine (as :func:`auvgraph.graph.online.solve_online`).
+HANDOVER_PERIOD_S = 120.0
+
+
+class _Buffer:
+    """Rows of one stream: (n, 1 + columns) float array grown by doubling; ``t`` increasing."""
+
+    def __init__(self, width: int) -> None:
+        self.data = np.empty((256, width))
+        self.n = 0
+        self.offset = 0  # rows trimmed from the front (fixed lag)
+        self.vis: int | None = None  # rows visible to the keyframe being committed (None: all)
+
+    def append(self, row: np.ndarray) -> None:
+        if self.n == len(self.data):
+            grown = np.empty((2 * len(self.data), self.data.shape[1]))
+            grown[:self.n] = self.data[:self.n]
+            self.data = grown
+        self.data[self.n] = row
+        self.n += 1
+
+    def insert(self, row: np.ndarray) -> None:
+        i = int(np.searchsorted(self.data[:self.n, 0], row[0]))
+        self.append(row)
+        self.data[i + 1:self.n] = self.data[i:self.n - 1].copy()
+        self.data[i] = row
+
+    @property
+    def m(self) -> int:
+        return self.n if self.vis is None else self.vis
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.data[:self.m, 0]
+
+    @property
+    def last_t(self) -> float:
+        return float(self.data[self.n - 1, 0]) if self.n else -np.inf
+
+    def col(self, j: int) -> np.ndarray:
+        return self.data[:self.m, j]
+
+    def between(self, t0: float, t1: float, before: int = 0, after: int = 0) -> slice:
+        """Rows with t0 < t ≤ t1, widened by ``before``/``after`` rows."""
+        t = self.t
+        a = int(np.searchsorted(t, t0, side="right")) - before
+        b = int(np.searchsorted(t, t1, side="right")) + after
+        return slice(max(a, 0), min(b, self.m))
+
+    def trim_before(self, t0: float) -> None:
+        i = int(np.searchsorted(self.t, t0)) - 2
+        if i > 0:
+            self.data[:self.n - i] = self.data[i:self.n].copy()
+            self.n -= i
+            self.offset += i
+
+
+@dataclass
+class Estimate:
+    """What the navigator knows now (NED metres, m/s; covariances NED)."""
+
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    position_cov: np.ndarray
+    velocity_cov: np.ndarray
+    current: np.ndarray                     # (3,) NED water velocity at the vehicle's layer
+    current_cov: np.ndarray
+    profile: list = field(default_factory=list)  # [(depth, cn, ce, sigma_cn, sigma_ce)] of the layers in use
+    status: str = "ok"                      # ok / suspect / failed (the health verdict so far)
+    reasons: list = field(default_factory=list)
+    keyframe: int = -1
+
+
+class Navigator:
+    """Incremental onboard smoother fed row by row (see the module docstring)."""
+
+    def __init__(self, model, config: GraphConfig | None = None, *, checks: FaultChecks = FaultChecks(),
+                 lag_s: float | None = None, latency_s: float = 0.5, sigma_every: int = 1,
+                 name: str = "live", manifest: Manifest | None = None, options=None) -> None:
+        self.model = model
+        self.config = config or GraphConfig()
+        self.checks = checks
+        self.lag_s = lag_s
+        self.latency_s = float(latency_s)
+        self.sigma_every = int(sigma_every)
+        self.manifest = manifest or Manifest(name=name, streams={})
+        self.options = options
+        self.buffers: dict[str, _Buffer] = {}
+        self.rejected: list[dict] = []
+        self.dropped_rows: dict[str, int] = {}
+        self.late_rows: dict[str, int] = {}
+        self._started = False
+        self.K = 0
+        cap = 1024
+        self._t_kf = np.empty(cap)
+        self._R = np.empty((cap, 3, 3))
+        self._depth = np.empty(cap)
+        self._vdown = np.full(cap, np.nan)      # the model's NED down velocity at each keyframe
+        self._p = np.empty((cap, 3))
+        self._v = np.empty((cap, 3))
+        self._state = np.empty(cap, dtype=np.int64)
+        self._epoch = np.empty(cap, dtype=np.int64)
+        self._bias = np.empty(cap, dtype=np.int64)
+        self.causal_p = np.empty((cap, 3))
+        self.causal_v = np.empty((cap, 3))
+        self.causal_s = np.empty((cap, 3))
+        self.latency_ms = np.empty(cap)
+        self.final_p: dict[int, np.ndarray] = {}
+        self.final_v: dict[int, np.ndarray] = {}
+        self.book = FactorBook()
+        self.pims: list = []
+        self._engine_state: dict = {}
+        self._next_grid = 0
+        self._last_anchor = -np.inf
+        self._open: dict[str, dict] = {}
+        self._last_emitted_t = -np.inf
+        self._usage: dict = {}
+        self._last_estimate: Estimate | None = None
+        if model is not None:
+            from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
+
+    # ---- input ---------------------------------------------------------------
+    def push(self, stream: str, t: float, values) -> None:
+        """One row of ``stream`` at time ``t`` (``values`` in the stream's columns after t)."""
+        if stream not in INPUT_STREAMS:
+            if stream in STREAM_COLUMNS:
+                return  # truth / current_truth: not an input
+            raise ValueError(f"unknown stream {stream!r}")
+        row = np.empty(len(STREAM_COLUMNS[stream]))
+        row[0] = float(t)
+        row[1:] = np.asarray(values, dtype=float)[:len(row) - 1]
+        buf = self.buffers.get(stream)
+        if buf is None:
+            buf = self.buffers[stream] = _Buffer(len(row))
+            self.manifest.streams.setdefault(stream, f"{stream}.csv")
+        committed = self._t_kf[self.K - 1] if self.K else -np.inf
+        if row[0] <= buf.last_t:
+            if row[0] <= committed or np.any(buf.t[-64:] == row[0]):
+                # a repeated row (a restarted logger replaying) or one too late for the graph
+                kind = "late" if row[0] <= committed and not np.any(buf.t[-64:] == row[0]) else "dropped"
+                counter = self.late_rows if kind == "late" else self.dropped_rows
+                counter[stream] = counter.get(stream, 0) + 1
+                if kind == "late" and counter[stream] == 1:
+                    self._reject(stream, row[0], row[0], "row arrived after its keyframe was committed "
+                                 f"(later than the {self.latency_s:g} s latency): dropped (counted in summary)")
+                return
+            buf.insert(row)  # late within the tolerance: in time order
+        else:
+            buf.append(row)
+        if stream in ("imu", "attitude"):
+            self._trigger = (float(row[0]), INPUT_STREAMS.index(stream))
+            self._advance()
+
+    def _reject(self, stream: str, t0: float, t1: float, reason: str) -> None:
+        decided = float(self._t_kf[self.K - 1]) if self.K else float(t1)
+        self.rejected.append({"stream": stream, "t0": float(t0), "t1": float(t1), "reason": reason,
+                              "decided_t": decided})
+
+    def _horizon(self) -> float:
+        if "imu" not in self.buffers or "attitude" not in self.buffers:
+            return -np.inf
+        return min(self.buffers["imu"].last_t, self.buffers["attitude"].last_t)
+
+    # ---- keyframes ----------------------------------------------------------------
+    def _anchor_times(self, t0: float, t1: float) -> np.ndarray:
+        out = []
+        if "gps" in self.buffers:
+            g = self.buffers["gps"]
+            out.append(g.t[g.between(t0, t1)])
+        if "dvl" in self.buffers:
+            d = self.buffers["dvl"]
+            s = d.between(t0, t1)
+            ok = dvl_stream.usable(d.data[s, 5], d.data[s, 1:4])
+            out.append(d.t[s][ok])
+        return np.unique(np.concatenate(out)) if out else np.zeros(0)
+
+    def _advance(self, final: bool = False) -> None:
+        """Commit the keyframes whose time is ``latency_s`` behind the IMU and attitude.
+
+        The batch rule (:func:`auvgraph.graph.keyframes.keyframe_times`) one keyframe at
+        a time: the next keyframe is the earlier of the next kept anchor (a GPS fix or
+        usable DVL ping at least 0.75/rate after the previous kept anchor) and the
+        next grid point not within 0.75/rate of a kept anchor."""
+        h = self._horizon()
+        if not np.isfinite(h):
+            return
+        try:
+            self._limit_view(final)
+            self._advance_view(h, final)
+        finally:
+            for b in self.buffers.values():
+                b.vis = None
+
+    def _limit_view(self, final: bool) -> None:
+        """What a keyframe committed now may see: the rows that precede the row that triggered it.
+
+        In a log's arrival order (time, then stream order) that is everything pushed
+        so far; a reader that got some files ahead of others (``auvgraph follow``)
+        sees exactly the same rows, so its estimates equal those of the same rows
+        pushed in time order."""
+        if final or getattr(self, "_trigger", None) is None:
+            return
+        tau, order = self._trigger
+        for name, b in self.buffers.items():
+            side = "right" if INPUT_STREAMS.index(name) <= order else "left"
+            b.vis = int(np.searchsorted(b.data[:b.n, 0], tau, side=side))
+
+    def _advance_view(self, h: float, final: bool) -> None:
+        if not self._started:
+            t_start = max(self.buffers["imu"].t[0], self.buffers["attitude"].t[0])
+            ready = all(s in self.buffers and self.buffers[s].m > 0 for s in ("depth", "gps"))
+            if not ready or h < t_start + self.latency_s:
+                if not final:
+                    return
+                if not ready:
+                    raise InsufficientDataError("the navigator needs depth and at least one GPS fix to start")
+            self._start(t_start)
+        dt = 1.0 / self.config.keyframe_rate_hz
+        gap = 0.75 * dt
+        limit = h if final else h - self.latency_s
+        if not final and limit < self._t_kf[self.K - 1] + gap:
+            return  # keyframes are at least 0.75/rate apart
+        while True:
+            t_last = float(self._t_kf[self.K - 1])
+            anchor = None
+            for x in self._anchor_times(t_last, t_last + dt + gap):
+                if x - self._last_anchor >= gap and x > self._t0 + gap:
+                    anchor = float(x)
+                    break
+            grid = self._t0 + dt * self._next_grid
+            while (grid <= t_last + 1e-9 or abs(grid - self._last_anchor) < gap
+                   or (anchor is not None and abs(grid - anchor) < gap)):
+                self._next_grid += 1
+                grid = self._t0 + dt * self._next_grid
+            nxt = min(grid, anchor) if anchor is not None else grid
+            if nxt > limit + 1e-12:
+                if final and limit - t_last > 1e-9:
+                    self._commit(limit)  # the end of the span is a keyframe
+                return
+            if anchor is not None and nxt == anchor:
+                self._last_anchor = anchor
+            self._commit(nxt)
+
+    def _start(self, t_start: float) -> None:
+        self._started = True
+        self._t0 = float(t_start)
+        cfg = self.config
+        self.layers = LayerStates(cfg)
+        self.pre = imu_stream.Preintegration(cfg, self.checks)
+        params = online_solver.isam2_params(None, 1, online_solver.WILDFIRE_THRESHOLD_FULL)
+        engine = "isam2" if self.lag_s is None else "handover"
+        self.smoother = online_solver._Smoother(params, self.lag_s, engine, HANDOVER_PERIOD_S if self.lag_s else 0.0)
+        self.guesses = gtsam.Values()
+        self.last_touch: dict[int, float] = {}
+        self.gain = None
+        self.epoch_state: dict = {}
+        self.current_guess: dict[int, np.ndarray] = {}
+        self.v_model: dict[int, np.ndarray] = {}
+        self.adcp_taken: set = set()
+        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
+        self.oldest_kept = 0
+        self.prev_nav = None
+        self.prev_bias = gtsam.imuBias.ConstantBias()
+        self._commit(self._t0)
+
+    def _grow(self) -> None:
+        if self.K < len(self._t_kf):
+            return
+        for name in ("_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_epoch", "_bias", "causal_p", "causal_v",
+                     "causal_s", "latency_ms"):
+            a = getattr(self, name)
+            b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
+                np.empty((2 * len(a),) + a.shape[1:], dtype=a.dtype)
+            b[:len(a)] = a
+            setattr(self, name, b)
+
+    def layout(self) -> Layout:
+        """The keyframes so far, with the attitude rows around the newest one (what its rows need)."""
+        K = self.K
+        att = self.buffers["attitude"]
+        t_prev = self._t_kf[K - 2] if K > 1 else self._t_kf[0] - 1.0
+        s = att.between(t_prev - 1.0, self._t_kf[K - 1] + 1.0, before=2, after=2)
+        return Layout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
+                      nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
+                      bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
+                      config=self.config, state_of=self.layers.state_of, usage=self._usage)
+
+    # ---- one keyframe --------------------------------------------------------------
+    def _commit(self, t_k: float) -> None:
+        start = time.perf_counter()
+        cfg, checks = self.config, self.checks
+        self._grow()
+        k = self.K
+        t_prev = self._t_kf[k - 1] if k else -np.inf
+        att = self.buffers["attitude"]
+        s = att.between(t_k - 1.0, t_k, before=2, after=2)
+        R_k = rotations_at(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3], np.array([t_k]))[0]
+        dep = self.buffers["depth"]
+        d_rows = dep.between(t_prev if k else t_k - 0.5 / cfg.keyframe_rate_hz - 1e-9, t_k)
+        d_ok = self._depth_checks(d_rows, t_k)
+        dt_, dd_ = dep.t, dep.col(1)
+        keep = self._depth_keep(dep.n)
+        depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
+        layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
+        epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
+        bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
+        self._t_kf[k], self._R[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, R_k, depth_k, epoch, bias
+        self._state[k] = -1
+        self.K = k + 1
+        lay = self.layout()
+        values = gtsam.Values()
+        mark = len(self.book)
+
+        # model velocity at the keyframe (controls), then the prediction of X(k), V(k)
+        v_m = self._model_velocity(k, t_k)
+        if k == 0:
+            g = self.buffers["gps"]
+            p0 = np.array([g.col(1)[0], g.col(2)[0], depth_k])
+            v0 = R_k @ v_m if v_m is not None else np.zeros(3)
+            self._p[0], self._v[0] = p0, v0
+            values.insert(X(0), gtsam.Pose3(gtsam.Rot3(R_k), p0))
+            values.insert(V(0), v0)
+            values.insert(B(0), gtsam.imuBias.ConstantBias())
+            imu_stream.emit_start(self.book, lay, self.pre)
+            emit_start_priors(self.book, lay)
+        else:
+            self._imu_interval(lay, k)
+            nav = self.pims[k - 1].predict(self.prev_nav, self.prev_bias)
+            if self.gain is None:
+                self.gain = _attitude_gain(cfg)
+            innovation = gtsam.Rot3.Logmap(nav.attitude().between(gtsam.Rot3(R_k)))
+            pose = gtsam.Pose3(nav.attitude().compose(gtsam.Rot3.Expmap(self.gain * innovation)), nav.position())
+            self._p[k], self._v[k] = nav.position(), nav.velocity()
+            values.insert(X(k), pose)
+            values.insert(V(k), nav.velocity())
+            if bias != self._bias[k - 1]:
+                values.insert(B(bias), self.prev_bias)
+
+        # current layers used at k: its own and the ADCP ones
+        grp = None
+        if "adcp" in self.buffers:
+            a = self.buffers["adcp"]
+            sl = a.between(t_prev, t_k)
+            if sl.stop > sl.start:
+                dvl_t = self._dvl_valid_t(t_k)
+                grp = adcp_stream.groups(lay, a.t[sl], a.data[sl, 2], a.data[sl, 3:6], a.data[sl, 6], dvl_t,
+                                         self.adcp_taken)
+        uses_current = v_m is not None or "water_track" in self.buffers or "adcp" in self.buffers
+        if uses_current:
+            extra = grp["layer"].tolist() if grp is not None else []
+            new = self.layers.add(k, epoch, layer, extra)
+            self._state[k] = self.layers.state_of[(epoch, layer)]
+            c_surf = self._surface_current(t_k) if new else np.zeros(2)
+            self.layers.emit_new(self.book, self._t_kf[:self.K], new, lambda step: c_surf)
+            prev_state = int(self._state[k - 1]) if k else -1
+            for i in new:
+                sk = self.layers.states[i]
+                guess = self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0]))
+                values.insert(C(sk), np.array(guess))
+
+        attitude_stream.emit(self.book, lay, k, k + 1)
+        depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
+        self._gps(lay, t_prev, t_k)
+        self._dvl(lay, t_prev, t_k)
+        if v_m is not None and self._model_usable(t_k, v_m):
+            controls_stream.emit(self.book, lay, np.array([k]), v_m[None, :],
+                                 controls_stream.sigma(cfg, 1.0 / cfg.keyframe_rate_hz))
+        if "water_track" in self.buffers and self._state[k] >= 0:
+            w = self.buffers["water_track"]
+            sl = w.between(t_prev, t_k)
+            vb = w.data[sl, 1:4]
+            ok = water_track_stream.usable(w.data[sl, 4], vb)
+            water_track_stream.emit(self.book, lay, w.t[sl][ok], vb[ok])
+        adcp_stream.emit(self.book, lay, grp)
+        self._update(k, t_k, values, mark)
+        self.latency_ms[k] = 1e3 * (time.perf_counter() - start)
+        if self.lag_s is not None:
+            for b in self.buffers.values():
+                b.trim_before(t_k - self.lag_s - HISTORY_MARGIN_S)
+
+    # ---- stream pieces ----------------------------------------------------------------
+    def _imu_interval(self, lay: Layout, k: int) -> None:
+        """The ImuFactor of interval k−1 → k; the gate sees the samples up to its half window after t_k."""
+        cfg = self.config
+        imu = self.buffers["imu"]
+        t0, t1 = self._t_kf[k - 1], self._t_kf[k]
+        half_w = imu_stream.gate_latency_s(cfg) + 0.1
+        win = imu.between(t0 - half_w - 0.5, t1 + half_w, before=1, after=1)
+        t = imu.t[win]
+        f_clean, rej = imu_stream.gate(imu.data[win, 1:4], 1.0 / float(np.median(np.diff(t))), cfg)
+        w = imu.data[win, 4:7]
+        seg = imu.between(t0, t1, before=1)
+        a, b = seg.start - win.start, seg.stop - win.start
+        gap_all = imu_stream.gaps(t, imu_stream.gap_limit(t, self.checks))
+        fresh = (t[a:b] > t0) & rej[a:b]
+        for r in imu_stream.gate_reports(t[a:b], fresh, cfg):
+            self._condition("imu_gate", True, "imu", r["t0"], r["reason"], t1=r["t1"], merge_s=1.0)
+        report = gap_all.copy()
+        report[:a] = False
+        report[b:] = False
+        if k > 1:
+            report &= t > t0
+        for r in imu_stream.gap_reports(t, report, self.checks):
+            self._reject(r["stream"], r["t0"], r["t1"], r["reason"])
+        imu_stream.emit(self.book, lay, self.pre, t[a:b], f_clean[a:b], w[a:b], gap_all[a:b], k - 1, k, self.pims)
+
+    def _depth_keep(self, n: int) -> np.ndarray:
+        keep = np.ones(n, bool)
+        for i in getattr(self, "_stuck_rows", ()):
+            j = i - self.buffers["depth"].offset
+            if 0 <= j < n:
+                keep[j] = False
+        return keep
+
+    def _depth_checks(self, rows: slice, t_k: float) -> np.ndarray:
+        """Causal stuck-depth check of the readings ``rows`` (needs the model's vertical velocity)."""
+        n = rows.stop - rows.start
+        ok = np.ones(n, bool)
+        if n == 0 or not self.v_model:
+            return ok
+        dep = self.buffers["depth"]
+        back = dep.between(t_k - 3.0 * self.checks.stuck_depth_min_s - 30.0, t_k)
+        lo = min(back.start, rows.start)
+        ks = np.arange(max(self.K - 1 - int(120 * self.config.keyframe_rate_hz), 0), self.K - 1)
+        ks = ks[np.isfinite(self._vdown[ks])] if ks.size else ks
+        if ks.size < 2:
+            return ok
+        v_down = self._vdown[ks]
+        t_kf = self._t_kf[ks]
+        stuck = depth_stream.stuck_rows(dep.t[lo:rows.stop], dep.col(1)[lo:rows.stop], t_kf, v_down, self.checks,
+                                        causal=True)
+        mine = stuck[rows.start - lo:]
+        if mine.any():
+            if not hasattr(self, "_stuck_rows"):
+                self._stuck_rows = set()
+            idx = np.arange(rows.start, rows.stop)[mine]
+            new = [i for i in idx if i + dep.offset not in self._stuck_rows]
+            self._stuck_rows.update(int(i + dep.offset) for i in idx)
+            if new and not getattr(self, "_stuck_open", False):
+                self._reject("depth", float(dep.t[new[0]]), float(dep.t[new[-1]]), depth_stream.stuck_reason(self.checks))
+            self._stuck_open = True
+        else:
+            self._stuck_open = False
+        return ~mine
+
+    def _depth_rate(self, rows: slice) -> np.ndarray:
+        dep = self.buffers["depth"]
+        lo, hi = max(rows.start - 1, 0), min(rows.stop + 1, dep.n)
+        if hi - lo < 2:
+            return np.zeros(rows.stop - rows.start)
+        rate = np.gradient(dep.col(1)[lo:hi], dep.t[lo:hi])
+        return rate[rows.start - lo:rows.stop - lo]
+
+    def _gps(self, lay: Layout, t0: float, t1: float) -> None:
+        g = self.buffers["gps"]
+        sl = g.between(t0, t1) if self.K > 1 else g.between(t1 - 1e-9, t1)
+        if sl.stop <= sl.start:
+            return
+        t = g.t[sl]
+        dep = self.buffers["depth"]
+        d_at = np.interp(t, dep.t, dep.col(1))
+        deep = gps_stream.deep(d_at, self.config)
+        if deep.any():
+            self._reject("gps", float(t[deep][0]), float(t[deep][-1]), gps_stream.deep_reason(self.config))
+        ok = ~deep
+        gps_stream.emit(self.book, lay, t[ok], g.col(1)[sl][ok], g.col(2)[sl][ok], g.col(3)[sl][ok])
+
+    def _dvl_valid_t(self, t_k: float) -> np.ndarray | None:
+        if "dvl" not in self.buffers:
+            return None
+        d = self.buffers["dvl"]
+        sl = d.between(t_k - 5.0, t_k)
+        ok = dvl_stream.usable(d.data[sl, 5], d.data[sl, 1:4])
+        return d.t[sl][ok] if ok.any() else None
+
+    def _dvl(self, lay: Layout, t0: float, t1: float) -> None:
+        """Bottom track with the causal false-lock test at the onset of each lock run."""
+        if "dvl" not in self.buffers:
+            return
+        d = self.buffers["dvl"]
+        sl = d.between(t0, t1)
+        if sl.stop <= sl.start:
+            return
+        t = d.t[sl]
+        vb = d.data[sl, 1:4]
+        ok = dvl_stream.usable(d.data[sl, 5], vb)
+        t, vb = t[ok], vb[ok]
+        if t.size == 0:
+            return
+        chk = self.checks
+        run = self.dvl_run
+        keep = np.ones(t.size, bool)
+        if chk.dvl_gate_chi2 is not None:
+            for i in range(t.size):
+                if run["t_start"] is None or t[i] - run["t_last"] > 5.0:
+                    run.update(t_start=float(t[i]), d2=[], water=False)
+                run["t_last"] = float(t[i])
+                if t[i] > run["t_start"] + chk.dvl_gate_window_s and not run["water"]:
+                    continue
+                bad, tested, d2g, d2w, sep = self._dvl_test(lay, t[i:i + 1], vb[i:i + 1])
+                if tested[0]:
+                    run["d2"].append((d2g[0], d2w[0], sep[0]))
+                arr = np.array(run["d2"]).reshape(-1, 3)
+                if not run["water"] and dvl_stream.run_reads_water(arr[:, 0], arr[:, 1], arr[:, 2], chk):
+                    run["water"] = True
+                    self._reject("dvl", run["t_start"], float(t[i]),
+                                 "bottom track rejected as a false lock: the lock run's pings so far read the "
+                                 f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, {arr[:, 1].mean():.0f} "
+                                 "as water-relative velocity; earlier pings of the run were already used)")
+                if bad[0] or run["water"]:
+                    keep[i] = False
+                    if bad[0] and not run["water"]:
+                        self.rejected.extend({**r, "decided_t": float(t1)} for r in dvl_stream.false_lock_reports(
+                            t[i:i + 1], bad, d2g, d2w, "the navigator's prediction"))
+        dvl_stream.emit(self.book, lay, t[keep], vb[keep])
+
+    def _dvl_test(self, lay: Layout, t: np.ndarray, vb: np.ndarray):
+        k = self.K - 1
+        R = lay.rotations(t)
+        kk = k - 1 if k > 0 else 0
+        try:
+            P = np.asarray(self.smoother.engine.marginalCovariance(V(kk)))
+        except (RuntimeError, ValueError, IndexError):
+            P = np.full((3, 3), np.nan)
+        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t[0] - self._t_kf[kk])) ** 2
+        v_hat = self._v[k][None, :]
+        s = int(self._state[k])
+        c = self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3)
+        _, shift = nearest_keyframe(lay.t_kf, t)
+        return dvl_stream.ping_tests(R, vb, v_hat, np.asarray(c)[None, :], P[None], dvl_stream.sigma(self.config, vb, shift),
+                                     self.checks)
+
+    def _surface_current(self, t_k: float) -> np.ndarray:
+        g = self.buffers["gps"]
+        sl = g.between(-np.inf, t_k)
+        if sl.stop - sl.start < 3 or not self.v_model:
+            return np.zeros(2)
+        ks = np.array(sorted(self.v_model))
+        vm = np.array([self.v_model[int(k)] for k in ks])
+        return gps_stream.surface_current(g.t[sl], g.col(1)[sl], g.col(2)[sl], self._t_kf[ks], self._R[ks], vm)
+
+    # ---- the model ------------------------------------------------------------------
+    def _model_velocity(self, k: int, t_k: float) -> np.ndarray | None:
+        """The model's body water-relative velocity at t_k, its ODE carried from the previous keyframe."""
+        if self.model is None or "controls" not in self.buffers or self.buffers["controls"].n < 1:
+            return None
+        from auvgraph.model import hydrodynamics
+
+        imu, att, ctl = self.buffers["imu"], self.buffers["attitude"], self.buffers["controls"]
+        t_prev = self._t_kf[k - 1] if k else t_k - 1.0
+        si = imu.between(t_prev - 0.5, t_k + 0.25, before=1, after=1)
+        sa = att.between(t_prev - 1.0, t_k + 0.5, before=2, after=2)
+        sc = ctl.between(-np.inf, t_k)
+        sc = slice(max(sc.stop - 2, 0), sc.stop) if sc.stop > 0 else slice(0, 1)
+        if sc.stop == 0 or ctl.t[sc][0] > t_k:
+            return None
+        streams = {"imu": Table.from_arrays("imu", **{c: imu.data[si, j] for j, c in enumerate(STREAM_COLUMNS["imu"])}),
+                   "attitude": Table.from_arrays("attitude", **{c: att.data[sa, j]
+                                                               for j, c in enumerate(STREAM_COLUMNS["attitude"])}),
+                   "controls": Table.from_arrays("controls", t=ctl.t[sc], rpm=ctl.col(1)[sc])}
+        window = Mission(Manifest(name="window", streams={}), streams)
+        try:
+            inputs = hydrodynamics.inputs_from_mission(window)
+            t0 = max(t_prev, inputs.t[0])
+            mask = inputs.t >= t0 - 1e-9
+            first = max(int(np.argmax(mask)) - 1, 0)
+            inputs = replace(inputs, **{f: getattr(inputs, f)[first:] for f in inputs.__dataclass_fields__})
+            v0 = self.v_model.get(k - 1) if k else None
+            v = np.asarray(hydrodynamics.simulate_water_velocity(self.model, inputs, np.array([t_k]), v0=v0),
+                           dtype=float)[0]
+        except (InsufficientDataError, ValueError, FloatingPointError):
+            return None
+        if np.all(np.isfinite(v)):
+            self.v_model[k] = v
+            self._vdown[k] = self._R[k][2] @ v
+        return v
+
+    def _model_usable(self, t_k: float, v_m: np.ndarray) -> bool:
+        """Causal controls checks at keyframe time t_k: finite model velocity, fresh RPM."""
+        ctl = self.buffers["controls"]
+        finite = bool(np.all(np.isfinite(v_m)))
+        self._condition("controls_nan", not finite, "controls", t_k, controls_stream.NOT_FINITE_REASON)
+        sc = ctl.between(-np.inf, t_k)
+        tc = ctl.t[max(sc.stop - 2000, 0):sc.stop]
+        limit = controls_stream.stale_limit(tc, self.checks)
+        stale = controls_stream.age(tc[-1:], np.array([t_k]))[0] > limit
+        self._condition("controls_stale", finite and stale, "controls", t_k, controls_stream.stale_reason(limit))
+        return finite and not stale
+
+    def _condition(self, key: str, active: bool, stream: str, t: float, reason: str, t1: float | None = None,
+                   merge_s: float = 0.0) -> None:
+        """One ``rejected`` entry per run of a condition, reported when it starts and extended while it lasts."""
+        entry = self._open.get(key)
+        if not active:
+            if merge_s <= 0:
+                self._open.pop(key, None)
+            return
+        t1 = float(t if t1 is None else t1)
+        if entry is not None and (merge_s <= 0 or float(t) - entry["t1"] <= merge_s):
+            entry["t1"] = max(entry["t1"], t1)
+            return
+        self._reject(stream, t, t1, reason)
+        self._open[key] = self.rejected[-1]
+
+    # ---- the smoother --------------------------------------------------------------------
+    def _update(self, k: int, t_k: float, values: gtsam.Values, mark: int) -> None:
+        items = [(f, kind, t) for f, kind, t, _ in self.book.items(mark)]
+        lag = self.lag_s
+        sm = self.smoother
+        if lag is not None:
+            items = [it for it in items
+                     if not any(key in self.last_touch and self.last_touch[key] < t_k - lag for key in it[0].keys())]
+        for key in values.keys():
+            self.guesses.insert(key, values.atPose3(key) if chr(gtsam.Symbol(key).chr()) == "x"
+                                else (values.atConstantBias(key) if chr(gtsam.Symbol(key).chr()) == "b"
+                                      else values.atVector(key)))
+        items, weights = online_solver._screen(items, self.guesses, self.rejected)
+        graph = gtsam.NonlinearFactorGraph()
+        stamps: dict[int, float] = {}
+        for factor, _, _ in items:
+            graph.add(factor)
+            for key in factor.keys():
+                stamps[key] = t_k
+        if lag is not None:
+            self.last_touch.update(stamps)
+            if sm.due(t_k):
+                sm.handover(t_k, self.last_touch)
+                self._record_left(k)
+        try:
+            sm.update(graph, values, stamps, weights=weights)
+            pose = sm.engine.calculateEstimatePose3(X(k))
+            if not np.all(np.isfinite(pose.translation())):
+                raise RuntimeError("the update gave a non-finite pose estimate")
+        except online_solver.UPDATE_ERRORS as exc:
+            pose = online_solver._recover(sm, graph.size(), items, values, stamps, self.last_touch, t_k, exc,
+                                          self.rejected)
+        est = sm.engine
+        vel = est.calculateEstimateVector(V(k))
+        self.prev_nav = gtsam.NavState(pose, vel)
+        self.prev_bias = est.calculateEstimateConstantBias(B(int(self._bias[k])))
+        self.causal_p[k] = pose.translation()
+        self.causal_v[k] = vel
+        self.causal_s[k] = np.nan
+        self._cov_p = self._cov_v = None
+        if self.sigma_every and k % self.sigma_every == 0:
+            try:
+                cov = np.asarray(est.marginalCovariance(X(k)))[3:6, 3:6]
+                R = pose.rotation().matrix()
+                self._cov_p = R @ cov @ R.T
+                self.causal_s[k] = np.sqrt(np.maximum(np.diag(self._cov_p), 0.0))
+            except RuntimeError:
+                pass
+        s = int(self._state[k])
+        if s >= 0:
+            self.current_guess[s] = est.calculateEstimateVector(C(s))
+        if lag is not None and k % 20 == 0:
+            for key in list(online_solver._marginalised(self.guesses, self.last_touch, t_k - lag)):
+                self.guesses.erase(key)
+
+    def _record_left(self, k: int) -> None:
+        sm = self.smoother
+        while self.oldest_kept < k and not sm.engine.valueExists(X(self.oldest_kept)):
+            self.final_p[self.oldest_kept] = sm.last_estimate.atPose3(X(self.oldest_kept)).translation()
+            self.final_v[self.oldest_kept] = sm.last_estimate.atVector(V(self.oldest_kept))
+            self.oldest_kept += 1
+
+    # ---- output ---------------------------------------------------------------------
+    def estimate(self) -> Estimate | None:
+        """The causal estimate at the newest keyframe (None before the first)."""
+        if not self._started or self.K == 0:
+            return None
+        k = self.K - 1
+        est = self.smoother.engine
+        nan3 = np.full((3, 3), np.nan)
+        try:
+            Pv = np.asarray(est.marginalCovariance(V(k)))
+        except RuntimeError:
+            Pv = nan3
+        s = int(self._state[k])
+        c, Pc = np.full(3, np.nan), nan3
+        profile = []
+        if s >= 0:
+            c = est.calculateEstimateVector(C(s))
+            try:
+                Pc = np.asarray(est.marginalCovariance(C(s)))
+            except RuntimeError:
+                pass
+            e = int(self._epoch[k])
+            for (ee, j), st in sorted(self.layers.state_of.items()):
+                if ee == e and est.valueExists(C(st)):
+                    cj = est.calculateEstimateVector(C(st))
+                    profile.append((float(current_layers.layer_centre_depth(np.array([j]),
+                                                                            self.config.layer_thickness_m)[0]),
+                                    float(cj[0]), float(cj[1])))
+        Pp = self._cov_p if getattr(self, "_cov_p", None) is not None else nan3
+        reasons = [r for r in self.rejected if r["stream"] in ("dvl", "depth", "controls")]
+        status = "suspect" if reasons else "ok"
+        return Estimate(t=float(self._t_kf[k]), position=self.causal_p[k].copy(), velocity=self.causal_v[k].copy(),
+                        position_cov=Pp, velocity_cov=Pv, current=np.asarray(c), current_cov=Pc, profile=profile,
+                        status=status, reasons=[r["reason"] for r in reasons][-5:], keyframe=k)
+
+    def truth_metrics(self, mission: Mission) -> dict:
+        """Causal horizontal error just before bottom lock (what the vehicle knew then), if truth is there."""
+        from auvgraph.events import bottom_lock_time
+
+        if not mission.has("truth") or self.K == 0:
+            return {}
+        tr = mission.truth
+        gps_t = mission.gps.t if mission.has("gps") and len(mission.gps) else np.zeros(1)
+        t_lock = bottom_lock_time(mission, after=float(gps_t[0]))
+        if t_lock is None:
+            return {}
+        k = int(np.searchsorted(self._t_kf[:self.K], t_lock - 1e-9)) - 1
+        if k < 0:
+            return {}
+        t = self._t_kf[k]
+        true_ne = np.array([np.interp(t, tr.t, tr["north"]), np.interp(t, tr.t, tr["east"])])
+        return {"bottom_lock_t": t_lock,
+                "causal_error_at_bottom_lock_m": float(np.linalg.norm(self.causal_p[k, :2] - true_ne)),
+                "causal_sigma_at_bottom_lock_m": float(np.hypot(*self.causal_s[k, :2]))}
+
+    def causal_table(self) -> Table:
+        from auvgraph.graph.smoother import trajectory_table
+
+        K = self.K
+        return trajectory_table(self._t_kf[:K], self.causal_p[:K], self.causal_v[:K], None,
+                                sigma=self.causal_s[:K], name="causal")
+
+    def received(self) -> Mission:
+        """The rows received so far as a Mission (in time order)."""
+        streams = {}
+        for name, buf in self.buffers.items():
+            cols = STREAM_COLUMNS[name]
+            streams[name] = Table.from_arrays(name, **{c: buf.data[:buf.n, j].copy() for j, c in enumerate(cols)})
+        return Mission(self.manifest, streams)
+
+    def flush(self) -> None:
+        """Commit every keyframe up to the end of the IMU and attitude rows (the end of the log)."""
+        self._advance(final=True)
+
+    def finish(self, mission: Mission | None = None):
+        """The smoothed solution: a Result with ``causal.csv`` (see the module docstring)."""
+        from auvgraph.graph import smoother
+
+        self.flush()
+        if not self._started:
+            raise InsufficientDataError("the navigator received no keyframe (IMU, attitude, depth and GPS needed)")
+        K = self.K
+        lat = self.latency_ms[:K]
+        online_summary = {
+            "update_latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                                  "max": float(lat.max())},
+            "fixed_lag_s": self.lag_s, "online_keyframes": int(K),
+            "late_rows": dict(self.late_rows), "repeated_rows_dropped": dict(self.dropped_rows),
+        }
+        if self.lag_s is None:
+            if mission is None:
+                mission = self.received()
+            opts = self.options or _Options()
+            opts = replace(opts, online=False) if hasattr(opts, "__dataclass_fields__") else _Options()
+            result = smoother.solve(mission, self.model, opts, self.checks)
+            result.summary.update(self.truth_metrics(mission))
+        else:
+            self._record_left(K)
+            vals = self.smoother.engine.calculateBestEstimate()
+            for kk in range(self.oldest_kept, K):
+                if vals.exists(X(kk)):
+                    self.final_p[kk] = vals.atPose3(X(kk)).translation()
+                    self.final_v[kk] = vals.atVector(V(kk))
+            ks = np.array(sorted(self.final_p))
+            from auvgraph.io.results import Result
+
+            P = np.array([self.final_p[int(x)] for x in ks])
+            Vv = np.array([self.final_v[int(x)] for x in ks])
+            cov = np.zeros((len(ks), 3, 3))
+            cov[:, [0, 1, 2], [0, 1, 2]] = self.causal_s[ks] ** 2
+            summary = {"method": "graph-online", "keyframes": int(K), "notes": [], "rejected": list(self.rejected),
+                       "status": "ok", "reasons": []}
+            result = Result(trajectory=smoother.trajectory_table(self._t_kf[ks], P, Vv, cov),
+                            currents=Table.from_arrays("currents", depth=[], cn=[], ce=[], sigma_cn=[], sigma_ce=[]),
+                            summary=summary, diagnostics={})
+        result.summary["method"] = "graph-online"
+        if self.lag_s is None:
+            # the onboard decisions (each with the keyframe time it was decided at) beside the
+            # hindsight ones of the smoothed solution
+            result.summary.setdefault("rejected", []).extend({**r, "online": True} for r in self.rejected)
+        result.summary.update(online_summary)
+        result.extra_tables["causal.csv"] = self.causal_table()
+        result.diagnostics["latency_ms"] = lat.copy()
+        return result
+
+
+@dataclass
+class _Options:
+    online: bool = False
+    fixed_lag_s: float | None = None
+
+
+def _attitude_gain(cfg: GraphConfig) -> np.ndarray:
+    """Steady-state INS attitude gain (:func:`auvgraph.graph.online.attitude_gain`) at the keyframe rate."""
+    dt = 1.0 / cfg.keyframe_rate_hz
+    q = cfg.gyro_noise_density ** 2 * dt
+    r = np.asarray(cfg.attitude_sigma_rpy, dtype=float) ** 2
+    p_prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r))
+    return p_prior / (p_prior + r)
+
+
+def mission_rows(mission: Mission):
+    """Every input row of ``mission`` as (t, stream, values), in time order (a logger's arrival order)."""
+    ts, names, idx = [], [], []
+    arrays = {}
+    for name in INPUT_STREAMS:
+        if not mission.has(name) or len(mission.streams[name]) == 0:
+            continue
+        tab = mission.streams[name]
+        arrays[name] = np.column_stack([tab[c] for c in STREAM_COLUMNS[name]])
+        ts.append(tab.t)
+        names.append(np.full(len(tab), len(arrays) - 1))
+        idx.append(np.arange(len(tab)))
+    keys = list(arrays)
+    t = np.concatenate(ts)
+    n = np.concatenate(names)
+    i = np.concatenate(idx)
+    order = np.lexsort((n, t))
+    for o in order:
+        name = keys[int(n[o])]
+        row = arrays[name][int(i[o])]
+        yield float(row[0]), name, row[1:]
+
+
+def run_mission(mission: Mission, model, options=None, *, checks: FaultChecks = FaultChecks(),
+                lag_s: float | None = None, config: GraphConfig | None = None) -> tuple[Navigator, object]:
+    """Push a whole mission through a navigator in time order; returns (navigator, finish())."""
+    if config is None:
+        config = GraphConfig.from_mission(mission, options, model) if options is not None else GraphConfig()
+    nav = Navigator(model, config, checks=checks, lag_s=lag_s, manifest=mission.manifest, options=options)
+    for t, name, values in mission_rows(mission):
+        nav.push(name, t, values)
+    return nav, nav.finish(mission if lag_s is None else None)

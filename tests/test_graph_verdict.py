@@ -253,3 +253,15 @@ def test_cli_suspect_is_written_announced_evaluated_and_recorded(tmp_path, capsy
     lines = capsys.readouterr().out.splitlines()
     assert lines[1].endswith("| status |") and lines[3].endswith("| suspect |")
     assert any(line.startswith("r: suspect: ") for line in lines)
+
+
+def test_a_type_of_few_factors_is_suspect_only_when_improbable():
+    """One 6-dof bias prior at 3.7 per dof is p ≈ 1e-3 (not suspect); at 7 per dof it is; a
+    thousand GPS residuals at 3.5 per dof are suspect (the plain limit of 3 holds for many)."""
+    t1 = np.array([0.0])
+    codes = lambda res: [r["code"] for r in verdict.factor_checks(res, None, None)[0]]  # noqa: E731
+    assert codes({"bias_prior": (t1, np.sqrt([22.0]))}) == []
+    assert codes({"bias_prior": (t1, np.sqrt([42.0]))}) == ["cost_bias_prior"]
+    many = np.full(1000, np.sqrt(7.0))
+    assert "cost_gps" in codes({"gps": (np.arange(1000.0), many)})
+    assert verdict.chi2_quantile(6) == pytest.approx(22.458, rel=0.01)

@@ -62,15 +62,10 @@ class ModelCheck:
         return replace(config, model_velocity_rms=tuple(float(x) for x in self.sigma_rms))
 
 
-#: False-alarm probability of the per-source, per-axis test that a model error is resolved.
+#: False-alarm probability of the per-source, per-axis test that a model error is resolved
+#: (the quantile is :func:`auvgraph.graph.verdict.chi2_quantile`'s default).
 RESOLVE_P = 1e-3
-_Z_RESOLVE = 3.0902  # the standard normal quantile of 1 − RESOLVE_P
-
-
-def chi2_quantile(dof: float) -> float:
-    """The χ²(dof) quantile of probability 1 − RESOLVE_P (Wilson–Hilferty; within 1 % for dof ≥ 2)."""
-    k = max(float(dof), 1.0)
-    return k * (1.0 - 2.0 / (9.0 * k) + _Z_RESOLVE * np.sqrt(2.0 / (9.0 * k))) ** 3
+chi2_quantile = verdict.chi2_quantile
 
 
 def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float,

@@ -52,6 +52,17 @@ FACTOR_DOF = {"gps": 2, "depth": 1, "dvl": 3, "water_track": 3, "adcp": 3, "mode
               "imu": 9, "bias_walk": 6, "bias_prior": 6, "current_prior": 3,
               "current_smoothness": 3, "current_time_walk": 3}
 
+#: Standard normal quantile of the verdict's χ² tests: a false alarm of 1e-3 per test.
+Z_1E3 = 3.0902
+
+
+def chi2_quantile(dof: float, z: float = Z_1E3) -> float:
+    """The χ²(dof) quantile at the standard normal quantile ``z`` (Wilson–Hilferty; for the
+    default 1 − 1e-3 within 1 % of the exact value for dof ≥ 2, 3 % at dof = 1)."""
+    k = max(float(dof), 1.0)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * np.sqrt(2.0 / (9.0 * k))) ** 3
+
+
 #: Factor types whose residuals are tested one by one (innovation-style gate).
 GATED_TYPES = ("gps", "dvl", "water_track")
 
@@ -62,7 +73,8 @@ class VerdictConfig:
 
     Normalised cost (χ²/dof of a factor type at the solution; a consistent type
     reads ≤ 1, measured 0.02–0.9 on the shipped missions):
-    ``chi2_dof_suspect`` and ``chi2_dof_failed``. Residual gate: a GPS / DVL /
+    ``chi2_dof_suspect`` and ``chi2_dof_failed`` (the suspect limit is raised, for a type of
+    few factors, to its χ²(n·dof) quantile at 1 − 1e-3 per dof). Residual gate: a GPS / DVL /
     water-track factor fails when its squared whitened residual exceeds the χ² 95 %
     quantile of its dimension (5.991 for GPS, 7.815 for DVL and water track); at
     the solution about 5 % or fewer should fail; ``gate_fraction_suspect`` /
@@ -365,7 +377,10 @@ def factor_checks(residuals: dict, initial_error: float | None, final_error: flo
         if kind in GATED_TYPES:
             entry["fraction_over_95"] = float(np.mean(d2 > CHI2_95[dof]))
         table[kind] = entry
-        for level, limit in (("failed", config.chi2_dof_failed), ("suspect", config.chi2_dof_suspect)):
+        # A type with few factors scatters widely about 1: it is suspect only when its cost is
+        # also improbable for its degrees of freedom (one 6-dof bias prior at 3.7 per dof: p ≈ 1e-3).
+        suspect_limit = max(config.chi2_dof_suspect, chi2_quantile(dof * norms.size) / (dof * norms.size))
+        for level, limit in (("failed", config.chi2_dof_failed), ("suspect", suspect_limit)):
             if not chi2 <= limit:
                 out.append(reason(f"cost_{kind}", level,
                                   f"{kind} factors have a normalised cost of {chi2:.3g} per degree of freedom "

@@ -47,7 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks
 
 studies: $(STAMP)
-	$(BIN)/python -m benchmarks calibration thesis_ordering
+	$(BIN)/python -m benchmarks calibration thesis_ordering vehicle_sweep
 
 lint: $(STAMP)
 	$(BIN)/ruff check auvgraph factors tests benchmarks

@@ -213,6 +213,33 @@ def vehicle_block(vehicle_class: str, rms: tuple, rows: list[dict], methods: lis
             + summary_table(rows, methods, missions) + verdicts + ratios)
 
 
+def scaled_vehicle_run(vehicle_class: str, seed: int, id_time_scale: float = 0.6,
+                       level_run_s: float = 60.0, descent: str = "uniform") -> dict:
+    """The user's path for one randomly scaled vehicle of ``vehicle_class``
+    (:func:`auvgraph.sim.sixdof.scaled_vehicle`), default options only: simulate its
+    identification run (legs × ``id_time_scale``), identify, simulate one descent of the
+    same vehicle (level run ``level_run_s``) and smooth it with the graph. Returns the
+    figures the any-vehicle sweep checks (tests/test_vehicle_sweep.py,
+    benchmarks/vehicle_sweep.py)."""
+    from auvgraph.evaluate import solution_metrics
+    from auvgraph.model.identification import identify
+    from auvgraph.sim.scenarios import simulate_scenario
+    from auvgraph.sim.sixdof import scaled_vehicle
+
+    vehicle = scaled_vehicle(vehicle_class, seed)
+    report = identify(simulate_scenario(f"{vehicle_class}-id", vehicle=vehicle, time_scale=id_time_scale))
+    mission = simulate_scenario(f"{vehicle_class}-{descent}", vehicle=vehicle, level_run=level_run_s)
+    result = method_function("graph")(mission, report.model, SmoothOptions())
+    metrics = solution_metrics(mission, result)
+    return {"vehicle_class": vehicle_class, "seed": seed, "length_scale": vehicle.scale.length,
+            "mass_scale": vehicle.scale.mass, "rpm_scale": vehicle.scale.rpm,
+            "rpm_range": tuple(float(x) for x in report.model.rpm_range),
+            "used_fraction": report.usage.used / report.usage.total,
+            "validation_passed": report.validation is not None and report.validation.passed,
+            "final_pct": metrics["final_error_pct_distance"], "status": result.summary["status"],
+            "reasons": [r["code"] for r in result.summary["reasons"]]}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m auvgraph.experiments", description=__doc__.split("\n\n")[0])
     parser.add_argument("--missions", nargs="+", default=None,

@@ -181,6 +181,18 @@ def test_the_gavia_model_on_another_vehicle_is_caught():
     assert _codes(wrong).get("model_error_above_stated") == "suspect"
 
 
+def test_the_gavia_model_on_a_delphin2_is_caught():
+    """Another class altogether (6-DOF truth, 100-360 rpm against the Gavia's 450-975): the
+    mission's own measurements show the Gavia model's error and the verdict says so."""
+    from auvgraph.sim.scenarios import simulate_scenario
+
+    other = simulate_scenario("delphin2-uniform", level_run=60.0)
+    wrong, _ = _graph(other, gavia_baseline())
+    assert wrong.summary["status"] in ("suspect", "failed"), wrong.summary["reasons"]
+    assert wrong.summary["model_check"]["sigma_used"][0] > 2 * 0.13      # σ_u inflated beyond the stated 0.13
+    assert solution_metrics(other, wrong)["final_error_pct_distance"] < 1.0   # and the track still holds
+
+
 def test_a_model_fitted_far_from_the_missions_rpm_gets_no_prior_there(m1):
     model = gavia_baseline().replace(rpm_range=(1500.0, 2000.0))   # the mission runs at 700 rpm
     result, _ = _graph(m1, model)

@@ -16,10 +16,10 @@ assembly calls over whole arrays, and one iSAM2 update (the machinery of
 robust factors, the layers at the root, the handover fixed lag, the recovery from
 a failed update) gives the causal estimate.
 
-Latency and tolerance. ``latency_s`` (default 0.5 s) is the fixed delay between a
-keyframe's time and its commit; it covers the IMU gate's half window (0.25 s), the
-anchors that may still move a grid point (0.375 s at 2 Hz) and the rows of other
-streams that arrive late. A row older than the last committed keyframe arrives
+Latency and tolerance. ``latency_s`` (:data:`LATENCY_S`, 1.1 s) is the fixed delay
+between a keyframe's time and its commit; it covers the IMU gate's half window
+(0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
+reading of a 1 Hz depth sensor and rows of other streams up to 0.1 s late. A row older than the last committed keyframe arrives
 too late for the graph: it is dropped and reported (``rejected``). A row whose
 time repeats or goes back within its own stream (a logger or sensor restart
 replaying rows) is dropped and counted.
@@ -66,6 +66,11 @@ from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
 from factors.keys import B, C, V, X
 
+#: Seconds between a keyframe's time and its commit (see the module docstring): the IMU gate's
+#: half window (0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
+#: reading of a 1 Hz depth sensor (the keyframe's depth is interpolated between two readings, and
+#: a reading's rate is a central difference) and 0.1 s for rows that arrive late.
+LATENCY_S = 1.1
 #: Streams the navigator takes (truth and current_truth are for evaluation only).
 INPUT_STREAMS = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp")
 #: Seconds of history the fixed-lag navigator keeps beyond the lag (gate windows, model inputs).
@@ -148,9 +153,11 @@ class Navigator:
     """Incremental onboard smoother fed row by row (see the module docstring)."""
 
     def __init__(self, model, config: GraphConfig | None = None, *, checks: FaultChecks = FaultChecks(),
-                 lag_s: float | None = None, latency_s: float = 0.5, sigma_every: int = 1,
-                 name: str = "live", manifest: Manifest | None = None, options=None) -> None:
+                 lag_s: float | None = None, latency_s: float = LATENCY_S, sigma_every: int = 1,
+                 name: str = "live", manifest: Manifest | None = None, options=None,
+                 model_velocity_body=None) -> None:
         self.model = model
+        self.model_velocity_body = model_velocity_body  # callable t -> (N,3), replaces the model (tests)
         self.config = config or GraphConfig()
         self.checks = checks
         self.lag_s = lag_s
@@ -208,12 +215,15 @@ class Navigator:
             self.manifest.streams.setdefault(stream, f"{stream}.csv")
         committed = self._t_kf[self.K - 1] if self.K else -np.inf
         if row[0] <= buf.last_t:
-            if row[0] <= committed or np.any(buf.t[-64:] == row[0]):
-                # a repeated row (a restarted logger replaying) or one too late for the graph
-                kind = "late" if row[0] <= committed and not np.any(buf.t[-64:] == row[0]) else "dropped"
-                counter = self.late_rows if kind == "late" else self.dropped_rows
-                counter[stream] = counter.get(stream, 0) + 1
-                if kind == "late" and counter[stream] == 1:
+            t_all = buf.data[:buf.n, 0]
+            i = int(np.searchsorted(t_all, row[0]))
+            if i < buf.n and t_all[i] == row[0]:
+                # a repeated row (a restarted logger replaying what it wrote): dropped, counted
+                self.dropped_rows[stream] = self.dropped_rows.get(stream, 0) + 1
+                return
+            if row[0] <= committed:
+                self.late_rows[stream] = self.late_rows.get(stream, 0) + 1
+                if self.late_rows[stream] == 1:
                     self._reject(stream, row[0], row[0], "row arrived after its keyframe was committed "
                                  f"(later than the {self.latency_s:g} s latency): dropped (counted in summary)")
                 return
@@ -225,7 +235,9 @@ class Navigator:
             self._advance()
 
     def _reject(self, stream: str, t0: float, t1: float, reason: str) -> None:
-        decided = float(self._t_kf[self.K - 1]) if self.K else float(t1)
+        """A rejection, with ``decided_t``: the mission time of the newest row when it was decided."""
+        trig = getattr(self, "_trigger", None)
+        decided = max(float(t1), float(trig[0]) if trig is not None else -np.inf)
         self.rejected.append({"stream": stream, "t0": float(t0), "t1": float(t1), "reason": reason,
                               "decided_t": decided})
 
@@ -428,8 +440,9 @@ class Navigator:
             prev_state = int(self._state[k - 1]) if k else -1
             for i in new:
                 sk = self.layers.states[i]
-                guess = self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0]))
-                values.insert(C(sk), np.array(guess))
+                guess = np.array(self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0])))
+                values.insert(C(sk), guess)
+                self.current_guess[sk] = guess
 
         attitude_stream.emit(self.book, lay, k, k + 1)
         depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
@@ -507,13 +520,9 @@ class Navigator:
             if not hasattr(self, "_stuck_rows"):
                 self._stuck_rows = set()
             idx = np.arange(rows.start, rows.stop)[mine]
-            new = [i for i in idx if i + dep.offset not in self._stuck_rows]
             self._stuck_rows.update(int(i + dep.offset) for i in idx)
-            if new and not getattr(self, "_stuck_open", False):
-                self._reject("depth", float(dep.t[new[0]]), float(dep.t[new[-1]]), depth_stream.stuck_reason(self.checks))
-            self._stuck_open = True
-        else:
-            self._stuck_open = False
+            self._condition("depth_stuck", True, "depth", float(dep.t[idx[0]]), depth_stream.stuck_reason(self.checks),
+                            t1=float(dep.t[idx[-1]]), merge_s=2.5 * float(np.median(np.diff(dep.t[lo:rows.stop]))))
         return ~mine
 
     def _depth_rate(self, rows: slice) -> np.ndarray:
@@ -576,15 +585,20 @@ class Navigator:
                 arr = np.array(run["d2"]).reshape(-1, 3)
                 if not run["water"] and dvl_stream.run_reads_water(arr[:, 0], arr[:, 1], arr[:, 2], chk):
                     run["water"] = True
-                    self._reject("dvl", run["t_start"], float(t[i]),
-                                 "bottom track rejected as a false lock: the lock run's pings so far read the "
-                                 f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, {arr[:, 1].mean():.0f} "
-                                 "as water-relative velocity; earlier pings of the run were already used)")
+                    run["reason"] = ("bottom track rejected as a false lock: the lock run's pings so far read the "
+                                     f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, "
+                                     f"{arr[:, 1].mean():.0f} as water-relative velocity; pings of the run before "
+                                     "the decision were already used)")
+                if run["water"]:
+                    self._condition("dvl_water_run", True, "dvl", run["t_start"], run["reason"], t1=float(t[i]),
+                                    merge_s=5.0)
                 if bad[0] or run["water"]:
                     keep[i] = False
                     if bad[0] and not run["water"]:
-                        self.rejected.extend({**r, "decided_t": float(t1)} for r in dvl_stream.false_lock_reports(
-                            t[i:i + 1], bad, d2g, d2w, "the navigator's prediction"))
+                        self._condition("dvl_false_lock", True, "dvl", float(t[i]),
+                                        "bottom track rejected as a false lock: valid pings disagree with the "
+                                        f"navigator's prediction without them (first: d² {d2g[0]:.0f} as ground "
+                                        f"velocity, {d2w[0]:.0f} as water-relative velocity)", merge_s=5.0)
         dvl_stream.emit(self.book, lay, t[keep], vb[keep])
 
     def _dvl_test(self, lay: Layout, t: np.ndarray, vb: np.ndarray):
@@ -615,6 +629,11 @@ class Navigator:
     # ---- the model ------------------------------------------------------------------
     def _model_velocity(self, k: int, t_k: float) -> np.ndarray | None:
         """The model's body water-relative velocity at t_k, its ODE carried from the previous keyframe."""
+        if self.model_velocity_body is not None:
+            v = np.asarray(self.model_velocity_body(np.array([t_k])), dtype=float).reshape(3)
+            self.v_model[k] = v
+            self._vdown[k] = self._R[k][2] @ v
+            return v
         if self.model is None or "controls" not in self.buffers or self.buffers["controls"].n < 1:
             return None
         from auvgraph.model import hydrodynamics
@@ -831,7 +850,14 @@ class Navigator:
                 mission = self.received()
             opts = self.options or _Options()
             opts = replace(opts, online=False) if hasattr(opts, "__dataclass_fields__") else _Options()
-            result = smoother.solve(mission, self.model, opts, self.checks)
+            if self.model_velocity_body is not None:  # a model evaluated elsewhere (no false-lock pre-pass)
+                from auvgraph.graph.assembly import build_graph
+
+                problem = build_graph(mission, None, self.config, checks=self.checks,
+                                      model_velocity_body=self.model_velocity_body)
+                result = smoother.solve_problem(mission, problem)
+            else:
+                result = smoother.solve(mission, self.model, opts, self.checks)
             result.summary.update(self.truth_metrics(mission))
         else:
             self._record_left(K)

@@ -1,0 +1,72 @@
+"""``auvgraph replay`` into a folder while ``auvgraph follow`` tails it, end to end (tamar-m1).
+
+At the end the smoothed result must equal ``smooth --online`` on the finished
+mission (within 0.05 m) and ``live.csv`` must hold, row for row, the navigator's
+causal estimates (``causal.csv`` of ``smooth --online``). The tail reader takes
+complete lines only and reads a restarted file again from its start.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from auvgraph.cli.follow import _Tail
+from auvgraph.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "datasets" / "tamar-m1"
+
+
+def _csv(path: Path, cols: int | None = None) -> np.ndarray:
+    return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=None if cols is None else range(cols))
+
+
+def test_replay_while_follow_runs_gives_the_online_solution(tmp_path):
+    live_dir, result = tmp_path / "live", tmp_path / "followed"
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    follow = subprocess.Popen([sys.executable, "-m", "auvgraph", "--quiet", "follow", str(live_dir), "--out",
+                               str(result), "--poll", "0.05", "--wait", "60"], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.3)   # follow starts before the log exists
+        assert main(["--quiet", "replay", str(MISSION), "--out", str(live_dir), "--speed", "50"]) == 0
+        out, err = follow.communicate(timeout=180)
+    finally:
+        follow.kill()
+    assert follow.returncode == 0, err
+    online = tmp_path / "online"
+    assert main(["--quiet", "smooth", str(MISSION), "--out", str(online), "--online"]) == 0
+    traj, ref = _csv(result / "trajectory.csv"), _csv(online / "trajectory.csv")
+    assert traj.shape == ref.shape
+    assert np.max(np.hypot(traj[:, 1] - ref[:, 1], traj[:, 2] - ref[:, 2])) < 0.05
+    live, causal = _csv(result / "live.csv", cols=10), _csv(online / "causal.csv")
+    assert live.shape == causal.shape and len(live) > 150
+    np.testing.assert_array_equal(live, causal)
+
+
+def test_tail_takes_complete_lines_and_rereads_a_restarted_file(tmp_path):
+    path = tmp_path / "depth.csv"
+    notes = []
+    tail = _Tail(path, "depth")
+    assert tail.read(notes.append) == []            # the file appears late
+    path.write_bytes(b"t,depth\n0.0,1.5\n1.0,1.")
+    assert tail.read(notes.append) == [["0.0", "1.5"]]
+    with open(path, "ab") as f:
+        f.write(b"6\n2.0,1.7\n")
+    assert tail.read(notes.append) == [["1.0", "1.6"], ["2.0", "1.7"]]
+    path.write_bytes(b"t,depth\n0.0,1.5\n")         # the logger restarts the file
+    assert tail.read(notes.append) == [["0.0", "1.5"]]
+    assert tail.restarts == 1 and "restarted" in notes[0]
+
+
+def test_replay_refuses_a_bad_speed(tmp_path, capsys):
+    assert main(["replay", str(MISSION), "--out", str(tmp_path / "x"), "--speed", "0"]) == 2
+    assert "speed" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,214 @@
+"""The streaming navigator (auvgraph.graph.navigator) against the batch assembly, causality, faults.
+
+The synthetic descent (auvgraph.graph.testing) is exactly consistent, so the
+batch and the streaming handlers must give the same keyframes and the same
+factors; the navigator's estimate at a keyframe must not change when the rows
+after it (beyond the documented latency) are withheld; and faults injected into
+the stream are reported when the navigator decides them, no later than the
+check's own delay after the fault starts.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from auvgraph.graph.assembly import build_graph
+from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.navigator import Navigator, mission_rows, run_mission
+from auvgraph.graph.testing import SyntheticDescent, synthetic_descent
+from auvgraph.io.tables import Mission
+
+PARAMS = SyntheticDescent()   # 60 s: 10 s at the surface (GPS), descent, DVL lock near the bottom
+#: measurement factors whose values the streaming handlers must reproduce exactly
+EXACT = ("imu", "bias_walk", "bias_prior", "attitude", "gps", "dvl", "model_velocity", "current_smoothness",
+         "current_time_walk")
+
+
+@pytest.fixture(scope="module")
+def descent():
+    mission, model_velocity, truth = synthetic_descent(PARAMS, seed=11)
+    return mission, truth, model_velocity
+
+
+def _config(mission) -> GraphConfig:
+    from auvgraph.methods import SmoothOptions
+
+    return GraphConfig.from_mission(mission, SmoothOptions(), None)
+
+
+def _streamed(mission, mv, **kw) -> Navigator:
+    nav = Navigator(None, _config(mission), model_velocity_body=mv, **kw)
+    for t, name, values in mission_rows(mission):
+        nav.push(name, t, values)
+    nav.flush()
+    return nav
+
+
+def _truncated(mission: Mission, t_end: float) -> Mission:
+    return Mission(mission.manifest, {k: (v.select(v.t <= t_end) if "t" in v else v)
+                                      for k, v in mission.streams.items()})
+
+
+def test_streaming_handlers_make_the_batch_factors(descent):
+    """Same keyframes; same (type, time, step) of every factor; the same errors for IMU,
+    attitude, GPS and DVL at one set of values; depth within its time-shift term."""
+    mission, _, mv = descent
+    problem = build_graph(mission, None, _config(mission), model_velocity_body=mv)
+    nav = _streamed(mission, mv)
+    t_nav = nav._t_kf[:nav.K]
+    # the batch ends on the span's end, the stream may hold one more grid point before it
+    assert t_nav[:-1] == pytest.approx(problem.t_kf[:len(t_nav) - 1], abs=1e-9)
+    assert abs(len(t_nav) - problem.n_keyframes) <= 1
+    K = min(len(t_nav), problem.n_keyframes) - 1   # keyframes both have, the last excepted
+    batch = Counter((ty, round(t, 6), int(st)) for ty, t, st in
+                    zip(problem.factor_type, problem.factor_time, problem.factor_step) if st < K)
+    stream = Counter((ty, round(t, 6), int(st)) for ty, t, st in
+                     zip(nav.book.types, nav.book.times, nav.book.steps) if st < K)
+    assert stream == batch
+    # errors at the batch's initial values, factor by factor (matched on type, time and keys)
+    values = problem.initial
+    ref = {}
+    for i in range(problem.graph.size()):
+        f = problem.graph.at(i)
+        if problem.factor_step[i] < K:
+            ref[(problem.factor_type[i], round(problem.factor_time[i], 6), tuple(f.keys()))] = f.error(values)
+    n_checked = 0
+    for i, (f, ty, t, st) in enumerate(nav.book.items()):
+        if st >= K or ty == "start_prior":
+            continue
+        e_ref = ref[(ty, round(t, 6), tuple(f.keys()))]
+        if ty in EXACT:
+            assert f.error(values) == pytest.approx(e_ref, rel=1e-7, abs=1e-7), (ty, t)
+            n_checked += 1
+        elif ty == "depth":
+            # the depth rate of the last reading is one-sided online (the next one has not arrived):
+            # the factor moves by ḋ·δt ≤ 0.3 m/s · 0.25 s against σ ≈ 0.02 m
+            assert abs(np.sqrt(2 * f.error(values)) - np.sqrt(2 * e_ref)) < 0.3 * 0.25 / 0.02
+    assert n_checked > 2 * K   # an IMU and an attitude factor per keyframe, GPS and DVL besides
+
+
+def test_the_causal_estimate_has_not_seen_the_future(descent):
+    """Withholding every row after T leaves the estimates of the keyframes up to T − latency unchanged."""
+    mission, _, mv = descent
+    full = _streamed(mission, mv)
+    T = 41.3
+    part = Navigator(None, _config(mission), model_velocity_body=mv)
+    for t, name, values in mission_rows(_truncated(mission, T)):
+        part.push(name, t, values)
+    n = part.K
+    assert part._t_kf[n - 1] <= T - part.latency_s + 1e-9
+    assert n > 40
+    np.testing.assert_array_equal(part.causal_p[:n], full.causal_p[:n])
+    np.testing.assert_array_equal(part.causal_v[:n], full.causal_v[:n])
+
+
+def test_the_causal_estimate_follows_the_truth(descent):
+    """Onboard error within 4 σ of its own sigma, and what iSAM2 fed the batch graph knew (the
+    former --online path) within 0.2 m: the difference is the current prior's mean, from the fixes
+    so far here and from the whole surface run there (the descent dead-reckons on the model for
+    35 s, so the causal error itself reaches ~10 m before the bottom lock, σ ~9 m)."""
+    from auvgraph.graph.online import solve_online
+
+    mission, truth, mv = descent
+    nav = _streamed(mission, mv)
+    t = nav._t_kf[:nav.K]
+    err = np.column_stack([nav.causal_p[:nav.K, i] - np.interp(t, truth["t"], truth["position"][:, i])
+                           for i in range(2)])
+    sig = nav.causal_s[:nav.K, :2]
+    assert np.all(np.abs(err) < 4.0 * sig)
+    problem = build_graph(mission, None, _config(mission), model_velocity_body=mv)
+    old = solve_online(problem)
+    n = min(nav.K, problem.n_keyframes) - 1
+    np.testing.assert_allclose(nav.causal_p[:n, :2], old.causal_position[:n, :2], atol=0.2)
+
+
+def test_estimate_at_any_moment_and_the_smoothed_solution(descent):
+    mission, truth, mv = descent
+    nav = Navigator(None, _config(mission), model_velocity_body=mv)
+    rows = list(mission_rows(mission))
+    assert nav.estimate() is None
+    for t, name, values in rows[: len(rows) // 2]:
+        nav.push(name, t, values)
+    est = nav.estimate()
+    assert est is not None and est.keyframe == nav.K - 1
+    assert np.all(np.isfinite(est.position)) and np.all(np.isfinite(np.diag(est.velocity_cov)))
+    assert est.status in ("ok", "suspect")
+    for t, name, values in rows[len(rows) // 2:]:
+        nav.push(name, t, values)
+    result = nav.finish(mission)
+    assert len(result.extra_tables["causal.csv"]) == nav.K
+    # the smoothed solution is the batch smoother's on the same rows, and within 3 σ of the truth
+    from auvgraph.graph.smoother import solve_problem
+
+    batch = solve_problem(mission, build_graph(mission, None, _config(mission), model_velocity_body=mv))
+    end = result.trajectory.t[-1]
+    for i, c in enumerate(("north", "east")):
+        np.testing.assert_allclose(result.trajectory[c], batch.trajectory[c], atol=1e-6)
+        assert abs(result.trajectory[c][-1] - np.interp(end, truth["t"], truth["position"][:, i])) \
+            < 3.0 * result.trajectory[f"sigma_{c}"][-1]
+
+
+def test_late_repeated_and_unknown_rows(descent):
+    """Rows late within the latency are used; later ones and repeats are dropped and counted."""
+    mission, _, mv = descent
+    rows = list(mission_rows(mission))
+    # hold every depth row back by 0.3 s of arrivals (within the latency)
+    delayed = sorted(((t + 0.3 if name == "depth" else t), i, t, name, v) for i, (t, name, v) in enumerate(rows))
+    nav = Navigator(None, _config(mission), model_velocity_body=mv)
+    for _, _, t, name, v in delayed:
+        nav.push(name, t, v)
+    nav.flush()
+    ref = _streamed(mission, mv)
+    assert nav.K == ref.K
+    np.testing.assert_allclose(nav.causal_p[:nav.K], ref.causal_p[:ref.K], atol=1e-9)
+    # a GPS fix long after its keyframe, and a replayed IMU row (a restarted logger)
+    nav.push("gps", 5.3, [0.0, 0.0, 1.5])
+    t_imu, _, v_imu = next(r for r in rows if r[1] == "imu")
+    nav.push("imu", t_imu, v_imu)
+    assert nav.late_rows == {"gps": 1}
+    assert nav.dropped_rows == {"imu": 1}
+    assert any("arrived after its keyframe" in r["reason"] for r in nav.rejected)
+    with pytest.raises(ValueError):
+        nav.push("sonar", 1.0, [0.0])
+
+
+# --------------------------------------------------------------------------- faults, decided causally
+
+@pytest.fixture(scope="module")
+def tamar():
+    from auvgraph.sim.scenarios import simulate_scenario
+
+    return simulate_scenario("tamar-m5", level_run=10.0)
+
+
+def _reports(nav, stream, fragment):
+    return [r for r in nav.rejected if r["stream"] == stream and fragment in r["reason"]]
+
+
+def test_faults_in_the_stream_are_decided_causally(tamar):
+    """docs/reliability.md's faults injected into the replayed rows: each is reported, and
+    decided no later than the check's own delay after the fault (tamar-m5, 10 s level run)."""
+    from auvgraph.model.modelfile import gavia_baseline
+    from auvgraph.sim import faults
+
+    faulty = faults.rpm_dropout(faults.stuck_depth(faults.imu_gaps(tamar, [(50.0, 3.0)]), 40.0, 8.0), 60.0, 5.0)
+    nav, result = run_mission(faulty, gavia_baseline(), lag_s=30.0)
+    (gap,) = _reports(nav, "imu", "gap")
+    assert gap["t0"] == pytest.approx(50.0, abs=0.05) and gap["decided_t"] <= 53.0 + nav.latency_s + 0.1
+    (stuck,) = _reports(nav, "depth", "stuck")
+    # stuck_depth_min_s = 3 s of identical readings (1 Hz depth) while the model says it moved
+    assert 40.0 + 3.0 - 1e-6 <= stuck["t0"] <= 40.0 + 5.0 and stuck["t1"] >= 46.0
+    assert stuck["decided_t"] <= stuck["t0"] + nav.latency_s + 0.6   # the next keyframe after it, committed
+    (stale,) = _reports(nav, "controls", "stale")
+    assert 60.0 < stale["t0"] <= 60.0 + 2.0 + 0.6 and stale["decided_t"] <= stale["t0"] + nav.latency_s + 0.6
+    assert np.all(np.isfinite(result.trajectory["north"]))
+
+    lock = faults.dvl_false_lock(tamar, 50.0, 70.0, np.random.default_rng(3))
+    nav, _ = run_mission(lock, gavia_baseline(), lag_s=30.0)
+    found = _reports(nav, "dvl", "false lock")
+    assert found and min(r["t0"] for r in found) <= 52.0 and max(r["t1"] for r in found) >= 69.0
+    # a ping on its own at once, a run on its means after 3 pings (1 Hz)
+    assert all(r["decided_t"] <= r["t0"] + 3.0 + nav.latency_s for r in found)

@@ -6,7 +6,9 @@ something on a noisy shared machine. Usage: ``python -m benchmarks [NAME ...]``;
 without names the performance benchmarks (:data:`BENCHMARKS`, ``make bench``). The
 statistical studies (:data:`STUDIES`: the calibration of the graph's sigmas over
 seeded missions, the thesis pipeline's ordering over seeds) take a few minutes more
-and run by name (``make studies``).
+and run by name (``make studies``); so does :data:`LONG` (``survey``: 1, 2, 4 h
+survey days smoothed in batch, about 6 minutes). ``startup`` (import time) is in
+the default set.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import time
 import traceback
 from pathlib import Path
 
-BENCHMARKS = ("loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
-STUDIES = ("calibration", "thesis_ordering")
+BENCHMARKS = ("startup", "loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
+STUDIES = ("calibration", "thesis_ordering", "vehicle_sweep")
+#: Long benchmarks run by name only (minutes): the multi-hour survey growth (benchmarks/survey.py).
+LONG = ("survey",)
 
 
 def _flatten(prefix: str, obj, out: dict) -> None:

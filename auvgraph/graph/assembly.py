@@ -169,7 +169,7 @@ class LayerStates:
         self.layer: list[int] = []
         self.epoch: list[int] = []
         self.step: list[int] = []
-        self.last_direct: dict[int, int] = {}   # state -> last keyframe whose own layer it is
+        self.last_direct: dict[int, int] = {}   # state -> last keyframe whose factors use it
         self.range: dict[int, tuple[int, int]] = {}  # epoch -> (min, max) layer so far
         self.latest_of_layer: dict[int, int] = {}    # layer -> position of its newest state
 
@@ -191,7 +191,8 @@ class LayerStates:
                 self.layer.append(jj)
                 self.epoch.append(int(epoch))
                 self.step.append(int(k))
-        self.last_direct[self.state_of[(int(epoch), int(own_layer))]] = int(k)
+        for j in [int(own_layer), *[int(x) for x in other_layers]]:
+            self.last_direct[self.state_of[(int(epoch), j)]] = int(k)
         return new
 
     def last_use(self, i: int) -> int:

@@ -179,6 +179,7 @@ class Navigator:
         self._p = np.empty((cap, 3))
         self._v = np.empty((cap, 3))
         self._state = np.empty(cap, dtype=np.int64)
+        self._layer = np.empty(cap, dtype=np.int64)
         self._epoch = np.empty(cap, dtype=np.int64)
         self._bias = np.empty(cap, dtype=np.int64)
         self.causal_p = np.empty((cap, 3))
@@ -269,6 +270,9 @@ class Navigator:
         h = self._horizon()
         if not np.isfinite(h):
             return
+        if self._started and not final and h - self.latency_s < self._t_kf[self.K - 1] + \
+                0.75 / self.config.keyframe_rate_hz:
+            return  # keyframes are at least 0.75/rate apart: nothing to commit yet
         try:
             self._limit_view(final)
             self._advance_view(h, final)
@@ -351,7 +355,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_epoch", "_bias", "causal_p", "causal_v",
+        for name in ("_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
                      "causal_s", "latency_ms"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -390,6 +394,7 @@ class Navigator:
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._R[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, R_k, depth_k, epoch, bias
+        self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
         lay = self.layout()
@@ -432,8 +437,14 @@ class Navigator:
                                          self.adcp_taken)
         uses_current = v_m is not None or "water_track" in self.buffers or "adcp" in self.buffers
         if uses_current:
-            extra = grp["layer"].tolist() if grp is not None else []
-            new = self.layers.add(k, epoch, layer, extra)
+            new = []
+            if grp is not None and k > 0 and np.any(grp["k"] < k):
+                # pings nearest the previous keyframe: their layers belong to its epoch and step (as in batch)
+                prev = grp["k"] < k
+                new += self.layers.add(k - 1, int(self._epoch[k - 1]), int(self._layer[k - 1]),
+                                       grp["layer"][prev].tolist())
+            extra = grp["layer"][grp["k"] == k].tolist() if grp is not None else []
+            new += self.layers.add(k, epoch, layer, extra)
             self._state[k] = self.layers.state_of[(epoch, layer)]
             c_surf = self._surface_current(t_k) if new else np.zeros(2)
             self.layers.emit_new(self.book, self._t_kf[:self.K], new, lambda step: c_surf)
@@ -640,23 +651,13 @@ class Navigator:
 
         imu, att, ctl = self.buffers["imu"], self.buffers["attitude"], self.buffers["controls"]
         t_prev = self._t_kf[k - 1] if k else t_k - 1.0
+        sc = ctl.between(-np.inf, t_k)
+        if sc.stop == 0:
+            return None
         si = imu.between(t_prev - 0.5, t_k + 0.25, before=1, after=1)
         sa = att.between(t_prev - 1.0, t_k + 0.5, before=2, after=2)
-        sc = ctl.between(-np.inf, t_k)
-        sc = slice(max(sc.stop - 2, 0), sc.stop) if sc.stop > 0 else slice(0, 1)
-        if sc.stop == 0 or ctl.t[sc][0] > t_k:
-            return None
-        streams = {"imu": Table.from_arrays("imu", **{c: imu.data[si, j] for j, c in enumerate(STREAM_COLUMNS["imu"])}),
-                   "attitude": Table.from_arrays("attitude", **{c: att.data[sa, j]
-                                                               for j, c in enumerate(STREAM_COLUMNS["attitude"])}),
-                   "controls": Table.from_arrays("controls", t=ctl.t[sc], rpm=ctl.col(1)[sc])}
-        window = Mission(Manifest(name="window", streams={}), streams)
         try:
-            inputs = hydrodynamics.inputs_from_mission(window)
-            t0 = max(t_prev, inputs.t[0])
-            mask = inputs.t >= t0 - 1e-9
-            first = max(int(np.argmax(mask)) - 1, 0)
-            inputs = replace(inputs, **{f: getattr(inputs, f)[first:] for f in inputs.__dataclass_fields__})
+            inputs = _model_inputs(imu.data[si], att.data[sa], ctl.data[max(sc.stop - 2, 0):sc.stop], t_prev)
             v0 = self.v_model.get(k - 1) if k else None
             v = np.asarray(hydrodynamics.simulate_water_velocity(self.model, inputs, np.array([t_k]), v0=v0),
                            dtype=float)[0]
@@ -902,6 +903,47 @@ def _attitude_gain(cfg: GraphConfig) -> np.ndarray:
     r = np.asarray(cfg.attitude_sigma_rpy, dtype=float) ** 2
     p_prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r))
     return p_prior / (p_prior + r)
+
+
+_SAVGOL: dict = {}
+
+
+def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarray, t_from: float):
+    """The model's inputs on the IMU samples from the last one at or before ``t_from`` on.
+
+    As :func:`auvgraph.model.hydrodynamics.inputs_from_mission` (RPM held, attitude
+    interpolated, IMU rates, their Savitzky–Golay derivative over 0.25 s), on a window of
+    rows: the derivative of a sample needs the samples 0.125 s after it, inside the latency.
+    """
+    from auvgraph.frames import interpolate_euler, wrap_angle
+    from auvgraph.model import hydrodynamics as hd
+
+    t = imu_rows[:, 0]
+    if len(t) < 3 or len(att_rows) < 2:
+        raise InsufficientDataError("too few IMU / attitude rows for the model")
+    dt = float(np.median(np.diff(t)))
+    window = max(hd.DERIVATIVE_POLYORDER + 1 + (hd.DERIVATIVE_POLYORDER % 2 == 0),
+                 int(round(hd.DERIVATIVE_WINDOW_S / dt)) | 1)
+    rates = imu_rows[:, 4:7]
+    uniform = np.abs(np.diff(t) - dt).max() < 1e-6 * max(dt, 1e-12)
+    if uniform and window <= len(t):
+        key = (window, round(dt, 12))
+        if key not in _SAVGOL:
+            from scipy.signal import savgol_coeffs
+
+            _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
+        h = window // 2
+        dots = np.gradient(rates, t, axis=0)
+        dots[h:len(t) - h] = np.lib.stride_tricks.sliding_window_view(rates, window, axis=0) @ _SAVGOL[key]
+    else:
+        dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])
+    first = max(int(np.searchsorted(t, t_from, side="right")) - 1, 0)
+    tt = t[first:]
+    euler = interpolate_euler(att_rows[:, 0], att_rows[:, 1], att_rows[:, 2], att_rows[:, 3], tt)
+    return hd.ModelInputs(t=tt, rpm=hd.hold_previous(ctl_rows[:, 0], ctl_rows[:, 1], tt),
+                          roll=euler[:, 0], pitch=euler[:, 1], yaw=wrap_angle(euler[:, 2]),
+                          p=rates[first:, 0], q=rates[first:, 1], r=rates[first:, 2],
+                          p_dot=dots[first:, 0], q_dot=dots[first:, 1], r_dot=dots[first:, 2])
 
 
 def mission_rows(mission: Mission):

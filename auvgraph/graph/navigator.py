@@ -193,6 +193,7 @@ class Navigator:
         self._engine_state: dict = {}
         self._next_grid = 0
         self._last_anchor = -np.inf
+        self._newest_anchor_row = -np.inf
         self._open: dict[str, dict] = {}
         self._last_emitted_t = -np.inf
         self._usage: dict = {}
@@ -231,6 +232,8 @@ class Navigator:
             buf.insert(row)  # late within the tolerance: in time order
         else:
             buf.append(row)
+        if stream in ("gps", "dvl"):
+            self._newest_anchor_row = max(self._newest_anchor_row, float(row[0]))
         if stream in ("imu", "attitude"):
             self._trigger = (float(row[0]), INPUT_STREAMS.index(stream))
             self._advance()
@@ -270,9 +273,13 @@ class Navigator:
         h = self._horizon()
         if not np.isfinite(h):
             return
-        if self._started and not final and h - self.latency_s < self._t_kf[self.K - 1] + \
-                0.75 / self.config.keyframe_rate_hz:
-            return  # keyframes are at least 0.75/rate apart: nothing to commit yet
+        if self._started and not final:
+            limit, t_last = h - self.latency_s, self._t_kf[self.K - 1]
+            if limit < t_last + 0.75 / self.config.keyframe_rate_hz:
+                return  # keyframes are at least 0.75/rate apart: nothing to commit yet
+            if limit < self._t0 + (1.0 / self.config.keyframe_rate_hz) * self._next_grid and \
+                    self._newest_anchor_row <= t_last:
+                return  # before the next grid point, and no GPS / DVL row since the last keyframe
         try:
             self._limit_view(final)
             self._advance_view(h, final)
@@ -381,23 +388,21 @@ class Navigator:
         self._grow()
         k = self.K
         t_prev = self._t_kf[k - 1] if k else -np.inf
-        att = self.buffers["attitude"]
-        s = att.between(t_k - 1.0, t_k, before=2, after=2)
-        R_k = rotations_at(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3], np.array([t_k]))[0]
         dep = self.buffers["depth"]
         d_rows = dep.between(t_prev if k else t_k - 0.5 / cfg.keyframe_rate_hz - 1e-9, t_k)
         d_ok = self._depth_checks(d_rows, t_k)
         dt_, dd_ = dep.t, dep.col(1)
-        keep = self._depth_keep(dep.n)
+        keep = self._depth_keep(dep.m)
         depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
         layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
-        self._t_kf[k], self._R[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, R_k, depth_k, epoch, bias
+        self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
-        lay = self.layout()
+        lay = self.layout()   # its arrays are views: R_k written below is in lay.R_kf
+        R_k = self._R[k] = lay.rotations(np.array([t_k]))[0]
         values = gtsam.Values()
         mark = len(self.book)
 
@@ -415,7 +420,7 @@ class Navigator:
             emit_start_priors(self.book, lay)
         else:
             self._imu_interval(lay, k)
-            nav = self.pims[k - 1].predict(self.prev_nav, self.prev_bias)
+            nav = self.pims[-1].predict(self.prev_nav, self.prev_bias)  # interval k−1 → k
             if self.gain is None:
                 self.gain = _attitude_gain(cfg)
             innovation = gtsam.Rot3.Logmap(nav.attitude().between(gtsam.Rot3(R_k)))
@@ -472,8 +477,11 @@ class Navigator:
         self._update(k, t_k, values, mark)
         self.latency_ms[k] = 1e3 * (time.perf_counter() - start)
         if self.lag_s is not None:
+            # bounded memory: the rows, factors and preintegrations of the past are not kept
             for b in self.buffers.values():
                 b.trim_before(t_k - self.lag_s - HISTORY_MARGIN_S)
+            self.book = FactorBook()
+            del self.pims[:-1]
 
     # ---- stream pieces ----------------------------------------------------------------
     def _imu_interval(self, lay: Layout, k: int) -> None:
@@ -538,7 +546,7 @@ class Navigator:
 
     def _depth_rate(self, rows: slice) -> np.ndarray:
         dep = self.buffers["depth"]
-        lo, hi = max(rows.start - 1, 0), min(rows.stop + 1, dep.n)
+        lo, hi = max(rows.start - 1, 0), min(rows.stop + 1, dep.m)
         if hi - lo < 2:
             return np.zeros(rows.stop - rows.start)
         rate = np.gradient(dep.col(1)[lo:hi], dep.t[lo:hi])
@@ -645,7 +653,7 @@ class Navigator:
             self.v_model[k] = v
             self._vdown[k] = self._R[k][2] @ v
             return v
-        if self.model is None or "controls" not in self.buffers or self.buffers["controls"].n < 1:
+        if self.model is None or "controls" not in self.buffers or self.buffers["controls"].m < 1:
             return None
         from auvgraph.model import hydrodynamics
 

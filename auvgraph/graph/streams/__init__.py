@@ -79,6 +79,7 @@ class Layout:
     config: object
     state_of: dict = field(default_factory=dict)
     usage: dict = field(default_factory=dict)
+    _slerp: object = field(default=None, repr=False)
 
     @property
     def K(self) -> int:
@@ -92,7 +93,15 @@ class Layout:
     def rotations(self, t) -> np.ndarray:
         """INS attitude R_nb (N,3,3) at times ``t`` (slerp of the attitude rows)."""
         ta, roll, pitch, yaw = self.attitude
-        return rotations_at(ta, roll, pitch, yaw, np.asarray(t, dtype=float))
+        if len(ta) < 2:
+            return rotations_at(ta, roll, pitch, yaw, np.asarray(t, dtype=float))
+        if self._slerp is None:  # one interpolator per layout (the handlers of a keyframe share it)
+            from scipy.spatial.transform import Rotation, Slerp
+
+            self._slerp = Slerp(np.asarray(ta, dtype=float),
+                                Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll])))
+        tq = np.clip(np.asarray(t, dtype=float), ta[0], ta[-1])
+        return self._slerp(tq).as_matrix()
 
     def use(self, state: int, n: int = 1) -> None:
         self.usage[int(state)] = self.usage.get(int(state), 0) + n

@@ -71,7 +71,9 @@ def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndar
         t, u, rng, R, d_vehicle, layer, ping = (x[keep] for x in (t, u, rng, R, d_vehicle, layer, ping))
         if t.size == 0:
             return None
-    gid, inv = np.unique(np.column_stack([ping, layer]), axis=0, return_inverse=True)
+    # (ping, layer) groups in lexicographic order; layer ≥ 0 (depths clipped at the surface)
+    n_layer = int(layer.max()) + 1
+    gid, inv = np.unique(ping.astype(np.int64) * n_layer + layer, return_inverse=True)
     inv = inv.ravel()
     n = np.bincount(inv)
     u_mean = np.column_stack([np.bincount(inv, weights=u[:, i]) / n for i in range(3)])

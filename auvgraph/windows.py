@@ -283,6 +283,9 @@ def smooth_windowed(mission: Mission, model, options=None, window_s: float = DEF
         start = time.perf_counter()
         result = solve(part, model, options)
         runtime = time.perf_counter() - start
+        if result.diagnostics:
+            # the window's graph is not kept: memory stays that of one window
+            result.diagnostics = {k: v for k, v in result.diagnostics.items() if k != "problem"}
         results.append(result)
         records.append({"t0": window.t0, "t1": window.t1, "join_after": window.join_after,
                         "status": result.summary.get("status", "ok"),

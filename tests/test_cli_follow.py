@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from auvgraph.cli.follow import _Tail
 from auvgraph.cli.main import main

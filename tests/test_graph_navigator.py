@@ -76,7 +76,7 @@ def test_streaming_handlers_make_the_batch_factors(descent):
         if problem.factor_step[i] < K:
             ref[(problem.factor_type[i], round(problem.factor_time[i], 6), tuple(f.keys()))] = f.error(values)
     n_checked = 0
-    for i, (f, ty, t, st) in enumerate(nav.book.items()):
+    for f, ty, t, st in nav.book.items():
         if st >= K or ty == "start_prior":
             continue
         e_ref = ref[(ty, round(t, 6), tuple(f.keys()))]

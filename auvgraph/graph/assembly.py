@@ -45,11 +45,11 @@ import gtsam
 import numpy as np
 
 from auvgraph.errors import InsufficientDataError
-from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import depth_rate, keyframe_times, rotations_at
 from auvgraph.graph import initial as initial_values
 from auvgraph.graph import model_check, verdict
-from auvgraph.graph.streams import FactorBook, Layout, runs as _runs
+from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.keyframes import depth_rate, keyframe_times, rotations_at
+from auvgraph.graph.streams import FactorBook, Layout
 from auvgraph.graph.streams import adcp as adcp_stream
 from auvgraph.graph.streams import attitude as attitude_stream
 from auvgraph.graph.streams import controls as controls_stream
@@ -57,6 +57,7 @@ from auvgraph.graph.streams import depth as depth_stream
 from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.graph.streams import gps as gps_stream
 from auvgraph.graph.streams import imu as imu_stream
+from auvgraph.graph.streams import runs as _runs
 from auvgraph.graph.streams import water_track as water_track_stream
 from factors import anchors, current_layers
 from factors.keys import B, C, V, X

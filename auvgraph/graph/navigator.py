@@ -52,7 +52,7 @@ from auvgraph.errors import InsufficientDataError
 from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
+from auvgraph.graph.keyframes import nearest_keyframe
 from auvgraph.graph.streams import FactorBook, Layout
 from auvgraph.graph.streams import adcp as adcp_stream
 from auvgraph.graph.streams import attitude as attitude_stream
@@ -384,7 +384,7 @@ class Navigator:
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
         start = time.perf_counter()
-        cfg, checks = self.config, self.checks
+        cfg = self.config
         self._grow()
         k = self.K
         t_prev = self._t_kf[k - 1] if k else -np.inf

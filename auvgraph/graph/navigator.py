@@ -887,6 +887,13 @@ class Navigator:
             result = Result(trajectory=smoother.trajectory_table(self._t_kf[ks], P, Vv, cov),
                             currents=Table.from_arrays("currents", depth=[], cn=[], ce=[], sigma_cn=[], sigma_ce=[]),
                             summary=summary, diagnostics={})
+            if mission is not None:
+                # the verdict's trajectory checks (finite states, plausible speeds, sane sigmas)
+                from auvgraph.graph import verdict
+
+                envelope = verdict.speed_envelope(mission, self.model)
+                verdict.apply(summary, verdict.trajectory_checks(mission, result, envelope, expects_sigmas=True))
+                summary.update(self.truth_metrics(mission))
         result.summary["method"] = "graph-online"
         if self.lag_s is None:
             # the onboard decisions (each with the keyframe time it was decided at) beside the
@@ -985,4 +992,4 @@ def run_mission(mission: Mission, model, options=None, *, checks: FaultChecks = 
     nav = Navigator(model, config, checks=checks, lag_s=lag_s, manifest=mission.manifest, options=options)
     for t, name, values in mission_rows(mission):
         nav.push(name, t, values)
-    return nav, nav.finish(mission if lag_s is None else None)
+    return nav, nav.finish(mission)

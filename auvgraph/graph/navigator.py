@@ -186,8 +186,10 @@ class Navigator:
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
         self.latency_ms = np.empty(cap)
-        self.final_p: dict[int, np.ndarray] = {}
-        self.final_v: dict[int, np.ndarray] = {}
+        self.final_p = np.full((cap, 3), np.nan)   # fixed lag: each keyframe's estimate when it left the window
+        self.final_v = np.full((cap, 3), np.nan)
+        self._vm = np.full((cap, 3), np.nan)   # the model's body velocity at each keyframe (NaN: none)
+        self._n_vm = 0
         self.book = FactorBook()
         self.pims: list = []
         self._engine_state: dict = {}
@@ -351,7 +353,6 @@ class Navigator:
         self.gain = None
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
-        self.v_model: dict[int, np.ndarray] = {}
         self.adcp_taken: set = set()
         self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
         self.oldest_kept = 0
@@ -362,7 +363,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
+        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
                      "causal_s", "latency_ms"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -521,7 +522,7 @@ class Navigator:
         """Causal stuck-depth check of the readings ``rows`` (needs the model's vertical velocity)."""
         n = rows.stop - rows.start
         ok = np.ones(n, bool)
-        if n == 0 or not self.v_model:
+        if n == 0 or not self._n_vm:
             return ok
         dep = self.buffers["depth"]
         back = dep.between(t_k - 3.0 * self.checks.stuck_depth_min_s - 30.0, t_k)
@@ -639,19 +640,20 @@ class Navigator:
     def _surface_current(self, t_k: float) -> np.ndarray:
         g = self.buffers["gps"]
         sl = g.between(-np.inf, t_k)
-        if sl.stop - sl.start < 3 or not self.v_model:
+        if sl.stop - sl.start < 3 or not self._n_vm:
             return np.zeros(2)
-        ks = np.array(sorted(self.v_model))
-        vm = np.array([self.v_model[int(k)] for k in ks])
-        return gps_stream.surface_current(g.t[sl], g.col(1)[sl], g.col(2)[sl], self._t_kf[ks], self._R[ks], vm)
+        # the keyframes during the fixes (the fit uses the model there only)
+        k0 = int(np.searchsorted(self._t_kf[:self.K], g.t[sl.start]))
+        ks = k0 + np.flatnonzero(np.all(np.isfinite(self._vm[k0:self.K]), axis=1))
+        return gps_stream.surface_current(g.t[sl], g.col(1)[sl], g.col(2)[sl], self._t_kf[ks], self._R[ks],
+                                          self._vm[ks])
 
     # ---- the model ------------------------------------------------------------------
     def _model_velocity(self, k: int, t_k: float) -> np.ndarray | None:
         """The model's body water-relative velocity at t_k, its ODE carried from the previous keyframe."""
         if self.model_velocity_body is not None:
             v = np.asarray(self.model_velocity_body(np.array([t_k])), dtype=float).reshape(3)
-            self.v_model[k] = v
-            self._vdown[k] = self._R[k][2] @ v
+            self._keep_model(k, v)
             return v
         if self.model is None or "controls" not in self.buffers or self.buffers["controls"].m < 1:
             return None
@@ -666,15 +668,19 @@ class Navigator:
         sa = att.between(t_prev - 1.0, t_k + 0.5, before=2, after=2)
         try:
             inputs = _model_inputs(imu.data[si], att.data[sa], ctl.data[max(sc.stop - 2, 0):sc.stop], t_prev)
-            v0 = self.v_model.get(k - 1) if k else None
+            v0 = self._vm[k - 1] if k and np.all(np.isfinite(self._vm[k - 1])) else None
             v = np.asarray(hydrodynamics.simulate_water_velocity(self.model, inputs, np.array([t_k]), v0=v0),
                            dtype=float)[0]
         except (InsufficientDataError, ValueError, FloatingPointError):
             return None
-        if np.all(np.isfinite(v)):
-            self.v_model[k] = v
-            self._vdown[k] = self._R[k][2] @ v
+        self._keep_model(k, v)
         return v
+
+    def _keep_model(self, k: int, v: np.ndarray) -> None:
+        if np.all(np.isfinite(v)):
+            self._vm[k] = v
+            self._vdown[k] = self._R[k][2] @ v
+            self._n_vm += 1
 
     def _model_usable(self, t_k: float, v_m: np.ndarray) -> bool:
         """Causal controls checks at keyframe time t_k: finite model velocity, fresh RPM."""
@@ -875,11 +881,10 @@ class Navigator:
                 if vals.exists(X(kk)):
                     self.final_p[kk] = vals.atPose3(X(kk)).translation()
                     self.final_v[kk] = vals.atVector(V(kk))
-            ks = np.array(sorted(self.final_p))
+            ks = np.flatnonzero(np.all(np.isfinite(self.final_p[:K]), axis=1))
             from auvgraph.io.results import Result
 
-            P = np.array([self.final_p[int(x)] for x in ks])
-            Vv = np.array([self.final_v[int(x)] for x in ks])
+            P, Vv = self.final_p[ks], self.final_v[ks]
             cov = np.zeros((len(ks), 3, 3))
             cov[:, [0, 1, 2], [0, 1, 2]] = self.causal_s[ks] ** 2
             summary = {"method": "graph-online", "keyframes": int(K), "notes": [], "rejected": list(self.rejected),

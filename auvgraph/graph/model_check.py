@@ -209,12 +209,9 @@ def _fmt3(x: np.ndarray) -> str:
 def _measured_speed(mission) -> float | None:
     """Median water-track or bottom-track speed (m/s), or the GPS run's speed."""
     for stream in ("water_track", "dvl"):
-        if mission.has(stream) and len(mission.streams[stream]):
-            tab = mission.streams[stream]
-            v = tab.as_array("vx", "vy", "vz")
-            ok = (tab["valid"] > 0.5) & np.all(np.isfinite(v), axis=1)
-            if ok.sum() >= 5:
-                return float(np.median(np.linalg.norm(v[ok], axis=1)))
+        v = verdict.valid_speeds(mission, stream)
+        if v.size >= 5:
+            return float(np.median(v))
     return verdict.gps_run_speed(mission)
 
 

@@ -202,16 +202,24 @@ def speed_envelope(mission, model=None) -> float:
     if model is not None:
         speeds.append(float(model.speed_range[1]))
     for stream in ("dvl", "water_track"):
-        if mission.has(stream) and len(mission.streams[stream]):
-            tab = mission.streams[stream]
-            v = tab.as_array("vx", "vy", "vz")
-            ok = (tab["valid"] > 0.5) & np.all(np.isfinite(v), axis=1)
-            if ok.sum() >= 3:
-                speeds.append(float(np.percentile(np.linalg.norm(v[ok], axis=1), 99)))
+        v = valid_speeds(mission, stream)
+        if v.size >= 3:
+            speeds.append(float(np.percentile(v, 99)))
     gps = gps_run_speed(mission)
     if gps is not None:
         speeds.append(gps)
     return float(max(speeds))
+
+
+def valid_speeds(mission, stream: str) -> np.ndarray:
+    """Speeds (3-D norm of the body-axis velocity, m/s) of the valid, finite rows of a
+    velocity stream (``dvl``, ``water_track``); empty when the mission has none."""
+    if not mission.has(stream) or len(mission.streams[stream]) == 0:
+        return np.zeros(0)
+    tab = mission.streams[stream]
+    v = tab.as_array("vx", "vy", "vz")
+    ok = (tab["valid"] > 0.5) & np.all(np.isfinite(v), axis=1)
+    return np.linalg.norm(v[ok], axis=1)
 
 
 def gps_run_speed(mission) -> float | None:

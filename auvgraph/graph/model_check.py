@@ -5,9 +5,10 @@ what the mission itself measures of the same quantity:
 
 * water track: v_wt − v_m directly (body axes, relative to the water);
 * DVL bottom track: R_nbᵀ (R_nb v_dvl − ĉ) − v_m, with ĉ the horizontal current
-  of each lock run taken as the median of R_nb v_dvl − R_nb v_m over the run (so a
-  bias that is constant in NED is absorbed into ĉ: this source measures the part
-  of the model error that varies, a lower bound);
+  of each lock run and 2 m depth band taken as the median of R_nb v_dvl − R_nb v_m
+  there (so a bias that is constant in NED is absorbed into ĉ, and so is a shear
+  the lock run descends through: this source measures the part of the model error
+  that varies, a lower bound);
 * the surface GPS run: the ground velocity of each window of fixes (least-squares
   slope) minus the model's horizontal NED velocity, less the run's median (the
   surface current), a lower bound on the horizontal error, counted on surge.
@@ -66,6 +67,8 @@ class ModelCheck:
 #: (the quantile is :func:`auvgraph.graph.verdict.chi2_quantile`'s default).
 RESOLVE_P = 1e-3
 chi2_quantile = verdict.chi2_quantile
+#: Depth band (m) within which a bottom-lock run's current is taken as one value.
+DVL_DEPTH_BAND_M = 2.0
 
 
 def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float,
@@ -252,10 +255,14 @@ def _sources(mission, t_kf, R_kf, v_model, use, config, dvl_rows, gps_rows) -> d
             ground = np.einsum("kij,kj->ki", R, vb)
             vm = model_at(t)
             diff = ground - np.einsum("kij,kj->ki", R, vm)
-            run = run_labels(t, 5.0)
+            # The current of a lock run changes with depth when the lock comes during the
+            # descent through a shear: one median per run and depth band (delphin2-shear: a
+            # single median per run read 0.05 m/s of sway "model error" where the true one was 0.001).
+            band = np.floor(np.interp(t, mission.depth.t, mission.depth["depth"]) / DVL_DEPTH_BAND_M)
+            run = np.unique(run_labels(t, 5.0) * 100_000 + band.astype(np.int64), return_inverse=True)[1].ravel()
             c = np.zeros_like(ground)
             counts = np.bincount(run)
-            for r in np.flatnonzero(counts >= 5):  # a few lock runs: one median each
+            for r in np.flatnonzero(counts >= 5):  # a few lock runs and bands: one median each
                 sel = run == r
                 c[sel, :2] = np.median(diff[sel, :2], axis=0)
             good = counts[run] >= 5

@@ -23,7 +23,10 @@ the first fix at or after ``join + overlap_s/2``. Both windows then hold the who
 GPS run at their join, and everything the vehicle measured for ``overlap_s/2`` on
 either side. The first window starts with the mission and the last ends with it.
 Without surface GPS fixes there is nothing to anchor a window to, and the mission
-is refused (:class:`auvgraph.errors.AuvgraphError`).
+is refused (:class:`auvgraph.errors.AuvgraphError`). A window that starts after the
+mission gets the IMU bias prior the whole mission implies there (the turn-on prior
+widened by the bias random walk since the start, :func:`bias_prior_at`), not the
+turn-on prior itself.
 
 Stitching and the joins
 -----------------------
@@ -152,7 +155,9 @@ def sub_mission(mission: Mission, t0: float, t1: float, name: str | None = None)
     """The part of ``mission`` with ``t0 ≤ t ≤ t1`` in every timed stream (a mission of its own).
 
     ``current_truth.csv`` is kept whole (truth, not a measurement); the manifest's
-    segments are clipped to the span, those outside it dropped.
+    segments are clipped to the span, those outside it dropped. A part that starts
+    after the mission carries the IMU bias prior the whole mission implies at its
+    start (:func:`bias_prior_at`): the bias has walked since the vehicle was switched on.
     """
     streams = {}
     for key, table in mission.streams.items():
@@ -169,11 +174,31 @@ def sub_mission(mission: Mission, t0: float, t1: float, name: str | None = None)
                              for seg in extra["segments"] if seg["t1"] > t0 and seg["t0"] < t1]
         if not extra["segments"]:
             del extra["segments"]
+    t_start = float(np.asarray(mission.imu.columns["t"], dtype=float)[0])
+    if t0 > t_start:
+        sensors = extra.setdefault("sensors", {})
+        sensors["imu"] = {**(sensors.get("imu") or {}), **bias_prior_at(mission, t0 - t_start)}
     manifest = Manifest(name=name or mission.name, streams=dict(mission.manifest.streams),
                         description=mission.manifest.description, origin=mission.manifest.origin,
                         format=mission.manifest.format, extra=extra)
     notes = [n for n in mission.load_notes if n.get("t1", t1) >= t0 and n.get("t0", t0) <= t1]
     return Mission(manifest, streams, mission.root, load_notes=notes)
+
+
+def bias_prior_at(mission: Mission, elapsed_s: float) -> dict:
+    """IMU bias prior σ ``elapsed_s`` after the mission's start: √(σ₀² + q²·elapsed) per sensor.
+
+    σ₀ and the random walk q are the graph's (the mission's ``sensors`` block, else
+    the GraphConfig defaults). Without it a window late in a long day would pin the
+    walked bias to the turn-on prior (on the 8 h survey, windows 6-8 read "suspect":
+    bias-prior cost 4.8-8.8 per degree of freedom).
+    """
+    from auvgraph.graph.config import GraphConfig
+
+    config = GraphConfig.from_mission(mission)
+    elapsed = max(float(elapsed_s), 0.0)
+    return {"accel_bias_sigma": float(np.hypot(config.accel_bias_sigma, config.accel_bias_rw * np.sqrt(elapsed))),
+            "gyro_bias_sigma": float(np.hypot(config.gyro_bias_sigma, config.gyro_bias_rw * np.sqrt(elapsed)))}
 
 
 @dataclass

@@ -90,6 +90,17 @@ def test_sub_mission_keeps_the_span_of_every_timed_stream(mission):
             assert len(t) == np.count_nonzero((full >= 300.0) & (full <= 700.0))
     assert part.name == "part"
     assert all(300.0 <= s["t0"] < s["t1"] <= 700.0 for s in part.manifest.extra["segments"])
+    # the bias prior at the part's start: the turn-on prior plus 300 s of random walk
+    imu = mission.manifest.extra["sensors"]["imu"]
+    part_imu = part.manifest.extra["sensors"]["imu"]
+    assert part_imu["accel_bias_sigma"] == pytest.approx(
+        np.sqrt(imu["accel_bias_sigma"] ** 2 + imu["accel_bias_rw"] ** 2 * 300.0))
+    assert part_imu["gyro_bias_sigma"] == pytest.approx(
+        np.sqrt(imu["gyro_bias_sigma"] ** 2 + imu["gyro_bias_rw"] ** 2 * 300.0))
+    assert part_imu["accel_noise_density"] == imu["accel_noise_density"]
+    first = sub_mission(mission, 0.0, 700.0)
+    assert first.manifest.extra["sensors"]["imu"] == imu
+    assert mission.manifest.extra["sensors"]["imu"] is not part_imu      # the mission is untouched
 
 
 def test_windowed_agrees_with_the_batch_within_the_reported_sigma_at_every_join(windowed, batch):

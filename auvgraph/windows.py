@@ -140,6 +140,8 @@ def plan_windows(mission: Mission, window_s: float = DEFAULT_WINDOW_S,
         join = float(centres[k])
         before = fixes[(fixes > s) & (fixes <= join - half)]
         s_next = float(before[-1]) if before.size else float(runs[k, 0])
+        if s_next <= s:   # a surface run that began before this window: its first fix after s
+            s_next = float(fixes[fixes > s][0])
         after = fixes[fixes >= join + half]
         end = float(after[0]) if after.size else float(runs[k, 1])
         spans.append((s, end))

@@ -69,3 +69,31 @@ def test_replay_refuses_a_bad_speed(tmp_path, capsys):
     assert main(["replay", str(MISSION), "--out", str(tmp_path / "x"), "--speed", "0"]) == 2
     assert "speed" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monkeypatch, capsys):
+    """A failed verdict is never an exit 0: follow keeps the result (and live.csv) but says so."""
+    import json
+    import shutil
+
+    from auvgraph.graph.navigator import Navigator
+
+    mission = tmp_path / "m1"
+    shutil.copytree(MISSION, mission)
+    manifest = json.loads((mission / "mission.json").read_text())
+    manifest["log"] = {"complete": True}
+    (mission / "mission.json").write_text(json.dumps(manifest))
+    real = Navigator.finish
+
+    def failing(self, *args, **kwargs):
+        result = real(self, *args, **kwargs)
+        result.summary["status"] = "failed"
+        result.summary["reasons"] = [{"code": "test", "level": "failed", "message": "made to fail"}]
+        return result
+
+    monkeypatch.setattr(Navigator, "finish", failing)
+    assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / "r"), "--poll", "0.05",
+                 "--wait", "5"]) == 3
+    assert "auvgraph follow: failed: made to fail" in capsys.readouterr().err
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["status"] == "failed"
+    assert (tmp_path / "r" / "live.csv").is_file()

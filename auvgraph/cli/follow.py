@@ -30,12 +30,16 @@ import sys
 import time
 from pathlib import Path
 
+from auvgraph.cli.smooth import EXIT_FAILED_SOLUTION
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("follow", help="run the onboard navigator on a mission log being written",
                        description="Tail MISSION_DIR's CSV files as a logger appends them, append the live "
                        "estimate to RESULT/live.csv, and write the smoothed result into RESULT when the log "
-                       "is complete (mission.json \"log\": {\"complete\": true}), on SIGINT, or when idle.")
+                       "is complete (mission.json \"log\": {\"complete\": true}), on SIGINT, or when idle. Exit "
+                       "status 3 when the smoothed result fails its verdict (it is kept, with live.csv, "
+                       "for inspection).")
     p.add_argument("mission", type=Path, help="mission directory being written (FORMAT.md)")
     p.add_argument("--out", type=Path, required=True, help="result directory (live.csv during the run)")
     p.add_argument("--model", type=Path, default=None, help="model JSON; default: the Gavia baseline")
@@ -206,8 +210,15 @@ def run(args: argparse.Namespace) -> int:
     result.extra_tables["live.csv"] = Table.from_arrays(
         "live", **{c: live_rows[:, i] for i, c in enumerate(LIVE_COLUMNS[:-1])})
     write_result(result, out, overwrite=True)
-    print(f"follow: {nav.K} keyframes; smoothed result written to {out} ({result.summary.get('status', 'ok')})")
-    return 0
+    status = result.summary.get("status", "ok")
+    print(f"follow: {nav.K} keyframes; smoothed result written to {out} ({status})")
+    if status != "ok":
+        from auvgraph.graph.verdict import headline
+
+        # The live file was the onboard record all along, so the result is kept whatever the
+        # verdict; a failed one still ends with smooth's non-zero status.
+        print(f"auvgraph follow: {headline(result.summary)}", file=sys.stderr)
+    return EXIT_FAILED_SOLUTION if status == "failed" else 0
 
 
 def _manifest(path: Path) -> dict:

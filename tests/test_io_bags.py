@@ -86,10 +86,9 @@ def test_round_trip_equals_the_mission(kind, original, imported):
 
 
 def test_round_trip_smooths_to_the_same_trajectory(original, imported):
+    from auvgraph.io import Mission
     from auvgraph.methods import SmoothOptions, method_function
     from auvgraph.model.modelfile import gavia_baseline
-
-    from auvgraph.io import Mission
 
     # A bag carries no ADCP (no standard message): compare with the mission without it.
     same_streams = Mission(original.manifest, {k: original.streams[k] for k in imported["mcap"].streams})

@@ -29,7 +29,7 @@ from auvgraph.io.bagmap import (
     StreamMap,
     require_frame,
 )
-from auvgraph.io.rosframes import BODY_TO_FRD, WORLD_TO_NED, attitude_from_ros, ros_quaternion
+from auvgraph.io.rosframes import BODY_TO_FRD, attitude_from_ros, ros_quaternion
 from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Mission, Origin, Table
 
 #: Definitions of the DVL messages that the ROS distributions' type stores lack, in
@@ -182,7 +182,7 @@ class _Messages:
 
 
 def _typestore(bagmap: BagMap, bag: Path):
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     try:
         store = get_typestore(Stores(bagmap.typestore))
@@ -559,7 +559,7 @@ def bag_writer(path: Path, storage: str, store_definitions: bool = True):
     the bag's message definitions afterwards, like the bags of ROS 2 Humble and
     before: readers need them from elsewhere (a map's ``[types]``).
     """
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     if storage == "ros1":
         from rosbags.rosbag1 import Writer as Writer1
@@ -568,7 +568,8 @@ def bag_writer(path: Path, storage: str, store_definitions: bool = True):
         writer = Writer1(path)
         serialize = store.serialize_ros1
     else:
-        from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
 
         store = get_typestore(Stores.ROS2_HUMBLE)
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]

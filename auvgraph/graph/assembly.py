@@ -203,14 +203,8 @@ class LayerStates:
         """Prior, smoothness to existing neighbours and time walk of the states at ``new``.
 
         ``c_mean(step)``: the horizontal prior mean (NED m/s) for a state first used at ``step``."""
-        cfg = self.config
         for i in new:
-            s, step = self.states[i], self.step[i]
-            c = c_mean(step)
-            book.add(current_layers.current_prior_factor(
-                C(s), np.array([c[0], c[1], 0.0]),
-                np.array([cfg.current_prior_sigma, cfg.current_prior_sigma, cfg.current_vertical_sigma])),
-                "current_prior", t_kf[step], step)
+            self._prior(book, t_kf, i, c_mean)
         pos = {self.states[i]: i for i in new}
         for i in new:
             e, j = self.epoch[i], self.layer[i]
@@ -224,6 +218,16 @@ class LayerStates:
                 self._smoothness(book, t_kf, lo, hi, step)
         for i in new:
             self._walk(book, t_kf, i)
+
+    def _prior(self, book, t_kf, i: int, c_mean) -> None:
+        """The weak prior on state ``i``: horizontal mean ``c_mean(step)``, no vertical current."""
+        cfg = self.config
+        step = self.step[i]
+        c = c_mean(step)
+        book.add(current_layers.current_prior_factor(
+            C(self.states[i]), np.array([c[0], c[1], 0.0]),
+            np.array([cfg.current_prior_sigma, cfg.current_prior_sigma, cfg.current_vertical_sigma])),
+            "current_prior", t_kf[step], step)
 
     def _pos(self, s: int) -> int:
         return self.step[self.states.index(s)]
@@ -256,14 +260,8 @@ class LayerStates:
     def emit_all(self, book: FactorBook, t_kf: np.ndarray, c_mean) -> None:
         """Batch: every state's factors, in (epoch, layer) order."""
         order = sorted(range(len(self.states)), key=lambda i: (self.epoch[i], self.layer[i]))
-        cfg = self.config
         for i in order:
-            s, step = self.states[i], self.step[i]
-            c = c_mean(step)
-            book.add(current_layers.current_prior_factor(
-                C(s), np.array([c[0], c[1], 0.0]),
-                np.array([cfg.current_prior_sigma, cfg.current_prior_sigma, cfg.current_vertical_sigma])),
-                "current_prior", t_kf[step], step)
+            self._prior(book, t_kf, i, c_mean)
         for a, b in zip(order[:-1], order[1:]):
             if self.epoch[a] == self.epoch[b] and self.layer[b] == self.layer[a] + 1:
                 self._smoothness(book, t_kf, self.states[a], self.states[b], max(self.step[a], self.step[b]))

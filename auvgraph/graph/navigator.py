@@ -808,23 +808,10 @@ class Navigator:
 
     def truth_metrics(self, mission: Mission) -> dict:
         """Causal horizontal error just before bottom lock (what the vehicle knew then), if truth is there."""
-        from auvgraph.events import bottom_lock_time
+        from auvgraph.graph.smoother import causal_truth_metrics
 
-        if not mission.has("truth") or self.K == 0:
-            return {}
-        tr = mission.truth
-        gps_t = mission.gps.t if mission.has("gps") and len(mission.gps) else np.zeros(1)
-        t_lock = bottom_lock_time(mission, after=float(gps_t[0]))
-        if t_lock is None:
-            return {}
-        k = int(np.searchsorted(self._t_kf[:self.K], t_lock - 1e-9)) - 1
-        if k < 0:
-            return {}
-        t = self._t_kf[k]
-        true_ne = np.array([np.interp(t, tr.t, tr["north"]), np.interp(t, tr.t, tr["east"])])
-        return {"bottom_lock_t": t_lock,
-                "causal_error_at_bottom_lock_m": float(np.linalg.norm(self.causal_p[k, :2] - true_ne)),
-                "causal_sigma_at_bottom_lock_m": float(np.hypot(*self.causal_s[k, :2]))}
+        K = self.K
+        return causal_truth_metrics(mission, self._t_kf[:K], self.causal_p[:K], self.causal_s[:K])
 
     def causal_table(self) -> Table:
         from auvgraph.graph.smoother import trajectory_table

@@ -246,7 +246,7 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
                               "max": float(lat.max())},
         "fixed_lag_s": lag, "dropped_factors_fixed_lag": sol.dropped_factors,
     })
-    truth_metrics = _causal_truth_metrics(mission, problem, sol)
+    truth_metrics = causal_truth_metrics(mission, problem.t_kf, sol.causal_position, sol.causal_sigma)
     summary.update(truth_metrics)
     cur = {s: v for s, v in sol.final_current.items()}
     currents = current_table(problem, cur, reported_layer_states(problem), cur_cov)
@@ -368,20 +368,22 @@ def _summary(problem: GraphProblem, method: str, rejected: list[dict]) -> dict:
     }
 
 
-def _causal_truth_metrics(mission, problem: GraphProblem, sol) -> dict:
-    """Causal horizontal error just before bottom lock (what the vehicle knew then)."""
-    if not mission.has("truth"):
+def causal_truth_metrics(mission, t_kf: np.ndarray, causal_position: np.ndarray,
+                         causal_sigma: np.ndarray) -> dict:
+    """Causal horizontal error just before bottom lock (what the vehicle knew then), where
+    the mission has truth: the keyframe before the first bottom lock after the first fix."""
+    if not mission.has("truth") or len(t_kf) == 0:
         return {}
     tr = mission.truth
     gps_t = mission.gps.t if mission.has("gps") and len(mission.gps) else np.zeros(1)
     t_lock = bottom_lock_time(mission, after=float(gps_t[0]))
     if t_lock is None:
         return {}
-    k = int(np.searchsorted(problem.t_kf, t_lock - 1e-9)) - 1
+    k = int(np.searchsorted(t_kf, t_lock - 1e-9)) - 1
     if k < 0:
         return {}
-    t = problem.t_kf[k]
+    t = t_kf[k]
     true_ne = np.array([np.interp(t, tr.t, tr["north"]), np.interp(t, tr.t, tr["east"])])
-    err = float(np.linalg.norm(sol.causal_position[k, :2] - true_ne))
+    err = float(np.linalg.norm(causal_position[k, :2] - true_ne))
     return {"bottom_lock_t": t_lock, "causal_error_at_bottom_lock_m": err,
-            "causal_sigma_at_bottom_lock_m": float(np.hypot(*sol.causal_sigma[k, :2]))}
+            "causal_sigma_at_bottom_lock_m": float(np.hypot(*causal_sigma[k, :2]))}

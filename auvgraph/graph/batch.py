@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from factors.keys import C, X
 
@@ -283,6 +282,8 @@ def _clique_joint(cond, dims, parent_block):
     diag = np.abs(np.diag(R))
     if diag.size and (diag.min() <= 1e-12 * max(diag.max(), 1.0)):
         return None
+    from scipy.linalg import solve_triangular  # imported here: the solving path starts faster
+
     R_inv = solve_triangular(R, np.eye(nF), lower=False)
     offsets: dict[int, slice] = {}
     pos = 0

@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 
 def keyframe_times(t_start: float, t_end: float, rate_hz: float,
@@ -84,6 +83,8 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     Attitude is Z-Y-X Euler (roll φ, pitch θ, yaw ψ, NED to body), so
     R_nb = R_z(ψ) R_y(θ) R_x(φ). Times outside the log are held at the end values.
     """
+    from scipy.spatial.transform import Rotation, Slerp  # imported here: the solving path starts faster
+
     rot = Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll]))
     if len(t_att) == 1:
         return np.repeat(rot.as_matrix().reshape(1, 3, 3), len(t_out), axis=0)

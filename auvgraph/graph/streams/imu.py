@@ -21,7 +21,6 @@ import dataclasses
 
 import gtsam
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from auvgraph.graph.keyframes import rotations_at, split_imu
 from auvgraph.graph.streams import runs
@@ -96,6 +95,8 @@ def gap_bridge(attitude, t0: np.ndarray, dt: np.ndarray, gravity: float) -> tupl
     R1 = rotations_at(ta, roll, pitch, yaw, t0 + dt)
     Rm = rotations_at(ta, roll, pitch, yaw, t0 + 0.5 * dt)
     f = np.einsum("kji,j->ki", Rm, np.array([0.0, 0.0, -gravity]))
+    from scipy.spatial.transform import Rotation  # imported here: the solving path starts faster
+
     w = Rotation.from_matrix(np.einsum("kji,kjl->kil", R0, R1)).as_rotvec() / dt[:, None]
     return f, w
 

@@ -216,10 +216,11 @@ def valid_speeds(mission, stream: str) -> np.ndarray:
     velocity stream (``dvl``, ``water_track``); empty when the mission has none."""
     if not mission.has(stream) or len(mission.streams[stream]) == 0:
         return np.zeros(0)
+    from auvgraph.graph.streams import valid_velocity_rows
+
     tab = mission.streams[stream]
     v = tab.as_array("vx", "vy", "vz")
-    ok = (tab["valid"] > 0.5) & np.all(np.isfinite(v), axis=1)
-    return np.linalg.norm(v[ok], axis=1)
+    return np.linalg.norm(v[valid_velocity_rows(tab["valid"], v)], axis=1)
 
 
 def gps_run_speed(mission) -> float | None:

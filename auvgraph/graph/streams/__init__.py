@@ -26,10 +26,15 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from auvgraph.graph.keyframes import rotations_at
+from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
 
 #: Streams of the mission format with a handler, in the order their factors are emitted.
 STREAMS = ("imu", "attitude", "depth", "gps", "dvl", "controls", "water_track", "adcp")
+
+
+def valid_velocity_rows(valid: np.ndarray, vb: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows of a velocity stream (DVL, water track) flagged valid with a finite velocity."""
+    return (np.asarray(valid) > 0.5) & np.all(np.isfinite(vb), axis=1)
 
 
 class FactorBook:
@@ -89,6 +94,11 @@ class Layout:
         """First keyframe at or after each time (when a sample taken then has arrived)."""
         t = np.asarray(t, dtype=float)
         return np.minimum(np.searchsorted(self.t_kf, t - 1e-9), self.K - 1).astype(np.int64)
+
+    def place(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where samples taken at ``t`` go: (nearest keyframe, t − its time, availability step)."""
+        k_of, shift = nearest_keyframe(self.t_kf, t)
+        return k_of, shift, np.maximum(k_of, self.step_at(t))
 
     def rotations(self, t) -> np.ndarray:
         """INS attitude R_nb (N,3,3) at times ``t`` (slerp of the attitude rows)."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from auvgraph.graph.keyframes import nearest_keyframe
 from factors import anchors
 from factors.keys import X
 
@@ -62,9 +61,8 @@ def emit(book, layout, t: np.ndarray, depth: np.ndarray, rate: np.ndarray) -> No
     if len(t) == 0:
         return
     config = layout.config
-    k_of, shift = nearest_keyframe(layout.t_kf, t)
+    k_of, shift, step = layout.place(t)
     d_at_kf = depth + rate * shift
     sig_d = config.depth_sigma(d_at_kf)
-    step = np.maximum(k_of, layout.step_at(t))
     for k, d, s, ti, st in zip(k_of.tolist(), d_at_kf.tolist(), sig_d.tolist(), t.tolist(), step.tolist()):
         book.add(anchors.depth_factor(X(k), d, s, robust_kernel=config.robust_kernel), "depth", ti, st)

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from auvgraph.graph.keyframes import nearest_keyframe, run_labels
+from auvgraph.graph.keyframes import run_labels
+from auvgraph.graph.streams import valid_velocity_rows
 from factors import anchors
 from factors.keys import V
 
@@ -29,8 +30,7 @@ NAME = "dvl"
 COLUMNS = ("vx", "vy", "vz", "altitude", "valid")
 
 
-def usable(valid: np.ndarray, vb: np.ndarray) -> np.ndarray:
-    return (valid > 0.5) & np.all(np.isfinite(vb), axis=1)
+usable = valid_velocity_rows
 
 
 def sigma(config, vb: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -44,9 +44,8 @@ def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
         return
     config = layout.config
     R_ping = layout.rotations(t)
-    k_of, shift = nearest_keyframe(layout.t_kf, t)
+    k_of, shift, step = layout.place(t)
     sig = sigma(config, vb, shift)
-    step = np.maximum(k_of, layout.step_at(t))
     for i in range(len(t)):
         book.add(anchors.dvl_velocity_factor(V(int(k_of[i])), R_ping[i], vb[i], sig[i],
                                              robust_kernel=config.robust_kernel),

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from auvgraph.graph.keyframes import nearest_keyframe
 from factors import anchors
 from factors.keys import X
 
@@ -63,11 +62,10 @@ def emit(book, layout, t: np.ndarray, north: np.ndarray, east: np.ndarray, sigma
     if len(t) == 0:
         return
     config = layout.config
-    k_of, shift = nearest_keyframe(layout.t_kf, t)
+    k_of, shift, step = layout.place(t)
     speed = np.linalg.norm(layout.nav_v[k_of, :2], axis=1)
     sig = np.where(sigma > 0, sigma, config.gps_sigma_default)
     sig = np.hypot(sig, speed * shift)
-    step = np.maximum(k_of, layout.step_at(t))
     for k, n, e, s, ti, st in zip(k_of.tolist(), north.tolist(), east.tolist(), sig.tolist(), t.tolist(),
                                   step.tolist()):
         book.add(anchors.gps_factor(X(k), n, e, s, robust_kernel=config.robust_kernel), "gps", ti, st)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from auvgraph.graph.keyframes import nearest_keyframe
+from auvgraph.graph.streams import valid_velocity_rows
 from factors import water
 from factors.keys import C, V
 
@@ -18,8 +18,7 @@ NAME = "water_track"
 COLUMNS = ("vx", "vy", "vz", "valid")
 
 
-def usable(valid: np.ndarray, vb: np.ndarray) -> np.ndarray:
-    return (valid > 0.5) & np.all(np.isfinite(vb), axis=1)
+usable = valid_velocity_rows
 
 
 def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
@@ -27,9 +26,8 @@ def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
         return
     config = layout.config
     R_ping = layout.rotations(t)
-    k_of, shift = nearest_keyframe(layout.t_kf, t)
+    k_of, shift, step = layout.place(t)
     sig = np.hypot(config.water_track_sigma, config.alignment_accel_mps2 * np.abs(shift))
-    step = np.maximum(k_of, layout.step_at(t))
     for i in range(len(t)):
         k = int(k_of[i])
         s = int(layout.layer_state_kf[k])

@@ -66,7 +66,6 @@ class ModelCheck:
 #: False-alarm probability of the per-source, per-axis test that a model error is resolved
 #: (the quantile is :func:`auvgraph.graph.verdict.chi2_quantile`'s default).
 RESOLVE_P = 1e-3
-chi2_quantile = verdict.chi2_quantile
 #: Depth band (m) within which a bottom-lock run's current is taken as one value.
 DVL_DEPTH_BAND_M = 2.0
 
@@ -89,7 +88,7 @@ def window_rms(t: np.ndarray, e: np.ndarray, sigma: np.ndarray, window_s: float,
     rms = np.sqrt(np.maximum(0.0, np.mean(mean ** 2, axis=0) - noise2))
     dof = dof_per_sample * W
     statistic = dof_per_sample * np.sum(mean ** 2 / np.where(noise > 0, noise, np.inf), axis=0)
-    quantile = chi2_quantile(dof)
+    quantile = verdict.chi2_quantile(dof)
     resolved = statistic > quantile
     floor = np.sqrt(max(quantile / dof - 1.0, 0.0) * noise2)
     return rms, floor, W, resolved

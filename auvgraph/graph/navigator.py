@@ -348,8 +348,7 @@ class Navigator:
         params = online_solver.isam2_params(None, 1, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
         self.smoother = online_solver._Smoother(params, self.lag_s, engine, HANDOVER_PERIOD_S if self.lag_s else 0.0)
-        self.guesses = gtsam.Values()
-        self.last_touch: dict[int, float] = {}
+        self.step = online_solver.OnlineStep(self.smoother, self.sigma_every, self.rejected)
         self.gain = None
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
@@ -711,58 +710,19 @@ class Navigator:
 
     # ---- the smoother --------------------------------------------------------------------
     def _update(self, k: int, t_k: float, values: gtsam.Values, mark: int) -> None:
+        """The keyframe's factors through the one online step (:class:`auvgraph.graph.online.OnlineStep`)."""
         items = [(f, kind, t) for f, kind, t, _ in self.book.items(mark)]
-        lag = self.lag_s
-        sm = self.smoother
-        if lag is not None:
-            items = [it for it in items
-                     if not any(key in self.last_touch and self.last_touch[key] < t_k - lag for key in it[0].keys())]
-        for key in values.keys():
-            self.guesses.insert(key, values.atPose3(key) if chr(gtsam.Symbol(key).chr()) == "x"
-                                else (values.atConstantBias(key) if chr(gtsam.Symbol(key).chr()) == "b"
-                                      else values.atVector(key)))
-        items, weights = online_solver._screen(items, self.guesses, self.rejected)
-        graph = gtsam.NonlinearFactorGraph()
-        stamps: dict[int, float] = {}
-        for factor, _, _ in items:
-            graph.add(factor)
-            for key in factor.keys():
-                stamps[key] = t_k
-        if lag is not None:
-            self.last_touch.update(stamps)
-            if sm.due(t_k):
-                sm.handover(t_k, self.last_touch)
-                self._record_left(k)
-        try:
-            sm.update(graph, values, stamps, weights=weights)
-            pose = sm.engine.calculateEstimatePose3(X(k))
-            if not np.all(np.isfinite(pose.translation())):
-                raise RuntimeError("the update gave a non-finite pose estimate")
-        except online_solver.UPDATE_ERRORS as exc:
-            pose = online_solver._recover(sm, graph.size(), items, values, stamps, self.last_touch, t_k, exc,
-                                          self.rejected)
-        est = sm.engine
-        vel = est.calculateEstimateVector(V(k))
+        pose, vel, cov = self.step.step(k, t_k, values, items, on_handover=lambda: self._record_left(k))
+        est = self.smoother.engine
         self.prev_nav = gtsam.NavState(pose, vel)
         self.prev_bias = est.calculateEstimateConstantBias(B(int(self._bias[k])))
         self.causal_p[k] = pose.translation()
         self.causal_v[k] = vel
-        self.causal_s[k] = np.nan
-        self._cov_p = self._cov_v = None
-        if self.sigma_every and k % self.sigma_every == 0:
-            try:
-                cov = np.asarray(est.marginalCovariance(X(k)))[3:6, 3:6]
-                R = pose.rotation().matrix()
-                self._cov_p = R @ cov @ R.T
-                self.causal_s[k] = np.sqrt(np.maximum(np.diag(self._cov_p), 0.0))
-            except RuntimeError:
-                pass
+        self._cov_p = cov
+        self.causal_s[k] = np.sqrt(np.maximum(np.diag(cov), 0.0)) if cov is not None else np.nan
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
-        if lag is not None and k % 20 == 0:
-            for key in list(online_solver._marginalised(self.guesses, self.last_touch, t_k - lag)):
-                self.guesses.erase(key)
 
     def _record_left(self, k: int) -> None:
         sm = self.smoother

@@ -530,6 +530,74 @@ def reweighted(factor, weight: float):
     return factor.cloneWithNewNoiseModel(gtsam.noiseModel.Gaussian.SqrtInformation(np.sqrt(weight) * base.R()))
 
 
+class OnlineStep:
+    """One keyframe's update, the same for every online driver.
+
+    The drivers (:func:`solve_online`, which feeds an already built graph, and the
+    streaming :class:`auvgraph.graph.navigator.Navigator`, which assembles it row by
+    row) make the keyframe's new values (the prediction) and its factors; this step
+    does the rest, in this order: with a fixed lag, leave out the factors that touch a
+    variable already marginalised (counted in ``dropped``); screen the measurements at
+    the prediction (:func:`_screen`); stamp every variable touched; hand the window
+    over when due (``on_handover`` then records the keyframes leaving it); update,
+    or recover from a failed update (:func:`_recover`); read the causal pose, velocity
+    and, every ``sigma_every`` keyframes, the NED position covariance.
+    """
+
+    def __init__(self, smoother: _Smoother, sigma_every: int = 1, rejected: list | None = None) -> None:
+        self.smoother = smoother
+        self.sigma_every = int(sigma_every)
+        self.rejected = rejected if rejected is not None else []  # shared with the driver's own reports
+        self.guesses = gtsam.Values()       # the prediction of every variable fed so far (screening)
+        self.last_touch: dict[int, float] = {}
+        self.dropped = 0
+        self.handover_at: list[int] = []
+
+    def step(self, k: int, t_k: float, values: gtsam.Values, items: list, on_handover=None):
+        """Feed keyframe ``k``: returns (pose, velocity, NED position covariance or None)."""
+        sm = self.smoother
+        lag = sm.lag_s
+        if lag is not None:
+            touch, oldest = self.last_touch, t_k - lag
+            kept = [it for it in items if not any(touch.get(key, np.inf) < oldest for key in it[0].keys())]
+            self.dropped += len(items) - len(kept)
+            items = kept
+        self.guesses.insert(values)
+        items, weights = _screen(items, self.guesses, self.rejected)
+        graph = gtsam.NonlinearFactorGraph()
+        stamps: dict[int, float] = {}
+        for factor, _, _ in items:
+            graph.add(factor)
+        for key in graph.keyVector():
+            stamps[key] = t_k
+        if lag is not None:
+            self.last_touch.update(stamps)
+            if sm.due(t_k):
+                sm.handover(t_k, self.last_touch)
+                self.handover_at.append(k)
+                if on_handover is not None:
+                    on_handover()
+        try:
+            sm.update(graph, values, stamps, weights=weights)
+            pose = sm.engine.calculateEstimatePose3(X(k))
+            if not np.all(np.isfinite(pose.translation())):
+                raise RuntimeError("the update gave a non-finite pose estimate")
+        except UPDATE_ERRORS as exc:
+            pose = _recover(sm, graph.size(), items, values, stamps, self.last_touch, t_k, exc, self.rejected)
+        vel = sm.engine.calculateEstimateVector(V(k))
+        cov = None
+        if self.sigma_every and k % self.sigma_every == 0:
+            try:
+                R = pose.rotation().matrix()
+                cov = R @ np.asarray(sm.engine.marginalCovariance(X(k)))[3:6, 3:6] @ R.T
+            except RuntimeError:  # nearly indeterminate at this step: no sigma
+                cov = None
+        if lag is not None and k % 20 == 0:  # predictions of variables that left the window are not needed
+            for key in list(_marginalised(self.guesses, self.last_touch, t_k - lag)):
+                self.guesses.erase(key)
+        return pose, vel, cov
+
+
 def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every: int = 1,
                  final_iterations: int = 5, relinearize_threshold: float | dict | None = None,
                  final_relinearize: bool = True, adcp: str | None = None, relinearize_skip: int = 1,
@@ -597,13 +665,13 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
         wildfire_threshold = WILDFIRE_THRESHOLD if fixed_lag_engine == "gtsam" and fixed_lag else WILDFIRE_THRESHOLD_FULL
     params = isam2_params(relinearize_threshold, relinearize_skip, wildfire_threshold, relinearize, partial_check)
     engine_kind = "isam2" if lag_s is None else fixed_lag_engine
-    guesses = gtsam.Values()  # the prediction of every variable fed so far (screening of new factors)
     smoother = _Smoother(params, lag_s, engine_kind, handover_period_s, root_layers_s, reweigh_passes)
+    step = OnlineStep(smoother, sigma_every=sigma_every)
     order, bounds = _step_slices(problem)
     gain = attitude_gain(problem)
     new_keys_at: dict[int, list[int]] = {}
-    for key, step in problem.key_step.items():
-        new_keys_at.setdefault(int(step), []).append(int(key))
+    for key, k_new in problem.key_step.items():
+        new_keys_at.setdefault(int(k_new), []).append(int(key))
     init = problem.initial
     t_kf = problem.t_kf
     bias_of = problem.bias_of_keyframe
@@ -618,82 +686,44 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     final_v = np.full((K, 3), np.nan)
     latency = np.zeros(K)
     rss = np.full(K, np.nan) if memory_every else None
-    last_touch: dict[int, float] = {}
-    dropped = 0
-    rejected: list[dict] = []
     prev_nav: gtsam.NavState | None = None
     prev_bias = gtsam.imuBias.ConstantBias()
     current_guess: dict[int, np.ndarray] = {}
     oldest_kept = 0  # fixed lag: keyframes before this have left the window
-    handover_at: list[int] = []
 
     for k in range(K):
         start = time.perf_counter()
         values = gtsam.Values()
         for key in new_keys_at.get(k, []):
-            guess = _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess, gain)
-            values.insert(key, guess)
-            guesses.insert(key, guess)
-        items = []
-        for i in order[bounds[k]:bounds[k + 1]]:
-            factor = problem.graph.at(int(i))
-            keys = factor.keys()
-            if fixed_lag and any(key in last_touch and last_touch[key] < t_kf[k] - lag_s for key in keys):
-                dropped += 1
-                continue
-            items.append((factor, types[int(i)], float(f_time[int(i)])))
+            values.insert(key, _initial_guess(key, k, init, prev_nav, prev_bias, problem, current_guess, gain))
+        items = [(problem.graph.at(int(i)), types[int(i)], float(f_time[int(i)])) for i in order[bounds[k]:bounds[k + 1]]]
         if adcp == "chain":
             items = _regroup_adcp(items, problem)
-        items, weights = _screen(items, guesses, rejected)
-        graph = gtsam.NonlinearFactorGraph()
-        stamps: dict[int, float] = {}
-        for factor, _, _ in items:
-            graph.add(factor)
-            for key in factor.keys():
-                stamps[key] = t_kf[k]
-        if fixed_lag:
-            last_touch.update(stamps)
-            if smoother.due(t_kf[k]):
-                smoother.handover(t_kf[k], last_touch)
-                handover_at.append(k)
-                oldest_kept = _record_left(smoother, oldest_kept, k, final_p, final_v)
-        try:
-            smoother.update(graph, values, stamps, weights=weights)
-            pose = smoother.engine.calculateEstimatePose3(X(k))
-            if not np.all(np.isfinite(pose.translation())):
-                raise RuntimeError("the update gave a non-finite pose estimate")
-        except UPDATE_ERRORS as exc:
-            pose = _recover(smoother, graph.size(), items, values, stamps, last_touch, t_kf[k], exc, rejected)
+
+        def left(k=k):
+            nonlocal oldest_kept
+            oldest_kept = _record_left(smoother, oldest_kept, k, final_p, final_v)
+
+        pose, vel, cov = step.step(k, float(t_kf[k]), values, items, on_handover=left)
         est = smoother.engine
-        vel = est.calculateEstimateVector(V(k))
-        bias = est.calculateEstimateConstantBias(B(int(bias_of[k])))
+        prev_bias = est.calculateEstimateConstantBias(B(int(bias_of[k])))
+        prev_nav = gtsam.NavState(pose, vel)
         causal_p[k] = pose.translation()
         causal_v[k] = vel
-        if sigma_every and k % sigma_every == 0:
-            try:
-                cov = est.marginalCovariance(X(k))[3:6, 3:6]
-            except RuntimeError:  # nearly indeterminate at this step: sigma stays NaN
-                cov = None
-            if cov is not None:
-                R = pose.rotation().matrix()
-                causal_s[k] = np.sqrt(np.diag(R @ cov @ R.T))
-        prev_nav = gtsam.NavState(pose, vel)
-        prev_bias = bias
+        if cov is not None:
+            causal_s[k] = np.sqrt(np.maximum(np.diag(cov), 0.0))
         if layer_of[k] >= 0:
             current_guess[int(layer_of[k])] = est.calculateEstimateVector(C(int(layer_of[k])))
-        if fixed_lag:
-            # gtsam engine: keyframes about to leave the window (the handover engine records
-            # them as it drops them, _record_left)
-            while smoother.kind == "gtsam" and oldest_kept < k and t_kf[oldest_kept] < t_kf[k] - 0.9 * lag_s:
+        if fixed_lag and smoother.kind == "gtsam":
+            # keyframes about to leave the window (the handover engine records them as it drops them)
+            while oldest_kept < k and t_kf[oldest_kept] < t_kf[k] - 0.9 * lag_s:
                 final_p[oldest_kept] = est.calculateEstimatePose3(X(oldest_kept)).translation()
                 final_v[oldest_kept] = est.calculateEstimateVector(V(oldest_kept))
                 oldest_kept += 1
-            if k % 20 == 0:  # predictions of variables that have left the window are no longer needed
-                for key in list(_marginalised(guesses, last_touch, t_kf[k] - lag_s)):
-                    guesses.erase(key)
         latency[k] = 1e3 * (time.perf_counter() - start)
         if memory_every and k % memory_every == 0:
             rss[k] = _rss_mb()
+    rejected, dropped, handover_at, last_touch = step.rejected, step.dropped, step.handover_at, step.last_touch
 
     extra = 0
     incremental_values = None

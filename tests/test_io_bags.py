@@ -507,7 +507,10 @@ def test_receive_time_is_an_option(tmp_path):
     assert mission.controls.t == pytest.approx([0.0, 0.2, 0.4, 0.6])
 
 
-@pytest.mark.parametrize("map_file", sorted((REPO / "auvgraph" / "io" / "maps").glob("*.toml")), ids=lambda p: p.name)
+BAG_MAPS = sorted(p for p in (REPO / "auvgraph" / "io" / "maps").glob("*.toml") if "pd0" not in tomllib.loads(p.read_text()))
+
+
+@pytest.mark.parametrize("map_file", BAG_MAPS, ids=lambda p: p.name)
 def test_shipped_maps_load_and_their_types_parse(map_file):
     from auvgraph.io.bags import _typestore
 

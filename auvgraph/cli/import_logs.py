@@ -1,7 +1,9 @@
-"""``auvgraph import bag BAG --map MAP.toml --out MISSION``.
+"""``auvgraph import bag BAG --map MAP.toml --out MISSION`` and
+``auvgraph import pd0 FILE --map MAP.toml --mission BASE --out MISSION``.
 
 Converts vehicle logs to a mission directory (FORMAT.md) as a map file describes
-them (docs/import.md). Bad maps and bags give one line naming the file and topic,
+them (docs/import.md); a PD0 file's DVL / ADCP streams join a base mission (a PD0
+file holds no IMU, so it is never a mission by itself). Bad maps and bags give one line naming the file and topic,
 exit status 2, and nothing written; rejected samples (e.g. GPS fixes without a fix)
 are listed on stderr and in mission.json ``import.rejected``.
 """
@@ -14,7 +16,7 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("import", help="convert vehicle logs (ROS 2 / ROS 1 bags) to a mission",
+    p = sub.add_parser("import", help="convert vehicle logs (ROS 2 / ROS 1 bags, RDI PD0 files) to a mission",
                        description="Convert vehicle logs to a mission directory as MAP.toml describes "
                        "them (docs/import.md). Nothing is written unless the conversion succeeds.")
     kinds = p.add_subparsers(dest="source", metavar="SOURCE", required=True)
@@ -25,6 +27,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--out", type=Path, required=True, help="mission directory to create")
     b.add_argument("--force", action="store_true", help="replace MISSION if it exists")
     b.set_defaults(func=run_bag)
+    d = kinds.add_parser("pd0", help="a Teledyne RDI PD0 file (DVL / ADCP) added to a base mission",
+                         description="Add the bottom track, water track and / or ADCP profile of a PD0 file "
+                         "to the mission BASE (e.g. from `import bag`) and write MISSION. BASE is not changed.")
+    d.add_argument("pd0", type=Path, help="PD0 file (binary ensembles, e.g. *.000 or *.pd0)")
+    d.add_argument("--map", type=Path, required=True, help="PD0 map file (TOML; docs/import.md)")
+    d.add_argument("--mission", type=Path, required=True, help="base mission directory the streams join")
+    d.add_argument("--out", type=Path, required=True, help="mission directory to create")
+    d.add_argument("--force", action="store_true", help="replace MISSION if it exists (it may be BASE)")
+    d.add_argument("--replace", action="store_true", help="replace streams BASE already has (dvl, ...)")
+    d.set_defaults(func=run_pd0)
 
 
 def _print_report(report) -> None:
@@ -46,3 +58,13 @@ def run_bag(args: argparse.Namespace) -> int:
     print(f"imported {args.bag}: wrote {out} ({counts})")
     return 0
 
+
+
+def run_pd0(args: argparse.Namespace) -> int:
+    from auvgraph.io.pd0 import import_pd0
+
+    out, report = import_pd0(args.pd0, args.map, args.mission, args.out, overwrite=args.force, replace=args.replace)
+    _print_report(report)
+    counts = ", ".join(f"{k} {v}" for k, v in report.counts.items())
+    print(f"imported {args.pd0} into {args.mission}: wrote {out} ({counts})")
+    return 0

@@ -1,9 +1,11 @@
 """ROS bags in and out (auvgraph.io.bags, bagmap, bagexport, rosframes; docs/import.md).
 
-Round trip: the shipped mission tamar-m1 written to a ROS 2 MCAP bag, a ROS 2 sqlite3
-bag without stored definitions and a ROS 1 bag in ENU / FLU, imported back, equals the
-original within the messages' rounding (float64 everywhere; GPS through latitude /
-longitude, a few nanometres), and ``smooth`` gives the same trajectory within 1 mm.
+Round trip: every shipped mission written to a ROS 2 MCAP bag and a ROS 1 bag in ENU /
+FLU (tamar-m1 also to sqlite3 bags without stored definitions, one with the custom DVL
+message), imported back, equals the original within the messages' rounding (float64
+everywhere; GPS through latitude / longitude, a few nanometres): the precondition of
+identical smoothing. ``smooth`` itself is compared on tamar-m1 (MCAP) and tamar-m6
+(ROS 1): the same trajectory within 1 mm.
 Frame tests build messages by hand from the geometry (scipy's rotations, not the
 package's) so that a sign error in the conversion fails them.
 """
@@ -31,6 +33,11 @@ MAP = REPO / "auvgraph" / "io" / "maps" / "auvgraph-bag.toml"
 EPOCH = 1_700_000_000 * 10**9
 
 
+SHIPPED = sorted(p.name for p in (REPO / "datasets").iterdir() if (p / "mission.json").exists())
+#: The streams a bag carries (no standard message holds an ADCP profile or the truth).
+BAG_STREAMS = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track")
+
+
 def _map_for(mission, **mission_keys) -> dict:
     """The shipped map with the mission's origin and sensors (so smooth sees the same noise)."""
     obj = tomllib.loads(MAP.read_text())
@@ -39,6 +46,21 @@ def _map_for(mission, **mission_keys) -> dict:
     obj["mission"]["name"] = mission.name
     obj["mission"].update(mission_keys)
     obj["sensors"] = mission.manifest.extra["sensors"]
+    if not mission.has("gps"):
+        del obj["streams"]["gps"]
+    return obj
+
+
+def _custom_dvl_map(mission) -> dict:
+    """The map of a bag whose DVL tracks are the custom message, definitions from .msg text."""
+    from auvgraph.io.bags import CUSTOM_DVL_MSG_DEFINITION, CUSTOM_DVL_MSG_TYPE
+
+    obj = _map_for(mission)
+    obj["streams"]["dvl"] = {"topic": "/dvl/bottom", "type": CUSTOM_DVL_MSG_TYPE, "track": "bottom",
+                             "velocity": "velocity", "altitude": "altitude", "valid": "valid"}
+    obj["streams"]["water_track"] = {"topic": "/dvl/water", "type": CUSTOM_DVL_MSG_TYPE,
+                                     "velocity": "velocity", "valid": "valid"}
+    obj["types"][CUSTOM_DVL_MSG_TYPE] = CUSTOM_DVL_MSG_DEFINITION
     return obj
 
 
@@ -52,13 +74,32 @@ def bags(original, tmp_path_factory):
     root = tmp_path_factory.mktemp("bags")
     return {"mcap": write_mission_bag(original, root / "m_mcap", "mcap"),
             "sqlite3": write_mission_bag(original, root / "m_sqlite", "sqlite3", store_definitions=False),
-            "ros1": write_mission_bag(original, root / "m.bag", "ros1")}
+            "ros1": write_mission_bag(original, root / "m.bag", "ros1"),
+            "custom": write_mission_bag(original, root / "m_custom", "sqlite3", store_definitions=False,
+                                        dvl_message="custom")}
 
 
 @pytest.fixture(scope="module")
 def imported(original, bags):
-    bagmap = parse_map(_map_for(original), "round-trip.toml")
-    return {kind: read_bag(path, bagmap)[0] for kind, path in bags.items()}
+    maps = {kind: parse_map(_map_for(original), "round-trip.toml") for kind in ("mcap", "sqlite3", "ros1")}
+    maps["custom"] = parse_map(_custom_dvl_map(original), "custom.toml")
+    return {kind: read_bag(path, maps[kind])[0] for kind, path in bags.items()}
+
+
+@pytest.fixture(scope="module")
+def round_trip(tmp_path_factory):
+    """(original, imported) of a shipped mission through a bag of ``storage``, each made once."""
+    cache = {}
+    root = tmp_path_factory.mktemp("shipped")
+
+    def get(name, storage):
+        if (name, storage) not in cache:
+            mission = load_mission(REPO / "datasets" / name)
+            path = root / (f"{name}.bag" if storage == "ros1" else f"{name}-{storage}")
+            write_mission_bag(mission, path, storage)
+            cache[name, storage] = (mission, read_bag(path, parse_map(_map_for(mission), f"{name}.toml"))[0])
+        return cache[name, storage]
+    return get
 
 
 # Largest |imported − original| allowed per column: float64 messages carry the values
@@ -67,14 +108,15 @@ def imported(original, bags):
 TOLERANCE = {"roll": 1e-12, "pitch": 1e-12, "yaw": 1e-12, "depth": 1e-12, "north": 1e-6, "east": 1e-6}
 
 
-@pytest.mark.parametrize("kind", ["mcap", "sqlite3", "ros1"])
-def test_round_trip_equals_the_mission(kind, original, imported):
-    got = imported[kind]
-    sensor_streams = {"imu", "attitude", "controls", "depth", "gps", "dvl", "water_track"}
+def _largest_differences(got, original) -> dict:
+    """{(stream, column): max |imported − original|}; asserts equal shapes and NaN patterns."""
+    sensor_streams = {s for s in BAG_STREAMS if original.has(s)}
     assert set(got.streams) == sensor_streams
+    out = {}
     for name in sensor_streams:
         a, b = got.streams[name], original.streams[name]
         assert len(a) == len(b), name
+        assert a.column_names == b.column_names, name
         for col in b.column_names:
             x, y = a[col], b[col]
             assert np.array_equal(np.isnan(x), np.isnan(y)), (name, col)
@@ -82,19 +124,51 @@ def test_round_trip_equals_the_mission(kind, original, imported):
             diff = x[ok] - y[ok]
             if col == "yaw":
                 diff = (diff + np.pi) % (2 * np.pi) - np.pi
-            assert np.max(np.abs(diff), initial=0.0) <= TOLERANCE.get(col, 0.0), (name, col)
+            out[name, col] = float(np.max(np.abs(diff), initial=0.0))
+    return out
 
 
-def test_round_trip_smooths_to_the_same_trajectory(original, imported):
+def _assert_same(got, original):
+    for (name, col), diff in _largest_differences(got, original).items():
+        assert diff <= TOLERANCE.get(col, 0.0), (name, col, diff)
+
+
+@pytest.mark.parametrize("kind", ["mcap", "sqlite3", "ros1", "custom"])
+def test_round_trip_equals_the_mission(kind, original, imported):
+    # "sqlite3" and "custom" store no definitions: the custom RPM (and in "custom" the
+    # custom DVL message of both tracks) come from the map's .msg text.
+    _assert_same(imported[kind], original)
+
+
+LONG = {"ohau-lawnmower", "trevallyn-id", "trevallyn-val"}  # 10-19 min logs: ~3-4 s of CPU per bag
+
+
+@pytest.mark.parametrize("storage", ["mcap", "ros1"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in LONG else n
+                                  for n in SHIPPED if n != "tamar-m1"])  # tamar-m1: the test above
+def test_every_shipped_mission_round_trips(name, storage, round_trip):
+    original, got = round_trip(name, storage)
+    _assert_same(got, original)
+    assert got.manifest.origin == original.manifest.origin
+
+
+def _smooth_both(original, got):
     from auvgraph.io import Mission
     from auvgraph.methods import SmoothOptions, method_function
     from auvgraph.model.modelfile import gavia_baseline
 
     # A bag carries no ADCP (no standard message): compare with the mission without it.
-    same_streams = Mission(original.manifest, {k: original.streams[k] for k in imported["mcap"].streams})
+    same_streams = Mission(original.manifest, {k: original.streams[k] for k in got.streams})
     solve = method_function("graph")
-    a = solve(same_streams, gavia_baseline(), SmoothOptions())
-    b = solve(imported["mcap"], gavia_baseline(), SmoothOptions())
+    return solve(same_streams, gavia_baseline(), SmoothOptions()), solve(got, gavia_baseline(), SmoothOptions())
+
+
+@pytest.mark.parametrize("case", ["tamar-m1 mcap", "tamar-m6 ros1"])
+def test_round_trip_smooths_to_the_same_trajectory(case, original, imported, round_trip):
+    # tamar-m1 from MCAP; tamar-m6 (the deepest descent, the strongest current) from ROS 1.
+    name, storage = case.split()
+    pair = (original, imported["mcap"]) if name == "tamar-m1" else round_trip(name, storage)
+    a, b = _smooth_both(*pair)
     assert np.array_equal(a.trajectory.t, b.trajectory.t)
     for col in ("north", "east", "down"):
         assert np.max(np.abs(a.trajectory[col] - b.trajectory[col])) < 1e-3, col

@@ -86,6 +86,10 @@ string form
 #: most vehicles; docs/import.md shows its map).
 RPM_MSG_TYPE = "auvgraph_msgs/msg/PropellerRpm"
 RPM_MSG_DEFINITION = "std_msgs/Header header\nfloat64 rpm\n"
+#: A vehicle-specific DVL message (what ``write_mission_bag(..., dvl_message="custom")``
+#: writes on ``/dvl/bottom`` and ``/dvl/water``; docs/import.md shows its map).
+CUSTOM_DVL_MSG_TYPE = "auvgraph_msgs/msg/DopplerVelocity"
+CUSTOM_DVL_MSG_DEFINITION = "std_msgs/Header header\ngeometry_msgs/Vector3 velocity\nfloat64 altitude\nbool valid\n"
 
 #: Where each known message type keeps its quaternion (attitude streams).
 ORIENTATION_FIELDS = {
@@ -575,13 +579,15 @@ def bag_writer(path: Path, storage: str, store_definitions: bool = True):
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
         writer = Writer2(path, version=9 if store_definitions else 8, storage_plugin=plugin)
         serialize = store.serialize_cdr
-    for typename, text in {**KNOWN_MSG_DEFINITIONS, RPM_MSG_TYPE: RPM_MSG_DEFINITION}.items():
+    for typename, text in {**KNOWN_MSG_DEFINITIONS, RPM_MSG_TYPE: RPM_MSG_DEFINITION,
+                           CUSTOM_DVL_MSG_TYPE: CUSTOM_DVL_MSG_DEFINITION}.items():
         store.register(get_types_from_msg(text, typename))
     return writer, store, serialize
 
 
 def write_mission_bag(mission: Mission, path: str | Path, storage: str = "mcap", *,
                       epoch_ns: int = 1_700_000_000 * 1_000_000_000, store_definitions: bool = True,
+                      dvl_message: str = "marine_acoustic",
                       water_density: float = SEAWATER_DENSITY, atmospheric_pressure: float = ATMOSPHERIC_PRESSURE) -> Path:
     """Write ``mission``'s sensor streams to a bag in ENU / FLU with standard messages.
 
@@ -590,8 +596,13 @@ def write_mission_bag(mission: Mission, path: str | Path, storage: str = "mcap",
     FLU in ENU), ``/pressure`` sensor_msgs/FluidPressure, ``/fix`` sensor_msgs/NavSatFix
     (about the mission's origin), ``/dvl`` marine_acoustic_msgs/Dvl (bottom and water
     track by ``velocity_mode``), ``/rpm`` auvgraph_msgs/PropellerRpm. Header stamps are
-    ``epoch_ns`` + t, and so are the receive times.
+    ``epoch_ns`` + t, and so are the receive times. ``dvl_message="custom"`` writes the
+    two tracks instead as :data:`CUSTOM_DVL_MSG_TYPE` on ``/dvl/bottom`` and
+    ``/dvl/water`` (a vehicle's own message; with ``store_definitions=False`` a reader
+    needs its ``.msg`` text from the map).
     """
+    if dvl_message not in ("marine_acoustic", "custom"):
+        raise ValueError(f"dvl_message must be 'marine_acoustic' or 'custom', not {dvl_message!r}")
     from auvgraph.frames import rotation_nb
     from auvgraph.viz.geojson import ned_to_geodetic
 
@@ -645,6 +656,12 @@ def write_mission_bag(mission: Mission, path: str | Path, storage: str = "mcap",
         tab = mission.streams[stream]
         v = tab.as_array("vx", "vy", "vz") @ C.T
         alt = tab["altitude"] if "altitude" in tab else np.full(len(tab), np.nan)
+        if dvl_message == "custom":
+            Custom, topic = T[CUSTOM_DVL_MSG_TYPE], "/dvl/bottom" if mode == DVL_MODE_BOTTOM else "/dvl/water"
+            for n, vi, ai, ok in zip(ns_of(tab.t).tolist(), v.tolist(), alt.tolist(), tab["valid"].tolist()):
+                records.append((n, topic, Custom(header=_header(store, n, "dvl_link"),
+                                                 velocity=V3(x=vi[0], y=vi[1], z=vi[2]), altitude=ai, valid=ok > 0)))
+            continue
         for n, vi, ai, ok in zip(ns_of(tab.t).tolist(), v.tolist(), alt.tolist(), tab["valid"].tolist()):
             records.append((n, "/dvl", Dvl(
                 header=_header(store, n, "dvl_link"), velocity_mode=mode, dvl_type=0,

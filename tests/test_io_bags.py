@@ -466,11 +466,14 @@ def _toml(obj: dict) -> str:
     (dict(controls__field="speed.rpm"), r"topic /thruster: field path 'speed.rpm' does not exist in acme_msgs/msg/Thruster"),
     ("no-types", r"topic /doppler: message type acme_msgs/msg/DopplerLog is unknown"),
     ("backward", r"topic /thruster: time runs backward at message 3"),
+    ("repeats", r"topic /thruster: time repeats at message 3"),
 ])
 def test_bad_bags_give_one_line_naming_the_topic(tmp_path, capsys, change, expected):
     stamps = None
     if change == "backward":
         stamps = [EPOCH, EPOCH + 10**8, EPOCH + 5 * 10**7, EPOCH + 2 * 10**8]
+    elif change == "repeats":
+        stamps = [EPOCH, EPOCH + 10**8, EPOCH + 10**8, EPOCH + 2 * 10**8]
     bag = _custom_bag(tmp_path, stamps)
     obj = _custom_map(**change) if isinstance(change, dict) else _custom_map()
     if change == "no-types":
@@ -485,7 +488,7 @@ def test_bad_bags_give_one_line_naming_the_topic(tmp_path, capsys, change, expec
     import re
 
     assert re.search(expected, err[0]), err[0]
-    assert not out.exists()
+    assert not out.exists() and not list(tmp_path.glob(".out*"))  # no temporary directory left either
 
 
 def test_bad_maps_are_one_line(tmp_path, capsys):

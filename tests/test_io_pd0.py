@@ -64,9 +64,9 @@ def solve(beams_mm, directions) -> np.ndarray:
 
 # --------------------------------------------------------------------------- the writer
 
-def ensemble(number, when, *, profile_mm, bt_mm, bt_range_cm, coordinates=0x00, up=False,
+def ensemble(number, when, *, profile_mm, bt_mm, bt_range_cm, ref_mm=(0, 0, 0, 0), coordinates=0x00, up=False,
              bt_percent_good=100, sound_speed=1500) -> bytes:
-    """One PD0 ensemble. ``profile_mm`` (cells, 4) and ``bt_mm`` (4,) are the four stored values."""
+    """One PD0 ensemble. ``profile_mm`` (cells, 4), ``bt_mm`` and ``ref_mm`` (4,) are the stored values."""
     fixed = bytearray(59)
     struct.pack_into("<H", fixed, 0, 0x0000)
     fixed[2], fixed[3] = 16, 30                               # CPU firmware 16.30 (Workhorse)
@@ -102,6 +102,9 @@ def ensemble(number, when, *, profile_mm, bt_mm, bt_range_cm, coordinates=0x00, 
     bt[32:36] = bytes([200] * 4)
     bt[36:40] = bytes([150] * 4)
     bt[40:44] = bytes([bt_percent_good] * 4)
+    struct.pack_into("<3H", bt, 44, 10, 20, 60)               # reference layer: min 1 m, 2 … 6 m
+    struct.pack_into("<4h", bt, 50, *ref_mm)                  # its velocity per beam (or axis)
+    bt[58:62], bt[62:66], bt[66:70] = bytes([110] * 4), bytes([80] * 4), bytes([100] * 4)
     blocks = [bytes(fixed), bytes(var), vel, corr, echo, good, bytes(bt)]
     offsets, pos = [], 6 + 2 * len(blocks)
     for b in blocks:
@@ -116,25 +119,29 @@ START = (2026, 3, 1, 10, 0, 0, 50)  # 10:00:00.50 UTC
 #: The vehicle over ground (body FRD) and the water relative to the vehicle per cell.
 V_GROUND = np.array([1.5, 0.1, 0.05])
 U_WATER = np.array([[-1.4 - 0.02 * k, 0.2, -0.03] for k in range(N_CELLS)])
+U_LAYER = np.array([-1.3, 0.25, -0.02])  # the bottom-track block's water-mass (reference) layer
 
 
 def survey(n=8, mounting=(0.0, 0.0, 45.0), coordinates="beam", up=False, damage=None):
     """(bytes of a PD0 file, dict of what it encodes) for ``n`` one-second ensembles."""
     d = beam_directions(mounting)
-    blobs, truth = [], {"bt": [], "profile": []}
+    blobs, truth = [], {"bt": [], "profile": [], "ref": []}
     for k in range(n):
         v = V_GROUND + [0.01 * k, 0, 0]
         bt = beam_mm(-v, d)                                   # the sea floor relative to the instrument
         prof = np.array([beam_mm(u, d) for u in U_WATER])
+        ref = beam_mm(U_LAYER, d)                             # the water-mass layer relative to the instrument
         ranges = [1000, 1010, 990, 1005]
         if coordinates == "inst":                             # store X, Y, Z, error (mm/s) instead of beams
             bt = np.r_[rdi_axes_mm(-v, mounting), 0]
             prof = np.array([np.r_[rdi_axes_mm(u, mounting), 0] for u in U_WATER])
+            ref = np.r_[rdi_axes_mm(U_LAYER, mounting), 0]
         if damage:
-            bt, prof, ranges = damage(k, bt.copy(), prof.copy(), list(ranges))
+            bt, prof, ranges, ref = damage(k, bt.copy(), prof.copy(), list(ranges), ref.copy())
         truth["bt"].append(bt)
         truth["profile"].append(prof)
-        blobs.append(ensemble(k + 1, (*START[:5], k, START[6]), profile_mm=prof, bt_mm=bt, bt_range_cm=ranges,
+        truth["ref"].append(ref)
+        blobs.append(ensemble(k + 1, (*START[:5], k, START[6]), profile_mm=prof, bt_mm=bt, bt_range_cm=ranges, ref_mm=ref,
                               coordinates={"beam": 0x00, "inst": 0x08, "earth": 0x18}[coordinates], up=up))
     return b"".join(blobs), truth
 
@@ -201,6 +208,16 @@ def test_profile_and_water_track(dataset, beam_file):
     assert [wt["vx"][3], wt["vy"][3], wt["vz"][3]] == pytest.approx(layer, abs=2e-6)
 
 
+def test_water_track_from_the_reference_layer(dataset, beam_file):
+    _, truth = beam_file
+    wt = pd0_streams(dataset, pd0_map(water_track={"reference_layer": True}), None).columns["water_track"]
+    d = beam_directions((0.0, 0.0, 45.0))
+    expected = -solve(truth["ref"][5], d)                                     # the vehicle relative to the layer
+    assert [wt["vx"][5], wt["vy"][5], wt["vz"][5]] == pytest.approx(expected, abs=2e-6)       # float32 matrix
+    assert expected == pytest.approx(-U_LAYER, abs=2e-3)
+    assert wt["valid"].tolist() == [1.0] * 8
+
+
 @pytest.mark.parametrize("mounting", [(0.0, 0.0, -45.0), (0.0, 0.0, 135.0), (180.0, 0.0, 45.0)])
 def test_a_wrong_mounting_gives_a_wrong_velocity(dataset, mounting):
     # The same file read with another mounting is off by far more than the tolerance above:
@@ -242,7 +259,7 @@ def test_instrument_coordinates(tmp_path):
 
 
 def test_validity_comes_from_the_files_flags(tmp_path):
-    def damage(k, bt, prof, ranges):
+    def damage(k, bt, prof, ranges, ref):
         if k == 1:
             bt[2] = BAD                                       # one beam without bottom lock
         if k == 2:
@@ -251,7 +268,8 @@ def test_validity_comes_from_the_files_flags(tmp_path):
             prof[2, 0] = BAD                                  # cell 3 lost on beam 1
         if k == 4:
             prof[5, :] = BAD                                  # cell 6 lost entirely
-        return bt, prof, ranges
+            ref[1] = BAD                                      # and the reference layer on beam 2
+        return bt, prof, ranges, ref
 
     data, _ = survey(n=6, damage=damage)
     path = tmp_path / "flags.pd0"
@@ -263,6 +281,8 @@ def test_validity_comes_from_the_files_flags(tmp_path):
     valid = cols["adcp"]["valid"].reshape(6, N_CELLS)
     assert valid[3].tolist() == [1, 1, 0, 1, 1, 1] and valid[4].tolist() == [1, 1, 1, 1, 1, 0]
     assert np.isnan(cols["adcp"]["ux"].reshape(6, N_CELLS)[3, 2])
+    layer = pd0_streams(read_pd0(path), pd0_map(water_track={"reference_layer": True}), None).columns
+    assert layer["water_track"]["valid"].tolist() == [1, 1, 1, 1, 0, 1]
 
 
 # --------------------------------------------------------------------------- the command
@@ -382,7 +402,7 @@ def test_earth_coordinates_are_refused(tmp_path):
 @pytest.mark.parametrize("obj, expected", [
     ({"streams": {"dvl": {}}}, "pd0.mounting_rpy_deg is missing"),
     ({"pd0": {"mounting_rpy_deg": [0, 0]}, "streams": {"dvl": {}}}, "must be \\[roll, pitch, yaw\\]"),
-    ({"pd0": {"mounting_rpy_deg": [0, 0, 0]}, "streams": {"water_track": {}}}, "water_track.cells is missing"),
+    ({"pd0": {"mounting_rpy_deg": [0, 0, 0]}, "streams": {"water_track": {}}}, "needs exactly one of reference_layer"),
     ({"pd0": {"mounting_rpy_deg": [0, 0, 0]}, "streams": {"gps": {}}}, "unknown stream"),
     ({"pd0": {"mounting_rpy_deg": [0, 0, 0], "time_zero": "yesterday"}, "streams": {"dvl": {}}}, "ISO 8601"),
 ])

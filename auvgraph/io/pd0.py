@@ -28,8 +28,10 @@ as a bag DVL's): all zero for a down-looking DVL with beam 3 toward the nose. So
 Signs. RDI velocities are those of the water (profile) or of the sea floor (bottom
 track) relative to the instrument, so dvl.csv gets −v_bottom (the vehicle over
 ground), adcp.csv the profile as it is (water relative to the vehicle, FORMAT.md),
-and water_track.csv −(the mean of the reference-layer cells) (the vehicle relative
-to the water).
+and water_track.csv −(the water-mass layer's velocity) (the vehicle relative to the
+water): either the bottom-track block's reference layer, which dolfyn skips and
+:func:`reference_layer` reads from its documented bytes, or the mean of chosen
+profile cells.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ class PD0Map:
         return rotation_nb(*np.radians(self.mounting_rpy_deg))
 
 
-STREAM_KEYS = {"dvl": set(), "water_track": {"cells"}, "adcp": {"cells"}}
+STREAM_KEYS = {"dvl": set(), "water_track": {"cells", "reference_layer"}, "adcp": {"cells"}}
 
 
 def load_pd0_map(path: str | Path) -> PD0Map:
@@ -134,9 +136,13 @@ def parse_pd0_map(obj: dict, file: str | Path = "<map>") -> PD0Map:
         if bad:
             raise MapError(file, f"unknown key streams.{name}.{bad[0]}")
         cells = table.get("cells")
-        if name == "water_track" and cells is None:
-            raise MapError(file, "streams.water_track.cells is missing: [first, last] bins (from 1) "
-                                 "of the reference layer")
+        if name == "water_track":
+            layer = table.get("reference_layer", False)
+            if not isinstance(layer, bool):
+                raise MapError(file, "streams.water_track.reference_layer must be true or false")
+            if (cells is None) == (not layer):
+                raise MapError(file, "streams.water_track needs exactly one of reference_layer = true (the "
+                                     "bottom-track block's water-mass layer) or cells = [first, last] (profile bins)")
         if cells is not None and not (isinstance(cells, list) and len(cells) == 2
                                       and all(isinstance(c, int) and not isinstance(c, bool) for c in cells)
                                       and 1 <= cells[0] <= cells[1]):
@@ -218,6 +224,7 @@ def read_pd0(path: str | Path):
     data, starts = check_framing(path)
     from mhkit.dolfyn.io.rdi import read_rdi
 
+    velocity, good = reference_layer(data, starts)
     with tempfile.TemporaryDirectory(prefix="auvgraph-pd0-") as tmp:
         # The reader accepts an ensemble only when another header follows it: give the
         # last one a successor (a copy of itself) and stop it after len(starts).
@@ -231,7 +238,38 @@ def read_pd0(path: str | Path):
             raise BagImportError(path, f"the PD0 reader failed ({type(exc).__name__}: {exc})") from None
     if ds.sizes.get("time", 0) != len(starts):
         raise BagImportError(path, f"the PD0 reader returned {ds.sizes.get('time', 0)} of {len(starts)} ensembles")
+    if "vel_bt" in ds:
+        dims = ds["vel_bt"].dims
+        ds["vel_ref"] = (dims, velocity.astype(np.float32))
+        ds["prcnt_gd_ref"] = (dims, good)
     return ds
+
+
+def reference_layer(data: bytes, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(4, N) velocity (m/s, NaN for −32768) and (4, N) percent good of the bottom-track block's reference layer.
+
+    dolfyn skips these bytes; the documented bottom-track layout (data type 0600) holds
+    the water-mass layer's velocity per beam (or axis) at bytes 51-58 (int16 mm/s) and
+    its percent good at bytes 67-70. Ensembles without a bottom-track block get NaN / 0.
+    """
+    import struct
+
+    n = len(starts)
+    velocity = np.full((4, n), np.nan)
+    good = np.zeros((4, n), dtype=np.uint8)
+    for k, pos in enumerate(starts.tolist()):  # one header per ensemble; a handful of offsets each
+        length = int.from_bytes(data[pos + 2:pos + 4], "little")
+        count = data[pos + 5]
+        if 6 + 2 * count > length:
+            continue
+        for offset in struct.unpack_from(f"<{count}H", data, pos + 6):
+            at = pos + offset
+            if data[at:at + 2] == b"\x00\x06" and offset + 70 <= length:
+                raw = np.frombuffer(data, dtype="<i2", count=4, offset=at + 50)
+                velocity[:, k] = np.where(raw == -32768, np.nan, raw / 1000.0)
+                good[:, k] = np.frombuffer(data, dtype=np.uint8, count=4, offset=at + 66)
+                break
+    return velocity, good
 
 
 # --------------------------------------------------------------------------- conversion
@@ -268,6 +306,9 @@ def pd0_streams(ds, pd0map: PD0Map, t0_ns: int | None, file: str | Path = "<pd0>
     if coordinates not in SUPPORTED_COORDINATES:
         raise BagImportError(file, f"velocities are in {coordinates!r} coordinates; record the DVL in beam or "
                                    "instrument coordinates (EX00xxx or EX01xxx), which need no compass to undo")
+    n_beams = int(ds.attrs.get("n_beams", 4))
+    if n_beams not in (4, 5):  # a fifth (vertical) beam is read separately and not used here
+        raise BagImportError(file, f"the instrument has {n_beams} beams; only four-beam Janus heads are converted")
     M = np.asarray(ds["beam2inst_orientmat"].values, dtype=float)
     R = pd0map.mounting @ RDI_TO_INSTRUMENT          # body ← RDI instrument axes
     look_z = float((pd0map.mounting @ np.array([0.0, 0.0, 1.0]))[2])
@@ -310,7 +351,21 @@ def pd0_streams(ds, pd0map: PD0Map, t0_ns: int | None, file: str | Path = "<pd0>
         out.columns["dvl"] = dict(t=t, vx=vv[0], vy=vv[1], vz=vv[2], altitude=np.where(ok, altitude, np.nan),
                                   valid=ok.astype(float))
 
-    if "water_track" in pd0map.streams or "adcp" in pd0map.streams:
+    if pd0map.streams.get("water_track", {}).get("reference_layer"):
+        if "vel_ref" not in ds:
+            raise BagImportError(file, "has no bottom-track block (data type 0600) with a reference layer; "
+                                       "use streams.water_track.cells instead")
+        raw = np.asarray(ds["vel_ref"].values, dtype=float)           # (4, N), NaN = −32768
+        ok = ~np.isnan(raw).any(axis=0) if coordinates == "beam" else ~np.isnan(raw[:3]).any(axis=0)
+        if coordinates == "beam":
+            ok &= (np.asarray(ds["prcnt_gd_ref"].values) > 0).all(axis=0)
+        v_body = -(R @ _instrument_velocity(raw, coordinates, M))     # the vehicle relative to the layer
+        ok &= np.isfinite(v_body).all(axis=0)
+        vv = np.where(ok, v_body, np.nan)
+        out.columns["water_track"] = dict(t=t, vx=vv[0], vy=vv[1], vz=vv[2], valid=ok.astype(float))
+
+    profile_wanted = "adcp" in pd0map.streams or ("water_track" in pd0map.streams and "water_track" not in out.columns)
+    if profile_wanted:
         if "vel" not in ds:
             raise BagImportError(file, "has no water-profile velocities (data type 0100); remove [streams.water_track] "
                                        "and [streams.adcp] from the map")
@@ -327,7 +382,7 @@ def pd0_streams(ds, pd0map: PD0Map, t0_ns: int | None, file: str | Path = "<pd0>
                                            f"but the file has {n_cells} cells")
             return slice(first - 1, last)
 
-        if "water_track" in pd0map.streams:
+        if "water_track" in pd0map.streams and not pd0map.streams["water_track"].get("reference_layer"):
             layer = bins("water_track")
             ok = cell_ok[layer].all(axis=0)
             mean = -u_body[:, layer].mean(axis=1)                      # the vehicle relative to the layer

@@ -316,10 +316,11 @@ def pd0_streams(ds, pd0map: PD0Map, t0_ns: int | None, file: str | Path = "<pd0>
     if abs(look_z) > 0.5 and (orientation == "up") != (look_z < 0):
         raise BagImportError(file, f"the file says the transducer faces {orientation}, but pd0.mounting_rpy_deg "
                                    f"{list(pd0map.mounting_rpy_deg)} points it {'down' if look_z > 0 else 'up'}")
-    ns = ds["time"].values.astype("datetime64[ns]").astype(np.int64)
-    if np.isnat(ds["time"].values).any():
+    stamps = ds["time"].values.astype("datetime64[ns]")
+    if np.isnat(stamps).any():
         raise BagImportError(file, "an ensemble has an invalid real-time clock")
-    ns = np.round(ns / CLOCK_RESOLUTION_NS).astype(np.int64) * CLOCK_RESOLUTION_NS
+    # The reader goes through float seconds; the clock counts hundredths, so round to them.
+    ns = np.round(stamps.astype(np.int64) / CLOCK_RESOLUTION_NS).astype(np.int64) * CLOCK_RESOLUTION_NS
     step = np.diff(ns)
     if (step <= 0).any():
         k = int(np.flatnonzero(step <= 0)[0]) + 1

@@ -391,6 +391,19 @@ def test_bad_files_are_one_line_and_write_nothing(tmp_path, beam_file, capsys, s
     assert not out.exists() and not list(tmp_path.glob(".out*"))
 
 
+def test_clocks_that_run_backward_or_are_not_dates(tmp_path):
+    data, _ = survey(n=3)
+    size = len(data) // 3
+    path = tmp_path / "backward.pd0"
+    path.write_bytes(data[2 * size:] + data[:2 * size])                  # ensembles 3, 1, 2
+    with pytest.raises(BagImportError, match=r"the clock runs backward at ensemble 2 \("):
+        pd0_streams(read_pd0(path), pd0_map(), None, path)
+    data, _ = survey(n=61)                                               # the 61st ensemble says 10:00:60
+    path.write_bytes(data)
+    with pytest.raises(BagImportError, match="ensemble 61 has an invalid real-time clock"):
+        pd0_streams(read_pd0(path), pd0_map(), None, path)
+
+
 def test_earth_coordinates_are_refused(tmp_path):
     data, _ = survey(n=2, coordinates="earth")
     path = tmp_path / "earth.pd0"

@@ -39,9 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.set_defaults(func=run_pd0)
 
 
-def _print_report(report) -> None:
+def _print_report(report, unit: str = "message(s)") -> None:
     for r in report.rejected:
-        print(f"auvgraph import: rejected {r['rows']} {r['stream']} message(s) on {r['topic']}: {r['reason']}",
+        print(f"auvgraph import: rejected {r['rows']} {r['stream']} {unit} on {r['topic']}: {r['reason']}",
               file=sys.stderr)
     for note in report.notes:
         print(f"auvgraph import: {note}", file=sys.stderr)
@@ -64,7 +64,7 @@ def run_pd0(args: argparse.Namespace) -> int:
     from auvgraph.io.pd0 import import_pd0
 
     out, report = import_pd0(args.pd0, args.map, args.mission, args.out, overwrite=args.force, replace=args.replace)
-    _print_report(report)
+    _print_report(report, "row(s)")
     counts = ", ".join(f"{k} {v}" for k, v in report.counts.items())
     print(f"imported {args.pd0} into {args.mission}: wrote {out} ({counts})")
     return 0

@@ -318,7 +318,8 @@ def pd0_streams(ds, pd0map: PD0Map, t0_ns: int | None, file: str | Path = "<pd0>
                                    f"{list(pd0map.mounting_rpy_deg)} points it {'down' if look_z > 0 else 'up'}")
     stamps = ds["time"].values.astype("datetime64[ns]")
     if np.isnat(stamps).any():
-        raise BagImportError(file, "an ensemble has an invalid real-time clock")
+        k = int(np.flatnonzero(np.isnat(stamps))[0]) + 1
+        raise BagImportError(file, f"ensemble {k} has an invalid real-time clock (not a calendar date and time)")
     # The reader goes through float seconds; the clock counts hundredths, so round to them.
     ns = np.round(stamps.astype(np.int64) / CLOCK_RESOLUTION_NS).astype(np.int64) * CLOCK_RESOLUTION_NS
     step = np.diff(ns)

@@ -276,12 +276,11 @@ def reference_layer(data: bytes, starts: np.ndarray) -> tuple[np.ndarray, np.nda
 
 @dataclass
 class PD0Streams:
-    """The mission streams of one PD0 file: ``{"dvl": {"t": ..., "vx": ...}, ...}`` and what was decided."""
+    """The mission streams of one PD0 file: ``{"dvl": {"t": ..., "vx": ...}, ...}``, its coordinates and size."""
 
     columns: dict[str, dict[str, np.ndarray]]
     coordinates: str
     ensembles: int
-    notes: list = field(default_factory=list)
 
 
 def _instrument_velocity(v4: np.ndarray, coordinates: str, beam_to_inst: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ alternative that wins on spike-laden data (see tests/test_factors_imu.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import gtsam
 import numpy as np
@@ -220,30 +221,61 @@ def _first_within(cols: np.ndarray, held: np.ndarray, threshold: float, start: i
 
 
 def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 3.0,
-                axes=(0, 1, 2), min_scale: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Hampel identifier: reject samples far from the running median, in units of the running MAD.
+                axes=(0, 1, 2), min_scale: float = 1e-6, scale_quantile: float = 0.5,
+                fill: str = "median") -> tuple[np.ndarray, np.ndarray]:
+    """Hampel identifier: reject samples far from the running median, in units of a robust running scale.
 
     For each axis and a centred window of ``window`` samples (odd; at 25 Hz the
     default spans 2 s), the local level is the median m_i and the local scale is
-    s_i = 1.4826 · median_j |a_j − m_i| (the MAD, scaled to equal σ for Gaussian
-    noise). Sample i is rejected on that axis when |a_i − m_i| > n_sigmas · s_i and
-    replaced there by m_i. ``rejected`` flags samples rejected on any axis.
 
-    Why it is principled where the OR gate is not: the median and the MAD have a
-    50 % breakdown point, so the level and scale stay correct while fewer than half
-    of the samples in a window are spikes (the thesis saw up to 25 %; with 25 %
-    spikes a 25-sample window holds a majority of spikes with probability 3.4e-3,
-    a few times in every 4 minutes of 25 Hz data, a 51-sample one 6e-5); the
-    threshold is relative to the noise actually present rather than a fixed
-    0.25 m/s²; the test uses no sample-to-sample difference, so it neither rejects
-    the clean sample after a spike nor locks out after a genuine step (a step is
-    the median's own level within half a window); and a rejected sample is
-    replaced by the local level instead of a stale held value. ``min_scale``
-    (m/s²) keeps a noise-free signal from flagging rounding differences.
+        s_i = Q_q(|a_j − m_i|) / Φ⁻¹((1 + q) / 2),   q = ``scale_quantile``,
+
+    the q-quantile of the absolute deviations in the window, scaled to equal σ for
+    Gaussian noise (q = 0.5 is the classical MAD, s = 1.4826 · MAD). Sample i is
+    rejected when |a_i − m_i| > n_sigmas · s_i on any axis in ``axes``.
+
+    Why the graph uses the lower quartile (q = 0.25, ``GraphConfig.imu_gate_scale_quantile``)
+    and not the MAD (the default here, the classical identifier): the scale breaks
+    down when more than 1 − q of the window are spikes, so the MAD breaks at 50 %
+    and the quartile at 75 %. With 30 % spikes (issue 16's deep descents, 100 Hz,
+    a 51-sample window) a window holds a majority of spikes about once in a
+    thousand; the MAD then jumps to the spikes' own size and lets whole spikes
+    through: measured on gavia-deep-opposed (53 600 samples, 30 % spikes of σ 4
+    m/s²) 5 spikes above 0.3 m/s² passed with the MAD, 0 with the quartile. The
+    median level itself has a 50 % breakdown point (for spikes of random sign it
+    stays near the clean level well beyond that). The price of the quartile: its
+    estimate from one window is noisier, and next to a genuine step the samples of
+    the other side are flagged, so it needs a floor on the threshold (the graph's
+    ``imu_gate_floor_mps2``, 0.1 m/s²) and the interpolating fill, which makes a
+    wrongly rejected clean sample cost almost nothing.
+
+    Rejected samples (any axis) are replaced on every axis (a spike spoils the
+    whole sample) by ``fill``:
+
+    * ``"interpolate"`` (the graph's default): linear interpolation, in sample index, between
+      the nearest accepted samples before and after (the nearest one at the ends).
+      The window median lags a signal that curves within the window: at the
+      pitch-over of gavia-deep-opposed (surge acceleration −1.1 m/s² changing
+      within 0.5 s) median-filled samples were up to 2.7 m/s² off and the
+      gated record's 10 s means up to 0.011 m/s² off; interpolated, 0.0009
+      (the white noise's own 10 s mean is ~0.0005).
+    * ``"median"`` (the default here): the window median.
+
+    Why it is principled where the OR gate is not: the level and scale stay
+    correct while most samples in a window are clean; the threshold is relative
+    to the noise actually present rather than a fixed 0.25 m/s²; the test uses no
+    sample-to-sample difference, so it neither rejects the clean sample after a
+    spike nor locks out after a genuine step (a step is the median's own level
+    within half a window). ``min_scale`` (m/s²) keeps a noise-free signal from
+    flagging rounding differences.
 
     Vectorised with ``sliding_window_view`` (edges padded by reflection); memory
     is N·window floats per axis, processed in chunks.
     """
+    if not 0.0 < scale_quantile < 1.0:
+        raise ValueError(f"scale_quantile must be in (0, 1), not {scale_quantile!r}")
+    if fill not in ("interpolate", "median"):
+        raise ValueError(f"fill must be 'interpolate' or 'median', not {fill!r}")
     a = np.asarray(specific_force, dtype=float).reshape(-1, 3)
     n = len(a)
     if window % 2 == 0:
@@ -253,16 +285,28 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     if n == 0:
         return clean, np.zeros(0, dtype=bool)
     half = window // 2
+    rank = int(round(scale_quantile * (window - 1)))
+    to_sigma = 1.0 / NormalDist().inv_cdf(0.5 + 0.5 * scale_quantile)
     chunk = max(1, 4_000_000 // window)
+    medians = np.empty((n, 3))
     for axis in axes:
         x = np.pad(a[:, axis], half, mode="reflect" if n > half else "edge")
         windows = sliding_window_view(x, window)
         for start in range(0, n, chunk):
             w = windows[start:start + chunk]
             med = np.partition(w, half, axis=1)[:, half]
-            scale = 1.4826 * np.partition(np.abs(w - med[:, None]), half, axis=1)[:, half]
+            scale = to_sigma * np.partition(np.abs(w - med[:, None]), rank, axis=1)[:, rank]
             centre = a[start:start + len(w), axis]
-            bad = np.abs(centre - med) > n_sigmas * np.maximum(scale, min_scale)
-            flagged[start:start + len(w), axis] = bad
-            clean[start:start + len(w), axis] = np.where(bad, med, centre)
-    return clean, flagged.any(axis=1)
+            flagged[start:start + len(w), axis] = np.abs(centre - med) > n_sigmas * np.maximum(scale, min_scale)
+            medians[start:start + len(w), axis] = med
+    rejected = flagged.any(axis=1)
+    if not rejected.any():
+        return clean, rejected
+    good = np.flatnonzero(~rejected)
+    bad = np.flatnonzero(rejected)
+    for axis in range(3):
+        if fill == "interpolate" and good.size:
+            clean[bad, axis] = np.interp(bad, good, a[good, axis])
+        elif axis in axes:
+            clean[bad, axis] = medians[bad, axis]
+    return clean, rejected

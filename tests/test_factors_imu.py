@@ -235,3 +235,87 @@ def test_or_gate_is_fast_on_a_long_mission():
     or_gate(measured)
     elapsed = time.perf_counter() - start
     assert elapsed < 0.5, elapsed
+
+
+def burst_of_spikes(seed=16, n=3000, rate=100.0):
+    """100 Hz specific force: white noise 0.01 m/s², spikes N(0, 4²) on 10 % of the
+    samples and, from sample 1500, a 0.5 s burst with 34 spikes in 51 samples (a
+    window of the graph's Hampel gate with a majority of spikes, as the deep descents
+    of issue 16 have about once in a thousand windows at 30 % spikes)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    true = np.stack([0.3 * np.sin(2 * np.pi * t / 30.0), np.zeros(n), np.full(n, -9.81)], axis=1)
+    measured = true + 0.01 * rng.standard_normal((n, 3))
+    spikes = rng.random(n) < 0.10
+    spikes[1500:1551] = False
+    spikes[1500 + rng.choice(51, 34, replace=False)] = True
+    measured[spikes] += 4.0 * rng.standard_normal((int(spikes.sum()), 3))
+    return true, measured, spikes
+
+
+GRAPH_GATE = dict(window=51, n_sigmas=4.0, min_scale=0.1 / 4.0)   # GraphConfig's gate at 100 Hz
+
+
+def test_hampel_quartile_scale_survives_a_window_with_a_majority_of_spikes():
+    true, measured, spikes = burst_of_spikes()
+    big = spikes & (np.abs(measured - true).max(axis=1) > 0.3)
+    _, rej_mad = hampel_gate(measured, scale_quantile=0.5, **GRAPH_GATE)
+    _, rej_q25 = hampel_gate(measured, scale_quantile=0.25, **GRAPH_GATE)
+    # the MAD's 50 % breakdown: inside the burst the scale jumps to the spikes' size
+    missed_mad = big & ~rej_mad
+    assert missed_mad.sum() >= 3 and np.all((np.flatnonzero(missed_mad) >= 1475) & (np.flatnonzero(missed_mad) < 1576))
+    # the lower quartile breaks down only beyond 75 % spikes: every spike > 0.3 m/s² caught
+    assert not (big & ~rej_q25).any()
+    # and no clean sample is rejected (the 0.1 m/s² floor is 10 σ of the white noise)
+    assert not (rej_q25 & ~spikes).any()
+
+
+def test_hampel_interpolating_fill_follows_a_curved_signal_the_median_lags():
+    # a 1.2 m/s² surge pulse of 0.4 s (a pitch-over), 30 % spikes: the velocity error
+    # the gated record integrates to. Median fill: 0.020 m/s; interpolated: 0.002 m/s
+    # (the white noise alone integrates to ~0.01·√20 s·0.01 = 0.0004 m/s).
+    rate, n = 100.0, 2000
+    t = np.arange(n) / rate
+    true = np.zeros((n, 3))
+    true[:, 2] = -9.81
+    true[:, 0] = -1.2 * np.exp(-(((t - 10.0) / 0.4) ** 2))
+    rng = np.random.default_rng(5)
+    measured = true + 0.01 * rng.standard_normal((n, 3))
+    spikes = rng.random(n) < 0.3
+    measured[spikes] += 4.0 * rng.standard_normal((int(spikes.sum()), 3))
+    errors = {}
+    for fill in ("median", "interpolate"):
+        clean, rejected = hampel_gate(measured, scale_quantile=0.25, fill=fill, **GRAPH_GATE)
+        assert np.array_equal(rejected, spikes)
+        errors[fill] = abs(np.sum(clean[:, 0] - true[:, 0]) / rate)
+    assert errors["median"] > 0.015, errors
+    assert errors["interpolate"] < 0.004, errors
+    # a rejected sample is replaced on every axis by its accepted neighbours' line
+    clean, rejected = hampel_gate(measured, scale_quantile=0.25, fill="interpolate", **GRAPH_GATE)
+    i = int(np.flatnonzero(rejected[1:-1] & ~rejected[:-2] & ~rejected[2:])[0]) + 1
+    np.testing.assert_allclose(clean[i], 0.5 * (measured[i - 1] + measured[i + 1]))
+
+
+def test_hampel_gate_options_are_checked():
+    a = np.zeros((100, 3))
+    with pytest.raises(ValueError, match="scale_quantile"):
+        hampel_gate(a, scale_quantile=1.0)
+    with pytest.raises(ValueError, match="fill"):
+        hampel_gate(a, fill="hold")
+
+
+def test_graph_gate_uses_the_configured_scale_and_fill():
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.streams import imu as imu_stream
+
+    true, measured, spikes = burst_of_spikes()
+    big = spikes & (np.abs(measured - true).max(axis=1) > 0.3)
+    _, rejected = imu_stream.gate(measured, 100.0, GraphConfig())
+    assert not (big & ~rejected).any()
+    _, rejected_mad = imu_stream.gate(measured, 100.0, GraphConfig(imu_gate_scale_quantile=0.5,
+                                                                   imu_gate_fill="median"))
+    assert (big & ~rejected_mad).sum() >= 3
+    with pytest.raises(ValueError, match="imu_gate_fill"):
+        GraphConfig(imu_gate_fill="hold").validate()
+    with pytest.raises(ValueError, match="imu_gate_scale_quantile"):
+        GraphConfig(imu_gate_scale_quantile=0.0).validate()

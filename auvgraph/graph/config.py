@@ -55,6 +55,11 @@ class GraphConfig:
     imu_gate_floor_mps2: float = 0.1       # Hampel gate: never reject a deviation below this (m/s²):
                                            # with a quiet IMU the MAD is ~0.01 m/s² and the curvature
                                            # of a real pitch manoeuvre would otherwise be clipped
+    imu_gate_scale_quantile: float = 0.25  # Hampel gate: the scale is this quantile of the window's absolute
+                                           # deviations (0.5: the MAD, breaks down at 50 % spikes; 0.25: at 75 %)
+    imu_gate_fill: str = "interpolate"     # Hampel gate: a rejected sample is interpolated between its accepted
+                                           # neighbours ("interpolate") or set to the window median ("median");
+                                           # see factors.imu.hampel_gate and docs/reliability.md, "Deep descents"
 
     # --- IMU (body axes) ---------------------------------------------------
     accel_noise_density: float = 3.5e-3    # m/s²/√Hz
@@ -154,6 +159,10 @@ class GraphConfig:
             raise ValueError("layer_thickness_m must be positive")
         if self.imu_gate not in ("robust", "thesis", "none"):
             raise ValueError(f"imu_gate must be 'robust', 'thesis' or 'none', not {self.imu_gate!r}")
+        if not 0.0 < self.imu_gate_scale_quantile < 1.0:
+            raise ValueError("imu_gate_scale_quantile must be in (0, 1)")
+        if self.imu_gate_fill not in ("interpolate", "median"):
+            raise ValueError(f"imu_gate_fill must be 'interpolate' or 'median', not {self.imu_gate_fill!r}")
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float) and not np.isfinite(v):

@@ -6,7 +6,8 @@ Checks:
   judges a sample against the median of a centred window of
   ``imu_gate_window_s``, so it decides with a fixed latency of half that window
   (0.25 s by default); the OR gate of the thesis compares consecutive samples
-  (latency one sample). Rejected samples are held at the last accepted value.
+  (latency one sample). The Hampel gate interpolates a rejected sample between its
+  accepted neighbours (``imu_gate_fill``); the OR gate holds the last accepted value.
 * gaps: an interval longer than ``FaultChecks.imu_gap_s`` (and 10 median
   intervals of the samples so far) is bridged by a zero-acceleration segment with
   inflated noise (:func:`gap_bridge`); decided when the sample after the gap arrives.
@@ -56,7 +57,8 @@ def gate(specific_force: np.ndarray, rate_hz: float, config) -> tuple[np.ndarray
     if config.imu_gate == "thesis":
         return imu.or_gate(specific_force, threshold=config.imu_gate_threshold)
     return imu.hampel_gate(specific_force, window=gate_window(rate_hz, config), n_sigmas=config.imu_gate_n_sigmas,
-                           min_scale=config.imu_gate_floor_mps2 / config.imu_gate_n_sigmas)
+                           min_scale=config.imu_gate_floor_mps2 / config.imu_gate_n_sigmas,
+                           scale_quantile=config.imu_gate_scale_quantile, fill=config.imu_gate_fill)
 
 
 def gate_reports(t: np.ndarray, rejected: np.ndarray, config) -> list[dict]:

@@ -212,3 +212,19 @@ def test_faults_in_the_stream_are_decided_causally(tamar):
     assert found and min(r["t0"] for r in found) <= 52.0 and max(r["t1"] for r in found) >= 69.0
     # a ping on its own at once, a run on its means after 3 pings (1 Hz)
     assert all(r["decided_t"] <= r["t0"] + 3.0 + nav.latency_s for r in found)
+
+
+def test_the_navigators_attitude_slerp_is_the_batch_one():
+    """slerp_rotations (two rows per query) gives rotations_at's rotations, wrapped headings and
+    times outside the rows (held) included, to rounding."""
+    from auvgraph.graph.keyframes import rotations_at
+    from auvgraph.graph.navigator import slerp_rotations
+
+    rng = np.random.default_rng(5)
+    t_att = np.cumsum(rng.uniform(0.01, 0.05, 200))
+    roll, pitch = rng.normal(0.0, 0.3, 200), rng.normal(0.0, 0.3, 200)
+    yaw = np.angle(np.exp(1j * np.cumsum(rng.normal(0.0, 0.8, 200))))   # jumps across ±π
+    t = np.r_[rng.uniform(t_att[0] - 1.0, t_att[-1] + 1.0, 500), t_att[:20]]
+    got = slerp_rotations(t_att, roll, pitch, yaw, t)
+    np.testing.assert_allclose(got, rotations_at(t_att, roll, pitch, yaw, t), atol=1e-12)
+    np.testing.assert_allclose(got @ got.transpose(0, 2, 1), np.broadcast_to(np.eye(3), got.shape), atol=1e-12)

@@ -75,6 +75,11 @@ LATENCY_S = 1.1
 INPUT_STREAMS = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp")
 #: Seconds of history the fixed-lag navigator keeps beyond the lag (gate windows, model inputs).
 HISTORY_MARGIN_S = 30.0
+#: iSAM2 checks which rotations to relinearise every this many updates (GTSAM's default; the
+#: per-type thresholds of :data:`auvgraph.graph.online.RELINEARIZE_THRESHOLDS` apply then). Checking
+#: at every update cost ~1 ms of CPU per keyframe (median; p99 ~2.5 ms) on bluewater-1h, and the
+#: causal error against truth moved by 3 mm (first 1500 s: mean 1.584 → 1.587 m, max 4.21 m both).
+RELINEARIZE_SKIP = 10
 #: Handover period of the fixed-lag engine (as :func:`auvgraph.graph.online.solve_online`).
 HANDOVER_PERIOD_S = 120.0
 
@@ -132,6 +137,69 @@ class _Buffer:
             self.offset += i
 
 
+def _quaternions_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(N,4) unit quaternions [w, x, y, z] of R_nb = R_z(yaw) R_y(pitch) R_x(roll)."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    return np.column_stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+                            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])
+
+
+def slerp_rotations(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
+                    t: np.ndarray) -> np.ndarray:
+    """R_nb (N,3,3) at ``t`` by slerp between the two attitude rows around each time.
+
+    The same rotations as :func:`auvgraph.graph.keyframes.rotations_at` (the shortest
+    arc between consecutive rows, times outside the rows held at the end ones), from
+    the two rows each query needs only: a keyframe asks for a few times among ~100
+    rows, where building a SciPy interpolator over all of them cost ~0.4 ms.
+    """
+    t_att = np.asarray(t_att, dtype=float)
+    tq = np.clip(np.asarray(t, dtype=float).reshape(-1), t_att[0], t_att[-1])
+    if len(t_att) < 2:
+        i = np.zeros(len(tq), dtype=np.int64)
+        j, f = i, np.zeros(len(tq))
+    else:
+        i = np.clip(np.searchsorted(t_att, tq, side="right") - 1, 0, len(t_att) - 2)
+        j = i + 1
+        f = (tq - t_att[i]) / (t_att[j] - t_att[i])
+    ij = np.concatenate([i, j])
+    q = _quaternions_zyx(np.asarray(roll)[ij], np.asarray(pitch)[ij], np.asarray(yaw)[ij])
+    q0, q1 = q[:len(i)], q[len(i):]
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0.0, -q1, q1)   # the shortest arc
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-9
+    sin_t = np.where(small, 1.0, np.sin(theta))
+    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
+    w1 = np.where(small, f, np.sin(f * theta) / sin_t)
+    qq = w0[:, None] * q0 + w1[:, None] * q1
+    qq /= np.linalg.norm(qq, axis=1)[:, None]
+    w, x, y, z = qq.T
+    R = np.empty((len(qq), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+@dataclass
+class _StreamLayout(Layout):
+    """The handlers' Layout with the attitude slerp of :func:`slerp_rotations` (same rotations)."""
+
+    def rotations(self, t) -> np.ndarray:
+        ta, roll, pitch, yaw = self.attitude
+        return slerp_rotations(ta, roll, pitch, yaw, t)
+
+
 @dataclass
 class Estimate:
     """What the navigator knows now (NED metres, m/s; covariances NED)."""
@@ -185,7 +253,8 @@ class Navigator:
         self.causal_p = np.empty((cap, 3))
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
-        self.latency_ms = np.empty(cap)
+        self.latency_ms = np.empty(cap)     # wall time of each keyframe's commit
+        self.cpu_ms = np.empty(cap)         # its CPU time (this thread; what a loaded machine does not inflate)
         self.final_p = np.full((cap, 3), np.nan)   # fixed lag: each keyframe's estimate when it left the window
         self.final_v = np.full((cap, 3), np.nan)
         self._vm = np.full((cap, 3), np.nan)   # the model's body velocity at each keyframe (NaN: none)
@@ -196,6 +265,7 @@ class Navigator:
         self._next_grid = 0
         self._last_anchor = -np.inf
         self._newest_anchor_row = -np.inf
+        self._due = -np.inf   # no keyframe can be committed before this time (see _advance_view)
         self._open: dict[str, dict] = {}
         self._last_emitted_t = -np.inf
         self._usage: dict = {}
@@ -236,6 +306,8 @@ class Navigator:
             buf.append(row)
         if stream in ("gps", "dvl"):
             self._newest_anchor_row = max(self._newest_anchor_row, float(row[0]))
+            if row[0] < self._due:
+                self._due = -np.inf  # an anchor earlier than the keyframe expected next
         if stream in ("imu", "attitude"):
             self._trigger = (float(row[0]), INPUT_STREAMS.index(stream))
             self._advance()
@@ -282,6 +354,8 @@ class Navigator:
             if limit < self._t0 + (1.0 / self.config.keyframe_rate_hz) * self._next_grid and \
                     self._newest_anchor_row <= t_last:
                 return  # before the next grid point, and no GPS / DVL row since the last keyframe
+            if limit < self._due:
+                return  # before the next keyframe found by the last search
         try:
             self._limit_view(final)
             self._advance_view(h, final)
@@ -334,6 +408,10 @@ class Navigator:
             if nxt > limit + 1e-12:
                 if final and limit - t_last > 1e-9:
                     self._commit(limit)  # the end of the span is a keyframe
+                # nothing is due before nxt unless an anchor row arrives before it; rows already
+                # held but not visible to this commit (later than its trigger) count as arrivals
+                self._due = min([nxt] + [float(b.data[b.vis, 0]) for name, b in self.buffers.items()
+                                         if name in ("gps", "dvl") and b.vis is not None and b.vis < b.n])
                 return
             if anchor is not None and nxt == anchor:
                 self._last_anchor = anchor
@@ -345,7 +423,7 @@ class Navigator:
         cfg = self.config
         self.layers = LayerStates(cfg)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
-        params = online_solver.isam2_params(None, 1, online_solver.WILDFIRE_THRESHOLD_FULL)
+        params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
         self.smoother = online_solver._Smoother(params, self.lag_s, engine, HANDOVER_PERIOD_S if self.lag_s else 0.0)
         self.step = online_solver.OnlineStep(self.smoother, self.sigma_every, self.rejected)
@@ -363,7 +441,7 @@ class Navigator:
         if self.K < len(self._t_kf):
             return
         for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
-                     "causal_s", "latency_ms"):
+                     "causal_s", "latency_ms", "cpu_ms"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
                 np.empty((2 * len(a),) + a.shape[1:], dtype=a.dtype)
@@ -376,14 +454,14 @@ class Navigator:
         att = self.buffers["attitude"]
         t_prev = self._t_kf[K - 2] if K > 1 else self._t_kf[0] - 1.0
         s = att.between(t_prev - 1.0, self._t_kf[K - 1] + 1.0, before=2, after=2)
-        return Layout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
+        return _StreamLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
                       config=self.config, state_of=self.layers.state_of, usage=self._usage)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         cfg = self.config
         self._grow()
         k = self.K
@@ -476,6 +554,7 @@ class Navigator:
         adcp_stream.emit(self.book, lay, grp)
         self._update(k, t_k, values, mark)
         self.latency_ms[k] = 1e3 * (time.perf_counter() - start)
+        self.cpu_ms[k] = 1e3 * (time.thread_time() - cpu_start)
         if self.lag_s is not None:
             # bounded memory: the rows, factors and preintegrations of the past are not kept
             for b in self.buffers.values():
@@ -490,7 +569,8 @@ class Navigator:
         imu = self.buffers["imu"]
         t0, t1 = self._t_kf[k - 1], self._t_kf[k]
         half_w = imu_stream.gate_latency_s(cfg) + 0.1
-        win = imu.between(t0 - half_w - 0.5, t1 + half_w, before=1, after=1)
+        # the samples of the interval and the gate's half window on either side (all it needs)
+        win = imu.between(t0 - half_w, t1 + half_w, before=1, after=1)
         t = imu.t[win]
         f_clean, rej = imu_stream.gate(imu.data[win, 1:4], 1.0 / float(np.median(np.diff(t))), cfg)
         w = imu.data[win, 4:7]

@@ -1,0 +1,168 @@
+"""Onboard benchmark: the streaming navigator row by row, everything per keyframe included.
+
+What is timed is what a vehicle pays: every row of the mission pushed into
+:class:`auvgraph.graph.navigator.Navigator` in arrival order, and for each
+keyframe its whole commit (the stream handlers' assembly and checks, the model's
+ODE step, the prediction, the iSAM2 update and the estimate read-out;
+``sigma_every=0`` as onboard, where the covariance is read when asked for).
+
+Figures (``main() -> dict``), each with its target (issues 15 and 18):
+
+* ``bluewater-1h`` full iSAM2 and 30 s fixed lag: per-keyframe wall time median /
+  p99 / max (target p99 ≤ 10 ms; ≤ 7 ms on the development machine), the same
+  in CPU time of the thread (what a shared, loaded machine does not inflate), the
+  CPU used at real time by the whole push loop, rows between keyframes included,
+  as % of one core (the mission's IMU is 100 Hz; target ≤ 10 %), and the resident
+  memory at 10 % of the run and at its end (fixed lag: growth ≤ 10 %).
+* ``before``: the same runs with the navigator of :data:`BASELINE_REV` (exported
+  with ``git archive`` into a temporary directory and run there), taken in the
+  same run of the benchmark, alternating with the current code, so both see the
+  same machine.
+* ``survey-8h`` (``--survey``, about 10 minutes): the 30 s fixed lag over the
+  simulated 8 h day (57 600 keyframes): latency and the resident memory from 10 %
+  of the day to its end (target ≤ 10 % growth).
+
+Each run is a fresh interpreter (its memory figures are its own). Run:
+``python -m benchmarks online`` (bluewater-1h, before and after), ``python -m
+benchmarks.online [--survey] [--no-baseline] [--baseline REV] [--until SECONDS]
+[--mission DIR]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = "bluewater-1h"
+LAG_S = 30.0
+#: The navigator before the per-keyframe work of issue 15's closing (the commit it started from).
+BASELINE_REV = "ba7a02f"
+TARGETS = {"p99_ms": 10.0, "p99_ms_dev_machine": 7.0, "cpu_pct_real_time": 10.0, "fixed_lag_rss_growth_pct": 10.0}
+
+#: One run, in a fresh interpreter whose working directory is the code under test (``-c``
+#: puts it first on sys.path). Argv: mission directory, lag (0: full iSAM2), end time (0: all).
+_RUNNER = r'''
+import json, os, sys, time
+import numpy as np
+from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.navigator import Navigator, mission_rows
+from auvgraph.io.mission import load_mission
+from auvgraph.methods import SmoothOptions
+from auvgraph.model.modelfile import gavia_baseline
+
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+mission = load_mission(sys.argv[1])
+lag = float(sys.argv[2]) or None
+t_end = float(sys.argv[3]) or np.inf
+model = gavia_baseline()
+options = SmoothOptions(online=True, fixed_lag_s=lag)
+config = GraphConfig.from_mission(mission, options, model)
+nav = Navigator(model, config, lag_s=lag, sigma_every=0, manifest=mission.manifest, options=options)
+wall, cpu, rss = [], [], []
+commit = nav._commit
+
+def timed(t_k):
+    w, c = time.perf_counter(), time.thread_time()
+    commit(t_k)
+    cpu.append(1e3 * (time.thread_time() - c))
+    wall.append(1e3 * (time.perf_counter() - w))
+    if len(wall) % 50 == 1:
+        rss.append((len(wall), rss_mb()))
+
+nav._commit = timed
+rows = [r for r in mission_rows(mission) if r[0] <= t_end]
+span = rows[-1][0] - rows[0][0]
+del mission
+w0, c0 = time.perf_counter(), time.process_time()
+for t, name, values in rows:
+    nav.push(name, t, values)
+loop_wall, loop_cpu = time.perf_counter() - w0, time.process_time() - c0
+wall, cpu = np.array(wall), np.array(cpu)
+n = np.array([r[0] for r in rss])
+mb = np.array([r[1] for r in rss])
+early = int(np.searchsorted(n, len(wall) // 10))
+out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
+       "median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
+       "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
+       "cpu_max_ms": float(cpu.max()), "cpu_pct_real_time": 100.0 * loop_cpu / span,
+       "rss_at_10pct_mb": float(mb[early]), "rss_at_end_mb": float(mb[-1]),
+       "rss_growth_pct": float(100.0 * (mb[-1] - mb[early]) / mb[early]),
+       "load_average": os.getloadavg()[0]}
+print(json.dumps(out))
+'''
+
+
+def run(code_root: Path, mission_dir: Path, lag_s: float | None, until_s: float = 0.0) -> dict:
+    """One navigator run of ``mission_dir`` with the code in ``code_root``, in its own interpreter."""
+    env = {**os.environ, "PYTHONPATH": str(code_root), "RERUN_ANALYTICS": "0"}
+    done = subprocess.run([sys.executable, "-c", _RUNNER, str(mission_dir), str(lag_s or 0.0), str(until_s)],
+                          cwd=code_root, env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def export(rev: str, into: Path) -> Path:
+    """The package as it was at ``rev`` (``git archive``), for the before figures."""
+    into.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "auvgraph", "factors"],
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
+
+
+def _simulated(name: str, into: Path) -> Path:
+    from auvgraph.io.mission import write_mission
+    from auvgraph.sim.scenarios import simulate_scenario
+
+    path = into / name
+    write_mission(simulate_scenario(name), path)
+    return path
+
+
+def _row(label: str, r: dict) -> str:
+    return (f"| {label} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} / {r['max_ms']:.0f} | "
+            f"{r['cpu_median_ms']:.2f} / {r['cpu_p99_ms']:.2f} / {r['cpu_max_ms']:.0f} | "
+            f"{r['cpu_pct_real_time']:.2f} % | {r['rss_at_10pct_mb']:.0f} → {r['rss_at_end_mb']:.0f} MB "
+            f"({r['rss_growth_pct']:+.1f} %) | {r['load_average']:.1f} |")
+
+
+def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: float = 0.0,
+         mission_dir: Path | None = None) -> dict:
+    out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
+    lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
+             "(one core) | RSS 10 % → end | load |", "|---|---|---|---|---|---|"]
+    with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:
+        tmp = Path(tmp)
+        mission = mission_dir or _simulated(SCENARIO, tmp)
+        before_root = None
+        if baseline:  # a revision, or a directory holding the package as it was
+            before_root = Path(baseline) if Path(baseline).is_dir() else export(baseline, tmp / "before")
+        for mode, lag in (("isam2", None), ("fixed_lag", LAG_S)):
+            # before and after back to back, so that both see the same machine
+            if before_root is not None:
+                out.setdefault("before", {})[mode] = r = run(before_root, mission, lag, until_s)
+                lines.append(_row(f"{SCENARIO} {mode}, before ({baseline})", r))
+            out[mode] = r = run(ROOT, mission, lag, until_s)
+            lines.append(_row(f"{SCENARIO} {mode}", r))
+        if survey:
+            day = _simulated("survey-8h", tmp)
+            out["survey_8h_fixed_lag"] = r = run(ROOT, day, LAG_S)
+            lines.append(_row("survey-8h fixed_lag", r))
+    print("\n".join(lines))
+    return out
+
+
+if __name__ == "__main__":
+    argv = sys.argv[1:]
+    rev = None if "--no-baseline" in argv else (argv[argv.index("--baseline") + 1] if "--baseline" in argv
+                                                 else BASELINE_REV)
+    until = float(argv[argv.index("--until") + 1]) if "--until" in argv else 0.0
+    given = Path(argv[argv.index("--mission") + 1]) if "--mission" in argv else None  # bluewater-1h written before
+    print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given), indent=2))

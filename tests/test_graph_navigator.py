@@ -228,3 +228,27 @@ def test_the_navigators_attitude_slerp_is_the_batch_one():
     got = slerp_rotations(t_att, roll, pitch, yaw, t)
     np.testing.assert_allclose(got, rotations_at(t_att, roll, pitch, yaw, t), atol=1e-12)
     np.testing.assert_allclose(got @ got.transpose(0, 2, 1), np.broadcast_to(np.eye(3), got.shape), atol=1e-12)
+
+
+def test_fixed_lag_writes_the_current_profile(descent, monkeypatch):
+    """Fixed lag: currents.csv holds every layer the batch reports, those marginalised as they
+    left the window; each within 3 σ of the truth, and the layers still in the window at the end
+    (after the bottom lock) within 0.02 m/s of the batch. A handover every 10 s, 5 s lag."""
+    from auvgraph.graph import navigator
+    from auvgraph.graph.smoother import solve_problem
+
+    mission, truth, mv = descent
+    monkeypatch.setattr(navigator, "HANDOVER_PERIOD_S", 10.0)
+    nav = _streamed(mission, mv, lag_s=5.0)
+    result = nav.finish(mission)
+    assert nav.smoother.handovers >= 3 and len(nav.left_currents) > 5
+    batch = solve_problem(mission, build_graph(mission, None, _config(mission), model_velocity_body=mv)).currents
+    cur = result.currents
+    np.testing.assert_allclose(cur["depth"], batch["depth"])
+    c_true = truth["current"](cur["depth"])
+    for i, c in enumerate(("cn", "ce")):
+        assert np.all(np.abs(cur[c] - c_true[:, i]) < 3.0 * cur[f"sigma_{c}"])
+    deep = cur["depth"] > 15.0
+    assert deep.sum() >= 5
+    for c in ("cn", "ce"):
+        np.testing.assert_allclose(cur[c][deep], batch[c][deep], atol=0.02)

@@ -62,7 +62,7 @@ from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.graph.streams import gps as gps_stream
 from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import water_track as water_track_stream
-from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Mission, Table
+from auvgraph.io.tables import CURRENT_COLUMNS, STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
 from factors.keys import B, C, V, X
 
@@ -433,6 +433,7 @@ class Navigator:
         self.adcp_taken: set = set()
         self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
         self.oldest_kept = 0
+        self.left_currents: dict[int, tuple] = {}   # fixed lag: layer states marginalised, (estimate, covariance)
         self.prev_nav = None
         self.prev_bias = gtsam.imuBias.ConstantBias()
         self._commit(self._t0)
@@ -810,6 +811,45 @@ class Navigator:
             self.final_p[self.oldest_kept] = sm.last_estimate.atPose3(X(self.oldest_kept)).translation()
             self.final_v[self.oldest_kept] = sm.last_estimate.atVector(V(self.oldest_kept))
             self.oldest_kept += 1
+        # the layer states the handover marginalised, as they left the window (fixed lag's currents.csv)
+        self.left_currents.update(sm.left_currents)
+        sm.left_currents.clear()
+
+    def layer_currents(self, epoch: int | None = None, sigmas: bool = True) -> list[tuple]:
+        """[(depth, cn, ce, sigma_cn, sigma_ce)] per layer used so far, shallowest first.
+
+        Per layer its state used by the most factors (as the batch reports it; ``epoch``: the
+        states of that epoch only), read from the smoother if it still holds the state, else
+        as it left the fixed-lag window. ``sigmas`` False: NaN sigmas (no marginals computed)."""
+        if not self._started:
+            return []
+        engine = self.smoother.engine
+        best: dict[int, int] = {}
+        for i, st in enumerate(self.layers.states):
+            if epoch is not None and self.layers.epoch[i] != epoch:
+                continue
+            j = self.layers.layer[i]
+            if j not in best or self._usage.get(st, 0) > self._usage.get(best[j], 0):
+                best[j] = st
+        out = []
+        for j in sorted(best):
+            key = C(best[j])
+            if engine.valueExists(key):
+                c = np.asarray(engine.calculateEstimateVector(key))
+                cov = np.full((3, 3), np.nan)
+                if sigmas:
+                    try:
+                        cov = np.asarray(engine.marginalCovariance(key))
+                    except RuntimeError:
+                        pass
+            elif key in self.left_currents:
+                c, cov = self.left_currents[key]
+            else:
+                continue
+            sig = np.sqrt(np.maximum(np.diag(cov)[:2], 0.0)) if np.all(np.isfinite(cov)) else np.full(2, np.nan)
+            depth = float(current_layers.layer_centre_depth(np.array([j]), self.config.layer_thickness_m)[0])
+            out.append((depth, float(c[0]), float(c[1]), float(sig[0]), float(sig[1])))
+        return out
 
     # ---- output ---------------------------------------------------------------------
     def estimate(self) -> Estimate | None:
@@ -917,7 +957,7 @@ class Navigator:
             summary = {"method": "graph-online", "keyframes": int(K), "notes": [], "rejected": list(self.rejected),
                        "status": "ok", "reasons": []}
             result = Result(trajectory=smoother.trajectory_table(self._t_kf[ks], P, Vv, cov),
-                            currents=Table.from_arrays("currents", depth=[], cn=[], ce=[], sigma_cn=[], sigma_ce=[]),
+                            currents=_currents_table(self.layer_currents()),
                             summary=summary, diagnostics={})
             if mission is not None:
                 # the verdict's trajectory checks (finite states, plausible speeds, sane sigmas)
@@ -935,6 +975,11 @@ class Navigator:
         result.extra_tables["causal.csv"] = self.causal_table()
         result.diagnostics["latency_ms"] = lat.copy()
         return result
+
+
+def _currents_table(rows: list[tuple]) -> Table:
+    arr = np.array(rows, dtype=float).reshape(-1, 5)
+    return Table.from_arrays("currents", **dict(zip(CURRENT_COLUMNS, arr.T)))
 
 
 @dataclass

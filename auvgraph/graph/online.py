@@ -314,6 +314,9 @@ class _Smoother:
         self.t_start: float | None = None              # handover: time the engine's window starts
         self.handovers = 0
         self.last_estimate: gtsam.Values | None = None  # handover: the estimate the window was restarted at
+        # handover: the current-layer states the restart dropped, {key: (estimate, marginal covariance)}
+        # (the driver takes them, e.g. the fixed-lag navigator's currents.csv)
+        self.left_currents: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.engine = self._new()
 
     def _new(self):
@@ -437,6 +440,13 @@ class _Smoother:
                 g = marginal.at(i)
                 if g is not None and not g.empty():
                     graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
+        for key in dropped:
+            if chr(gtsam.Symbol(key).chr()) == "c":
+                try:
+                    cov = np.asarray(self.engine.marginalCovariance(key))
+                except UPDATE_ERRORS:
+                    cov = np.full((3, 3), np.nan)
+                self.left_currents[key] = (np.asarray(estimate.atVector(key)), cov)
         self.engine = gtsam.ISAM2(self.params)
         self.accepted = gtsam.NonlinearFactorGraph()
         self.update(graph, _subset(estimate, kept), {}, track=False)

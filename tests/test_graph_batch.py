@@ -178,3 +178,35 @@ def test_blas_threads_are_restored():
     with batch_solver.single_threaded_blas():
         assert all(get() == 1 for get, _ in libs)
     assert [get() for get, _ in libs] == before
+
+
+def test_one_pass_marginals_stay_exact_on_a_long_chain():
+    """1200 keyframes: the covariance form of the recursion lost every digit here (errors of
+    1e14 relative to the largest entry); the square-root form matches GTSAM's per-key
+    marginals to 1e-6 of the largest entry."""
+    params = SyntheticDescent(duration_s=600.0, surface_s=15.0, level_at_s=40.0, bottom_depth_m=19.0)
+    mission, model_velocity, _ = synthetic_descent(params, seed=3)
+    problem = build_graph(mission, None, GraphConfig.from_mission(mission), model_velocity_body=model_velocity)
+    sol = batch_solver.solve_batch(problem.graph, problem.initial)
+    K = problem.n_keyframes
+    keys = [X(k) for k in range(K)]
+    cov = batch_solver.marginal_covariances(sol.tree, keys)
+    assert len(cov) == K
+    for k in range(0, K, 7):
+        ref = sol.tree.marginalCovariance(X(k))
+        assert np.max(np.abs(cov[int(X(k))] - ref)) <= 1e-6 * np.abs(ref).max()
+    assert all(np.all(np.linalg.eigvalsh(c) > 0) for c in cov.values())
+
+
+def test_cholesky_iterations_end_on_a_qr_check(solved):
+    """Cholesky steps until converged, then one QR elimination at the result: the same
+    estimate as QR throughout (to 1e-6 m) and the kept tree linearised at the result."""
+    problem, gn, _ = solved
+    qr = batch_solver.solve_batch(problem.graph, problem.initial, cholesky=False)
+    K = problem.n_keyframes
+    assert gn.cholesky_iterations >= 1 and qr.cholesky_iterations == 0
+    assert gn.iterations == gn.cholesky_iterations + 1 and gn.converged
+    assert np.max(np.abs(_positions(gn.values, K) - _positions(qr.values, K))) < 1e-6
+    fresh = batch_solver.bayes_tree(problem.graph, gn.values)
+    for k in (0, K // 2, K - 1):
+        assert np.allclose(gn.tree.marginalCovariance(X(k)), fresh.marginalCovariance(X(k)), rtol=1e-9, atol=1e-15)

@@ -1,26 +1,39 @@
-"""Batch smoother: Gauss–Newton (LM as fallback) with QR, and marginal covariances in one pass.
+"""Batch smoother: Gauss–Newton (LM as fallback), Cholesky steps checked by QR, and marginal
+covariances in one pass.
 
-QR, not Cholesky (GTSAM-NOTES.md): on an AUV chain the Hessian's condition number
-reaches 1e12–1e13 (tight attitude, loose horizontal position), which makes the
-Cholesky factorisation of JᵀJ fail or silently mislead; QR factorises J itself,
-so its conditioning enters only once.
+QR for the result, not Cholesky alone (GTSAM-NOTES.md): on an AUV chain the
+Hessian's condition number reaches 1e12–1e13 (tight attitude, loose horizontal
+position), which can make the Cholesky factorisation of JᵀJ fail or silently
+mislead; QR factorises J itself, so its conditioning enters only once.
 
-Solver. Each iteration linearises the graph, eliminates it with COLAMD ordering
-and ``EliminateQR`` into a Bayes tree and takes the full Gauss–Newton step
-δ = argmin ‖A δ − b‖². GTSAM's LM does the same elimination plus a damping prior
-on every variable (15 000 extra factors on bluewater-1h): 2.0 s per iteration
-against 1.4 s for the plain step, and it needs as many iterations here, because
-the initial values are a dead reckoning close enough for the full step. An
-iteration that raises the cost (a poor start) hands over to LM from the best
-estimate so far. Convergence is judged on the step, not only on the cost: the
+Solver. Each iteration linearises the graph, eliminates it in the COLAMD
+ordering (computed once: the structure is the same at every linearisation) into
+a Bayes tree and takes the full Gauss–Newton step δ = argmin ‖A δ − b‖². The
+iterations until convergence eliminate by **Cholesky** (GTSAM's
+EliminatePreferCholesky; bluewater-1h: about 1 s per elimination against 4–6 s
+for multifrontal QR on the same tree, and the step agrees with QR's to 0.2 mm
+from the dead-reckoned start). Scaling the variables first would not change
+that: a Cholesky factorisation's rounding errors are those of the optimally
+diagonally scaled matrix already (van der Sluis), so what remains is the
+conditioning that no scaling removes. So the point where Cholesky's steps
+stop (step ≤ ``step_tol``) is **checked by one QR elimination**: if its step is
+within ``step_tol`` too, that is the result, and the QR tree, linearised at the
+result, gives the marginals; if not, QR iterations follow. An indeterminate
+Cholesky factorisation, or a Cholesky step that raises the cost, hands over to
+QR at once; a QR step that raises the cost hands over to LM from the best
+estimate so far. GTSAM's LM does the same elimination plus a damping prior on
+every variable (15 000 extra factors on bluewater-1h) and needs as many
+iterations here, because the initial values are a dead reckoning close enough
+for the full step. Convergence is judged on the step, not only on the cost: the
 robust (Huber) weights make the last iterations converge linearly in the cost's
-sixth digit, while every state has stopped moving (``step_tol``).
+sixth digit, while every state has stopped moving.
 
-Marginals: the Bayes tree of the last linearisation is kept in the solution
+Marginals: the Bayes tree of the QR check is kept in the solution
 (:attr:`BatchSolution.tree`); :func:`marginal_covariances` recovers the marginal
-of every requested key in one top-down pass over its cliques (the covariance
-recursion of a square-root information smoother), instead of one shortcut to the
-root per key.
+of every requested key in one top-down pass over its cliques in square-root form
+(the recursion of a square-root information smoother), handing on from each
+clique only the rows its children and the caller need, instead of one shortcut
+to the root per key.
 """
 
 from __future__ import annotations
@@ -46,6 +59,7 @@ class BatchSolution:
     tree: gtsam.GaussianBayesTree | None = None  # QR Bayes tree at the last linearisation point
     method: str = "gauss-newton"                 # "gauss-newton", or "levenberg-marquardt" after a fallback
     converged: bool = True                       # stopped on its tests, not on the iteration limit
+    cholesky_iterations: int = 0                 # of ``iterations``, those eliminated by Cholesky (the rest: QR)
 
 
 def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bool = False
@@ -67,15 +81,19 @@ def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bo
 
 
 def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
-                step_tol: float = 0.02, relative_tol: float = 1e-7, method: str = "gauss-newton"
-                ) -> BatchSolution:
-    """Minimise Σ‖e_i‖²_Σ over all variables (Gauss–Newton with QR; LM with ``method="lm"``).
+                step_tol: float = 0.02, relative_tol: float = 1e-7, method: str = "gauss-newton",
+                cholesky: bool = True) -> BatchSolution:
+    """Minimise Σ‖e_i‖²_Σ over all variables (Gauss–Newton; LM with ``method="lm"``).
 
-    Gauss–Newton stops when no tangent-space component of the step exceeds
+    Gauss–Newton stops when no tangent-space component of a **QR** step exceeds
     ``step_tol`` (SI units: 2 cm, 2 cm/s, 0.02 rad; on bluewater-1h the estimate
     then lies within 4 mm of LM's at relative tolerance 1e-7, one to two
     iterations earlier), or when the cost decreases by less than ``relative_tol``.
-    A step that raises the cost is discarded and LM finishes from the best estimate.
+    With ``cholesky`` (the default) the iterations until then eliminate by
+    Cholesky (:func:`cholesky_tree`, about 5× cheaper than QR here), and the
+    final ones by QR: see the module docstring. A step that raises the cost is
+    discarded (a Cholesky one is redone by QR; a QR one hands over to LM from the
+    best estimate so far).
     """
     e0 = float(graph.error(initial))
     if method in ("lm", "levenberg-marquardt"):
@@ -83,25 +101,73 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     if method != "gauss-newton":
         raise ValueError(f"method must be 'gauss-newton' or 'lm', not {method!r}")
     values, error = initial, e0
-    tree = None
+    tree, ordering = None, None
     converged = False
-    for iteration in range(1, int(max_iterations) + 1):
-        tree = bayes_tree(graph, values)
+    use_cholesky = bool(cholesky)
+    certify = False        # the next QR elimination checks a point Cholesky judged converged
+    iteration = cholesky_steps = 0
+    while iteration < int(max_iterations):
+        iteration += 1
+        linear = graph.linearize(values)
+        if ordering is None:
+            ordering = _colamd(linear)
+        by_qr = not use_cholesky
+        if use_cholesky:
+            tree = cholesky_tree(linear, ordering)
+            if tree is None:   # indeterminate to Cholesky: QR from here on
+                use_cholesky, by_qr = False, True
+        if by_qr:
+            tree = qr_tree(linear, ordering)
         delta = tree.optimize()
+        step = float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
+        if certify:
+            certify = False
+            if step <= step_tol:   # QR agrees: converged here, and the tree is linearised at the result
+                converged = True
+                break
         candidate = values.retract(delta)
         new_error = float(graph.error(candidate))
         if not np.isfinite(new_error) or new_error > error * (1.0 + 1e-12):
+            if not by_qr:
+                use_cholesky = False   # redo this step by QR
+                continue
             sol = _solve_lm(graph, values, e0, max_iterations)
             sol.iterations += iteration
             return sol
-        step = float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
+        cholesky_steps += int(not by_qr)
         decrease = error - new_error
         values, error = candidate, new_error
         if step <= step_tol or decrease <= relative_tol * error:
-            converged = True
-            break
+            if by_qr:
+                converged = True
+                break
+            use_cholesky, certify = False, True
     return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
-                         tree=tree, method="gauss-newton", converged=converged)
+                         tree=tree if by_qr else None, method="gauss-newton", converged=converged,
+                         cholesky_iterations=cholesky_steps)
+
+
+def _colamd(linear: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
+    """The COLAMD ordering of a linearised graph (the same for every linearisation of one graph)."""
+    return gtsam.Ordering.ColamdGaussianFactorGraph(linear)
+
+
+def qr_tree(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering | None = None) -> gtsam.GaussianBayesTree:
+    """Multifrontal QR elimination (COLAMD unless ``ordering`` is given)."""
+    if ordering is None:
+        return linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
+    return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+
+
+def cholesky_tree(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering) -> gtsam.GaussianBayesTree | None:
+    """Multifrontal Cholesky elimination (GTSAM's default, EliminatePreferCholesky), or None
+    where GTSAM finds the normal equations indeterminate."""
+    try:
+        return linear.eliminateMultifrontal(ordering)
+    except RuntimeError as exc:
+        if "ndeterminant" in str(exc) or "ndeterminate" in str(exc):
+            return None
+        raise
 
 
 def _solve_lm(graph, initial, e0: float, max_iterations: int) -> BatchSolution:
@@ -114,8 +180,7 @@ def _solve_lm(graph, initial, e0: float, max_iterations: int) -> BatchSolution:
 
 def bayes_tree(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.GaussianBayesTree:
     """The QR-eliminated Bayes tree of the graph linearised at ``values``."""
-    return graph.linearize(values).eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD,
-                                                         gtsam.EliminateQR)
+    return qr_tree(graph.linearize(values))
 
 
 def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.ndarray]:
@@ -123,15 +188,18 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
 
     Each clique holds the conditional R x_F + S x_S = d (frontal F, separator S,
     QR-whitened, so x_F = R⁻¹(d − S x_S) + R⁻¹ n with n ~ N(0, I)). Going from the
-    roots down, with Σ_SS taken from the parent clique's joint covariance (the
+    roots down, with x_S = L_S z taken from the parent clique's square root (the
     separator lies in the parent's frontal ∪ separator variables)::
 
-        Σ_FS = −R⁻¹ S Σ_SS,     Σ_FF = R⁻¹ R⁻ᵀ + R⁻¹ S Σ_SS Sᵀ R⁻ᵀ
+        [x_F; x_S] = [−R⁻¹ S L_S, R⁻¹; L_S, 0] [z; n]
 
-    (the recursion of a square-root information smoother; Kaess & Dellaert's
-    covariance recovery). Cost: one small dense product per clique; a parent's
-    joint is dropped once its last child is done, so memory stays at one
-    root-to-leaf path of cliques. A key missing from the tree, or a clique whose R
+    (the covariance Σ_FF = R⁻¹ R⁻ᵀ + R⁻¹ S Σ_SS Sᵀ R⁻ᵀ of Kaess & Dellaert's
+    covariance recovery, kept as a square root: the covariance form lost every
+    digit on long chains, :func:`_clique_joint`). Each clique keeps only the rows
+    of its wanted keys and of its children's separators, compressed by one QR
+    to as many columns as rows; leaves are not compressed. A parent's root is
+    dropped once its last child is done, so memory stays at one root-to-leaf
+    path of cliques. A key missing from the tree, or a clique whose R
     is singular, is left out of the returned dict (the caller reports NaN).
     """
     wanted = {int(k) for k in keys}
@@ -144,7 +212,7 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
 def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     dims = _KeyDims(tree.optimize())
     cliques: dict[int, object] = {}
-    frontals: dict[int, list[int]] = {}
+    keys_of: dict[int, tuple[list[int], list[int]]] = {}   # clique -> (frontal keys, separator keys)
     parent_of: dict[int, int | None] = {}
     located: set[int] = set()
     for key in sorted(wanted):
@@ -155,8 +223,8 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
         # register the clique and its ancestors up to one already known
         while cid not in cliques:
             cliques[cid] = clique
-            frontals[cid] = _frontal_keys(clique.conditional(), dims)
-            located.update(frontals[cid])
+            keys_of[cid] = _split_keys(clique.conditional(), dims)
+            located.update(keys_of[cid][0])
             parent = None if clique.isRoot() else clique.parent()
             if parent is None:
                 parent_of[cid] = None
@@ -168,6 +236,11 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     roots = []
     for cid, parent in parent_of.items():
         (roots if parent is None else children[parent]).append(cid)
+    # the rows each clique hands on: its wanted frontal keys and its children's separators
+    needed: dict[int, set[int]] = {cid: {k for k in keys_of[cid][0] if k in wanted} for cid in cliques}
+    for cid, parent in parent_of.items():
+        if parent is not None:
+            needed[parent].update(keys_of[cid][1])
 
     out: dict[int, np.ndarray] = {}
     joint: dict[int, tuple[np.ndarray, dict[int, slice]]] = {}
@@ -177,12 +250,14 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
         cid = stack.pop()
         parent = parent_of[cid]
         cond = cliques[cid].conditional()
-        block = _clique_joint(cond, dims, None if parent is None else joint.get(parent))
+        block = _clique_joint(cond, dims, None if parent is None else joint.get(parent), keys_of[cid],
+                              needed[cid], compress=bool(children[cid]))
         if block is not None:
-            cov, offsets = block
-            for key in frontals[cid]:
+            root, offsets = block
+            for key in keys_of[cid][0]:
                 if key in wanted:
-                    out[key] = cov[offsets[key], offsets[key]].copy()
+                    rows = root[offsets[key]]
+                    out[key] = rows @ rows.T
             if children[cid]:
                 joint[cid] = block
         if parent is not None:
@@ -254,20 +329,28 @@ class _KeyDims:
         return d
 
 
-def _frontal_keys(cond, dims) -> list[int]:
-    """The conditional's frontal keys (its keys come frontal first, then the separator)."""
+def _split_keys(cond, dims) -> tuple[list[int], list[int]]:
+    """The conditional's frontal keys and separator keys (its keys come frontal first)."""
     n = cond.R().shape[0]
-    keys, total = [], 0
+    frontal, separator, total = [], [], 0
     for key in cond.keys():
-        if total >= n:
-            break
-        keys.append(int(key))
+        (frontal if total < n else separator).append(int(key))
         total += dims[int(key)]
-    return keys
+    return frontal, separator
 
 
-def _clique_joint(cond, dims, parent_block):
-    """Joint covariance of a clique's frontal and separator variables (see marginal_covariances)."""
+def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
+    """Square root L (Σ = L Lᵀ) of the joint covariance of the ``needed`` frontal and separator
+    variables of a clique, and each needed key's rows in it (see marginal_covariances).
+
+    With x_S = L_S z (the parent's square root, z ~ N(0, I)), the conditional gives
+    x_F = −R⁻¹S L_S z + R⁻¹ n, so the rows [−R⁻¹S L_S, R⁻¹; L_S, 0] are a square root of
+    the clique's joint; ``compress`` replaces it by the triangular factor of its
+    transpose (as many columns as rows). Covariances are then products L Lᵀ, positive
+    semi-definite by construction: the covariance form of the same recursion,
+    Σ_FF = R⁻¹R⁻ᵀ + R⁻¹S Σ_SS SᵀR⁻ᵀ, lost every digit on long chains (bluewater-1h:
+    negative position variances at 236 keyframes, others off by 10⁵).
+    """
     R = np.asarray(cond.R(), dtype=float)
     S = np.asarray(cond.S(), dtype=float)
     model = cond.get_model()
@@ -277,36 +360,53 @@ def _clique_joint(cond, dims, parent_block):
             return None  # a constrained row: no finite covariance from this clique
         R = R / sig[:, None]
         S = S / sig[:, None]
-    keys = [int(k) for k in cond.keys()]
+    frontal, separator = keys
     nF = R.shape[0]
     diag = np.abs(np.diag(R))
     if diag.size and (diag.min() <= 1e-12 * max(diag.max(), 1.0)):
         return None
-    from scipy.linalg import solve_triangular  # imported here: the solving path starts faster
+    from scipy.linalg.lapack import dgeqrf, dtrtri  # imported here: the solving path starts faster
 
-    R_inv = solve_triangular(R, np.eye(nF), lower=False)
-    offsets: dict[int, slice] = {}
-    pos = 0
-    for key in keys:
-        offsets[key] = slice(pos, pos + dims[key])
-        pos += dims[key]
-    nS = pos - nF
-    cov = np.empty((pos, pos))
-    if nS == 0:
-        cov[:] = R_inv @ R_inv.T
-        return cov, offsets
-    if parent_block is None:
+    R_inv, info = dtrtri(R, lower=0)
+    if info != 0:
         return None
-    p_cov, p_off = parent_block
-    idx = np.concatenate([np.arange(p_off[k].start, p_off[k].stop) for k in keys if offsets[k].start >= nF])
-    S_SS = p_cov[np.ix_(idx, idx)]
-    A = R_inv @ S
-    S_FS = -A @ S_SS
-    cov[:nF, :nF] = R_inv @ R_inv.T - S_FS @ A.T
-    cov[:nF, nF:] = S_FS
-    cov[nF:, :nF] = S_FS.T
-    cov[nF:, nF:] = S_SS
-    return cov, offsets
+    # rows of the frontal part that are needed, and the separator keys that are
+    f_rows, offsets, pos, start = [], {}, 0, 0
+    for key in frontal:
+        d = dims[key]
+        if key in needed:
+            f_rows.append(np.arange(start, start + d))
+            offsets[key] = slice(pos, pos + d)
+            pos += d
+        start += d
+    f_idx = np.concatenate(f_rows) if f_rows else np.zeros(0, dtype=int)
+    if not separator:
+        root = R_inv[f_idx]
+    else:
+        if parent_block is None:
+            return None
+        p_root, p_off = parent_block
+        L_S = p_root[np.concatenate([np.arange(p_off[k].start, p_off[k].stop) for k in separator])]
+        kept_s, s_start = [], 0
+        for key in separator:
+            d = dims[key]
+            if key in needed:
+                kept_s.append(np.arange(s_start, s_start + d))
+                offsets[key] = slice(pos, pos + d)
+                pos += d
+            s_start += d
+        s_idx = np.concatenate(kept_s) if kept_s else np.zeros(0, dtype=int)
+        c = L_S.shape[1]
+        root = np.zeros((pos, c + nF))
+        nf = f_idx.size
+        root[:nf, :c] = -(R_inv[f_idx] @ S) @ L_S
+        root[:nf, c:] = R_inv[f_idx]
+        root[nf:, :c] = L_S[s_idx]
+    if compress and root.shape[1] > pos > 0:
+        # the same covariance with as many columns as rows: L Lᵀ = rᵀ r for Lᵀ = Q r
+        r = dgeqrf(np.array(root.T, order="F"), overwrite_a=1)[0]
+        root = np.triu(r[:pos]).T
+    return root, offsets
 
 
 def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_keyframes: int) -> np.ndarray:

@@ -1,4 +1,10 @@
-"""``auvgraph smooth MISSION --out RESULT [--model MODEL.json] [--method NAME] [--online] [--rrd] [--keep-failed]``.
+"""``auvgraph smooth MISSION --out RESULT [--model MODEL.json] [--method NAME] [--online] [--rrd] [--keep-failed]``
+``[--window SECONDS [--overlap SECONDS]]``.
+
+``--window`` smooths a long mission in overlapping windows anchored at surface GPS
+runs and stitched at the middle of each overlap (:func:`auvgraph.windows.smooth_windowed`,
+docs/performance.md); the result has the same files, and summary.json gains
+``windows`` and ``joins``. A batch method only: with ``--online`` it is bad input.
 
 Every solution carries a verdict (summary.json ``status``: "ok", "suspect" or
 "failed", with its ``reasons``; :mod:`auvgraph.graph.verdict`). Exit status:
@@ -15,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from auvgraph.errors import AuvgraphError
 from auvgraph.methods import METHODS, SmoothOptions
 
 #: Exit status of a run whose solution failed its verdict (docs/reliability.md).
@@ -47,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    metavar="M", help="graph: current-layer thickness in metres (default %(default)s)")
     p.add_argument("--imu-gate", choices=("robust", "thesis", "none"), default=SmoothOptions.imu_gate,
                    help="IMU outlier handling: robust kernel (default), the thesis' OR gate, or none")
+    p.add_argument("--window", type=float, default=None, metavar="SECONDS",
+                   help="smooth in overlapping windows of about this length, joined at surface GPS runs "
+                        "(long surveys: time and memory of one window; docs/performance.md)")
+    p.add_argument("--overlap", type=float, default=None, metavar="SECONDS",
+                   help="with --window: overlap of neighbouring windows around their join (default 600)")
     p.add_argument("--rrd", action="store_true", help="also write recording.rrd (Rerun)")
     p.add_argument("--geojson", type=Path, default=None, metavar="FILE",
                    help="also write the tracks as GeoJSON (WGS-84; needs the mission's origin)")
@@ -88,6 +100,20 @@ def _run(args: argparse.Namespace, stages) -> int:
         imu_gate=args.imu_gate,
     )
     solve = method_function(args.method)
+    window = getattr(args, "window", None)
+    overlap = getattr(args, "overlap", None)
+    if overlap is not None and window is None:
+        raise AuvgraphError("--overlap needs --window")
+    if window is not None:
+        from auvgraph.windows import DEFAULT_OVERLAP_S, plan_windows, smooth_windowed
+
+        if args.online:
+            raise AuvgraphError("--window smooths in batch windows; drop --online")
+        overlap = DEFAULT_OVERLAP_S if overlap is None else overlap
+        plan_windows(mission, window, overlap)   # bad window options or no GPS: fail before solving
+
+        def solve(mission, model, options, _method=args.method):
+            return smooth_windowed(mission, model, options, window, overlap, _method)
     stages.start("solve")
     start = time.perf_counter()
     result = solve(mission, model, options)

@@ -22,10 +22,15 @@ Figures (``main() -> dict``), each with its target (issues 15 and 18):
   simulated 8 h day (57 600 keyframes): latency and the resident memory from 10 %
   of the day to its end (target ≤ 10 % growth).
 
+``--missions``: the closing table instead (:func:`mission_table`): on the six tamar missions
+and bluewater-500, the batch's final error and, for the navigator in both modes, the causal
+error at the moment of bottom lock (before and after) and the final smoothed error, and
+whether it stays within 10 % of the batch's (a few minutes).
+
 Each run is a fresh interpreter (its memory figures are its own). Run:
 ``python -m benchmarks online`` (bluewater-1h, before and after), ``python -m
 benchmarks.online [--survey] [--no-baseline] [--baseline REV] [--until SECONDS]
-[--mission DIR]``.
+[--mission DIR] [--missions]``.
 """
 
 from __future__ import annotations
@@ -100,6 +105,77 @@ print(json.dumps(out))
 '''
 
 
+#: The closing table of issue 15: per mission (a directory, or a scenario simulated by name) the
+#: batch's final error and, for the navigator (full iSAM2 and the fixed lag), the causal error at
+#: the moment of bottom lock and the final smoothed error. Argv: mission, "batch" or not.
+_MISSION_RUNNER = r'''
+import json, sys
+from pathlib import Path
+from auvgraph.evaluate import solution_metrics
+from auvgraph.methods import SmoothOptions, method_function
+from auvgraph.model.modelfile import gavia_baseline
+name, with_batch, lag_s = sys.argv[1], sys.argv[2] == "1", float(sys.argv[3])
+if Path(name).is_dir():
+    from auvgraph.io.mission import load_mission
+    mission = load_mission(name)
+else:
+    from auvgraph.sim.scenarios import simulate_scenario
+    mission = simulate_scenario(name)
+solve, model, out = method_function("graph"), gavia_baseline(), {}
+runs = {"isam2": SmoothOptions(online=True), "fixed_lag": SmoothOptions(online=True, fixed_lag_s=lag_s)}
+if with_batch:
+    runs = {"batch": SmoothOptions(), **runs}
+for label, options in runs.items():
+    result = solve(mission, model, options)
+    m = {**result.summary, **solution_metrics(mission, result)}
+    out[label] = {"final_error_m": m.get("final_error_m"), "status": m.get("status"),
+                  "causal_error_at_bottom_lock_m": m.get("causal_error_at_bottom_lock_m"),
+                  "causal_sigma_at_bottom_lock_m": m.get("causal_sigma_at_bottom_lock_m")}
+print(json.dumps(out))
+'''
+MISSIONS = tuple(str(ROOT / "datasets" / f"tamar-m{i}") for i in range(1, 7)) + ("bluewater-500",)
+
+
+def mission_table(baseline: str | None = BASELINE_REV, missions=MISSIONS) -> dict:
+    """Causal error at bottom lock and final smoothed error, batch and navigator, before and after."""
+    out: dict = {}
+    lines = ["| mission | batch final (m) | full iSAM2: causal at lock before / after (m), final (m) | "
+             "fixed lag 30 s: causal at lock before / after (m), final (m) | final within 10 % of batch "
+             "(full / fixed lag) |", "|---|---|---|---|---|"]
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:
+        before_root = None
+        if baseline:
+            before_root = Path(baseline) if Path(baseline).is_dir() else export(baseline, Path(tmp) / "before")
+        for name in missions:
+            row = {}
+            for label, root, batch in (("before", before_root, False), ("after", ROOT, True)):
+                if root is None:
+                    continue
+                done = subprocess.run([sys.executable, "-c", _MISSION_RUNNER, name, "1" if batch else "0",
+                                       str(LAG_S)], cwd=root, env={**env, "PYTHONPATH": str(root)},
+                                      capture_output=True, text=True, check=True)
+                row[label] = json.loads(done.stdout.strip().splitlines()[-1])
+            out[Path(name).name] = row
+            a, b = row["after"], row.get("before", {})
+
+            def f(x):
+                return "–" if x is None else f"{x:.3g}"
+
+            def within(mode):
+                return "yes" if a[mode]["final_error_m"] <= 1.1 * a["batch"]["final_error_m"] else "no"
+
+            cells = [f(a["batch"]["final_error_m"])]
+            for mode in ("isam2", "fixed_lag"):
+                cells.append(f"{f(b.get(mode, {}).get('causal_error_at_bottom_lock_m'))} / "
+                             f"{f(a[mode]['causal_error_at_bottom_lock_m'])}, {f(a[mode]['final_error_m'])}")
+            cells.append(f"{within('isam2')} / {within('fixed_lag')}")
+            lines.append(f"| {Path(name).name} | " + " | ".join(cells) + " |")
+            print(lines[-1], flush=True)
+    print("\n".join(lines))
+    return out
+
+
 def run(code_root: Path, mission_dir: Path, lag_s: float | None, until_s: float = 0.0) -> dict:
     """One navigator run of ``mission_dir`` with the code in ``code_root``, in its own interpreter."""
     env = {**os.environ, "PYTHONPATH": str(code_root), "RERUN_ANALYTICS": "0"}
@@ -165,4 +241,7 @@ if __name__ == "__main__":
                                                  else BASELINE_REV)
     until = float(argv[argv.index("--until") + 1]) if "--until" in argv else 0.0
     given = Path(argv[argv.index("--mission") + 1]) if "--mission" in argv else None  # bluewater-1h written before
-    print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given), indent=2))
+    if "--missions" in argv:
+        print(json.dumps(mission_table(rev), indent=2))
+    else:
+        print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given), indent=2))

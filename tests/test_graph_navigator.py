@@ -205,6 +205,13 @@ def test_faults_in_the_stream_are_decided_causally(tamar):
     (stale,) = _reports(nav, "controls", "stale")
     assert 60.0 < stale["t0"] <= 60.0 + 2.0 + 0.6 and stale["decided_t"] <= stale["t0"] + nav.latency_s + 0.6
     assert np.all(np.isfinite(result.trajectory["north"]))
+    # the live verdict: ok until the first fault is decided, suspect from then on (the faults
+    # follow each other within HEALTH_RECENT_S), each fault among the reasons at the end
+    t, level = nav._t_kf[:nav.K], nav.status_level[:nav.K]
+    assert np.all(level[t < 40.0] == 0) and np.all(level[t >= stuck["decided_t"]] == 1)
+    codes = {r["code"] for r in nav.estimate().reasons}
+    assert {"rejected_depth", "rejected_imu", "rejected_controls"} <= codes
+    assert nav.estimate().status == "suspect"
 
     lock = faults.dvl_false_lock(tamar, 50.0, 70.0, np.random.default_rng(3))
     nav, _ = run_mission(lock, gavia_baseline(), lag_s=30.0)
@@ -212,6 +219,25 @@ def test_faults_in_the_stream_are_decided_causally(tamar):
     assert found and min(r["t0"] for r in found) <= 52.0 and max(r["t1"] for r in found) >= 69.0
     # a ping on its own at once, a run on its means after 3 pings (1 Hz)
     assert all(r["decided_t"] <= r["t0"] + 3.0 + nav.latency_s for r in found)
+    first = min(r["decided_t"] for r in found)
+    t, level = nav._t_kf[:nav.K], nav.status_level[:nav.K]
+    assert np.all(level[t < 50.0] == 0) and np.all(level[t >= first] == 1)
+
+
+def test_the_live_verdict_of_a_clean_run_and_its_failed_rules(tamar):
+    """A clean run is ok at every keyframe; an impossible speed or a non-finite state fails."""
+    from auvgraph.model.modelfile import gavia_baseline
+
+    nav, _ = run_mission(tamar, gavia_baseline(), lag_s=30.0)
+    assert np.all(nav.status_level[:nav.K] == 0) and nav.estimate().status == "ok"
+    k = nav.K - 1
+    env = nav.envelope()
+    assert 1.0 < env < 4.0   # the Gavia's top speed, the DVL and the surface run
+    nav.causal_v[k] = [3.5 * env, 0.0, 0.0]
+    (r,) = nav.health(k)
+    assert r["code"] == "implausible_speed" and r["level"] == "failed"
+    nav.causal_p[k, 0] = np.nan
+    assert [x["code"] for x in nav.health(k)] == ["non_finite_state"]
 
 
 def test_the_navigators_attitude_slerp_is_the_batch_one():

@@ -232,11 +232,13 @@ def _append_live(nav, live, written: int, viewer) -> int:
     """One line per keyframe committed since the last call."""
     if nav.K <= written:
         return written
+    from auvgraph.graph.verdict import LEVELS
+
     est = nav.estimate()
     for k in range(written, nav.K):
         p, v, s = nav.causal_p[k], nav.causal_v[k], nav.causal_s[k]
         c = est.current if (est is not None and k == nav.K - 1) else [float("nan")] * 3
-        status = est.status if est is not None else "ok"
+        status = LEVELS[int(nav.status_level[k])]   # the live verdict at that keyframe
         cells = [float(nav._t_kf[k]), *map(float, p), *map(float, v), *map(float, s), float(c[0]), float(c[1])]
         live.write(",".join(map(float.__repr__, cells)) + f",{status}\n")
     live.flush()

@@ -80,6 +80,14 @@ HISTORY_MARGIN_S = 30.0
 #: at every update cost ~1 ms of CPU per keyframe (median; p99 ~2.5 ms) on bluewater-1h, and the
 #: causal error against truth moved by 3 mm (first 1500 s: mean 1.584 → 1.587 m, max 4.21 m both).
 RELINEARIZE_SKIP = 10
+#: The live health verdict (:meth:`Navigator.health`) looks back this many seconds: rejections
+#: decided or still running, the residual gate of the newest GPS, DVL and water-track factors.
+HEALTH_RECENT_S = 60.0
+#: Bins (m/s) of the speeds the navigator has received, for the envelope's 99th percentile.
+SPEED_BIN_MPS = 0.01
+SPEED_BINS = 5000
+#: Rejections that are routine cleaning rather than a sign of a fault (not part of the health).
+ROUTINE_REJECTIONS = ("specific-force outlier",)
 #: Handover period of the fixed-lag engine (as :func:`auvgraph.graph.online.solve_online`).
 HANDOVER_PERIOD_S = 120.0
 
@@ -212,8 +220,8 @@ class Estimate:
     current: np.ndarray                     # (3,) NED water velocity at the vehicle's layer
     current_cov: np.ndarray
     profile: list = field(default_factory=list)  # [(depth, cn, ce, sigma_cn, sigma_ce)] of the layers in use
-    status: str = "ok"                      # ok / suspect / failed (the health verdict so far)
-    reasons: list = field(default_factory=list)
+    status: str = "ok"                      # ok / suspect / failed: the live health verdict (Navigator.health)
+    reasons: list = field(default_factory=list)  # its reasons, verdict records {"code", "level", "message", ...}
     keyframe: int = -1
 
 
@@ -254,6 +262,12 @@ class Navigator:
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
         self.latency_ms = np.empty(cap)     # wall time of each keyframe's commit
+        self.status_level = np.zeros(cap, dtype=np.int8)   # the live verdict at each keyframe (index in verdict.LEVELS)
+        self.health_reasons: list[dict] = []         # its reasons at the newest keyframe
+        self._speed_hist = np.zeros(SPEED_BINS, dtype=np.int64)   # valid DVL / water-track speeds received
+        self._gps_speed = 0.0               # the fastest surface GPS run so far (verdict.gps_run_speed's rule)
+        self._distance = 0.0                # horizontal distance of the causal track so far
+        self._gated: list[tuple] = []       # (t, type, squared whitened residual) of recent gated factors
         self.cpu_ms = np.empty(cap)         # its CPU time (this thread; what a loaded machine does not inflate)
         self.final_p = np.full((cap, 3), np.nan)   # fixed lag: each keyframe's estimate when it left the window
         self.final_v = np.full((cap, 3), np.nan)
@@ -304,6 +318,8 @@ class Navigator:
             buf.insert(row)  # late within the tolerance: in time order
         else:
             buf.append(row)
+        if stream in ("dvl", "water_track"):
+            self._note_speed(row, 5 if stream == "dvl" else 4)
         if stream in ("gps", "dvl"):
             self._newest_anchor_row = max(self._newest_anchor_row, float(row[0]))
             if row[0] < self._due:
@@ -442,7 +458,7 @@ class Navigator:
         if self.K < len(self._t_kf):
             return
         for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
-                     "causal_s", "latency_ms", "cpu_ms"):
+                     "causal_s", "latency_ms", "cpu_ms", "status_level"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
                 np.empty((2 * len(a),) + a.shape[1:], dtype=a.dtype)
@@ -554,6 +570,7 @@ class Navigator:
             water_track_stream.emit(self.book, lay, w.t[sl][ok], vb[ok])
         adcp_stream.emit(self.book, lay, grp)
         self._update(k, t_k, values, mark)
+        self._judge_health(k, t_k)
         self.latency_ms[k] = 1e3 * (time.perf_counter() - start)
         self.cpu_ms[k] = 1e3 * (time.thread_time() - cpu_start)
         if self.lag_s is not None:
@@ -646,6 +663,8 @@ class Navigator:
             self._reject("gps", float(t[deep][0]), float(t[deep][-1]), gps_stream.deep_reason(self.config))
         ok = ~deep
         gps_stream.emit(self.book, lay, t[ok], g.col(1)[sl][ok], g.col(2)[sl][ok], g.col(3)[sl][ok])
+        if ok.any():
+            self._note_gps_run()
 
     def _dvl_valid_t(self, t_k: float) -> np.ndarray | None:
         if "dvl" not in self.buffers:
@@ -801,9 +820,164 @@ class Navigator:
         self.causal_v[k] = vel
         self._cov_p = cov
         self.causal_s[k] = np.sqrt(np.maximum(np.diag(cov), 0.0)) if cov is not None else np.nan
+        if k:
+            self._distance += float(np.hypot(*(self.causal_p[k, :2] - self.causal_p[k - 1, :2])))
+        self._gate_residuals(items, t_k)
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
+
+    # ---- the live health verdict ------------------------------------------------------
+    def _note_speed(self, row: np.ndarray, valid_col: int) -> None:
+        """A valid DVL / water-track row's speed into the envelope's histogram (as verdict.valid_speeds)."""
+        if row[valid_col] > 0.5:
+            speed = float(np.sqrt(row[1] * row[1] + row[2] * row[2] + row[3] * row[3]))
+            if np.isfinite(speed):
+                self._speed_hist[min(int(speed / SPEED_BIN_MPS), SPEED_BINS - 1)] += 1
+
+    def _note_gps_run(self) -> None:
+        """The speed of the run of fixes ending with the newest one (verdict.gps_run_speed's rule)."""
+        g = self.buffers["gps"]
+        t = g.t
+        start = int(np.flatnonzero(np.r_[True, np.diff(t) > 5.0])[-1])
+        if len(t) - start < 3 or t[-1] - t[start] < 10.0:
+            return
+        tr = t[start:]
+        A = np.column_stack([np.ones_like(tr), tr - tr.mean()])
+        slope = np.linalg.lstsq(A, np.column_stack([g.col(1)[start:], g.col(2)[start:]]), rcond=None)[0][1]
+        self._gps_speed = max(self._gps_speed, float(np.hypot(*slope)))
+
+    def envelope(self) -> float | None:
+        """The mission's speed envelope V so far (:func:`auvgraph.graph.verdict.speed_envelope`'s
+        rule on the rows received: the model's top speed, the 99th percentile of the valid DVL
+        and water-track speeds, the surface GPS run; at least 0.5 m/s), None while nothing
+        has measured a speed (no model, no velocity rows, no GPS run of 10 s yet)."""
+        if self._gps_speed <= 0 and self.model is None and self._speed_hist.sum() < 3:
+            return None
+        speeds = [0.5, self._gps_speed]
+        if self.model is not None:
+            speeds.append(float(self.model.speed_range[1]))
+        n = int(self._speed_hist.sum())
+        if n >= 3:
+            i = int(np.searchsorted(np.cumsum(self._speed_hist), 0.99 * n))
+            speeds.append((i + 1) * SPEED_BIN_MPS)
+        return float(max(speeds))
+
+    def _gate_residuals(self, items: list, t_k: float) -> None:
+        """Squared whitened residuals of the keyframe's GPS, DVL and water-track factors at the
+        causal estimate (the verdict's residual gate, applied to the newest factors)."""
+        from auvgraph.graph.verdict import GATED_TYPES
+
+        engine = self.smoother.engine
+        newest = {X(self.K - 1), V(self.K - 1)}
+        for factor, kind, t in items:
+            if kind not in GATED_TYPES:
+                continue
+            keys = factor.keys()
+            if not any(key in newest for key in keys):
+                # on an older keyframe: the wildfire leaves its estimate stale between full
+                # back-substitutions (online.WILDFIRE_THRESHOLD_FULL), the newest one is exact
+                continue
+            try:
+                vals = gtsam.Values()
+                for key in keys:
+                    vals.insert(key, online_solver._estimate(engine, key))
+                noise = factor.noiseModel()
+                base = noise.noise() if isinstance(noise, gtsam.noiseModel.Robust) else noise
+                r = np.asarray(base.whiten(np.asarray(factor.unwhitenedError(vals), dtype=float)))
+            except online_solver.UPDATE_ERRORS:  # a key left out by a recovery: not judged
+                continue
+            self._gated.append((float(t), kind, float(r @ r)))
+        while self._gated and self._gated[0][0] < t_k - HEALTH_RECENT_S:
+            self._gated.pop(0)
+
+    def health(self, k: int | None = None) -> list[dict]:
+        """The live health verdict at keyframe ``k`` (the newest): reasons in the verdict's records.
+
+        The rules of :mod:`auvgraph.graph.verdict` that apply causally, with its thresholds
+        (:data:`auvgraph.graph.verdict.DEFAULT`): the causal state finite; its horizontal
+        speed and the current at the vehicle against the envelope so far (:meth:`envelope`;
+        not judged before anything has measured a speed); the causal 1-σ against the distance
+        travelled so far (failed level only); the residual gate of the GPS,
+        DVL and water-track factors of the last :data:`HEALTH_RECENT_S` seconds at the causal
+        estimate (failed level only). Besides, every fault the navigator's checks decided (stuck depth, stale RPM,
+        false lock, a GPS fix taken deep, an IMU gap, a failed update, rows too late) makes it
+        suspect while it lasts and for :data:`HEALTH_RECENT_S` seconds after. What needs the
+        whole mission (the model check, the total graph cost, the solver's convergence) is
+        left to the smoothed solution's verdict.
+        """
+        from auvgraph.graph import verdict
+
+        cfg = verdict.DEFAULT
+        k = self.K - 1 if k is None else int(k)
+        t_k = float(self._t_kf[k])
+        out: list[dict] = []
+        p, v = self.causal_p[k], self.causal_v[k]
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return [verdict.reason("non_finite_state", "failed", "live: the causal position or velocity is not finite")]
+        env = self.envelope()
+        speed = float(np.hypot(v[0], v[1]))
+        for level, factor in (("failed", cfg.speed_failed_factor), ("suspect", cfg.speed_suspect_factor)):
+            if env is not None and speed > factor * env:
+                out.append(verdict.reason("implausible_speed", level, f"live: horizontal speed {speed:.2f} m/s, more "
+                                          f"than {factor:g}× the envelope of {env:.2f} m/s", speed, factor * env))
+                break
+        c = self._current_at(k)
+        if c is not None and env is not None:
+            cs = float(np.hypot(c[0], c[1]))
+            for level, factor in (("failed", cfg.current_failed_factor), ("suspect", cfg.current_suspect_factor)):
+                if not cs <= factor * env:
+                    out.append(verdict.reason("implausible_current", level, f"live: current at the vehicle "
+                                              f"{cs:.2f} m/s, more than {factor:g}× the envelope of {env:.2f} m/s",
+                                              cs, factor * env))
+                    break
+        sig = self.causal_s[k, :2]
+        if np.all(np.isfinite(sig)):
+            # the failed level only: a causal σ of 10-20 % of the distance is honest in an unaided
+            # descent (the suspect level is the smoothed solution's)
+            s, limit = float(np.hypot(*sig)), max(cfg.sigma_floor_m, cfg.sigma_failed_fraction * self._distance)
+            if s > limit:
+                out.append(verdict.reason("absurd_sigma", "failed", f"live: horizontal 1-σ {s:.3g} m, above "
+                                          f"{cfg.sigma_failed_fraction:g}× the {self._distance:.0f} m travelled",
+                                          s, limit))
+        by_type: dict[str, list[float]] = {}
+        for _, kind, d2 in self._gated:
+            by_type.setdefault(kind, []).append(d2)
+        for kind, d2 in by_type.items():
+            # the failed level only: at a lock onset the causal estimate still carries the bias and
+            # the robust weights of the prediction, so its residuals exceed their χ² quantile more
+            # often than the smoothed ones (clean tamar-m5: up to 24 % of the DVL factors, batch 0 %)
+            threshold = verdict.CHI2_95[verdict.FACTOR_DOF[kind]]
+            frac = float(np.mean(np.asarray(d2) > threshold))
+            if len(d2) >= cfg.gate_min_count and frac > cfg.gate_fraction_failed:
+                out.append(verdict.reason(f"{kind}_inconsistent", "failed",
+                                          f"live: {100 * frac:.0f} % of the {len(d2)} {kind} factors of the last "
+                                          f"{HEALTH_RECENT_S:g} s disagree with the causal estimate (squared "
+                                          f"Mahalanobis distance above {threshold:g}, χ² 95 %)",
+                                          frac, cfg.gate_fraction_failed))
+        seen = set()
+        recent = list(self._open.values()) + self.rejected[-50:]
+        for r in recent:
+            if id(r) in seen or any(x in r["reason"] for x in ROUTINE_REJECTIONS):
+                continue
+            seen.add(id(r))
+            if max(r.get("decided_t", r["t1"]), r["t1"]) >= t_k - HEALTH_RECENT_S:
+                out.append(verdict.reason(f"rejected_{r['stream']}", "suspect",
+                                          f"live: {r['stream']} {r['t0']:.1f}–{r['t1']:.1f} s: {r['reason']}",
+                                          r["t0"], r["t1"]))
+        return out
+
+    def _current_at(self, k: int) -> np.ndarray | None:
+        """The causal current at keyframe ``k``'s layer (None: no layer state there)."""
+        s = int(self._state[k])
+        return self.current_guess.get(s) if s >= 0 else None
+
+    def _judge_health(self, k: int, t_k: float) -> None:
+        from auvgraph.graph.verdict import LEVELS as levels
+        from auvgraph.graph.verdict import status_of
+
+        self.health_reasons = self.health(k)
+        self.status_level[k] = levels.index(status_of(self.health_reasons))
 
     def _record_left(self, k: int) -> None:
         sm = self.smoother
@@ -880,11 +1054,12 @@ class Navigator:
                                                                             self.config.layer_thickness_m)[0]),
                                     float(cj[0]), float(cj[1])))
         Pp = self._cov_p if getattr(self, "_cov_p", None) is not None else nan3
-        reasons = [r for r in self.rejected if r["stream"] in ("dvl", "depth", "controls")]
-        status = "suspect" if reasons else "ok"
+        from auvgraph.graph.verdict import LEVELS as levels
+
+        status = levels[int(self.status_level[k])]
         return Estimate(t=float(self._t_kf[k]), position=self.causal_p[k].copy(), velocity=self.causal_v[k].copy(),
                         position_cov=Pp, velocity_cov=Pv, current=np.asarray(c), current_cov=Pc, profile=profile,
-                        status=status, reasons=[r["reason"] for r in reasons][-5:], keyframe=k)
+                        status=status, reasons=list(self.health_reasons), keyframe=k)
 
     def truth_metrics(self, mission: Mission) -> dict:
         """Causal horizontal error just before bottom lock (what the vehicle knew then), if truth is there."""

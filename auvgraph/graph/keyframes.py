@@ -81,15 +81,54 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     """Body-to-NED rotation matrices R_nb (N,3,3) at ``t_out`` by slerp of the attitude log.
 
     Attitude is Z-Y-X Euler (roll φ, pitch θ, yaw ψ, NED to body), so
-    R_nb = R_z(ψ) R_y(θ) R_x(φ). Times outside the log are held at the end values.
+    R_nb = R_z(ψ) R_y(θ) R_x(φ). Between two logged rows the rotation follows the
+    shortest arc (quaternion slerp); times outside the log are held at the end
+    values. Vectorised over the queries, and only the two rows around each query
+    are converted: a SciPy ``Slerp`` over the whole log (rotation vectors of every
+    interval) cost 0.9 s per build of bluewater-1h, this a small fraction of it.
     """
-    from scipy.spatial.transform import Rotation, Slerp  # imported here: the solving path starts faster
+    t_att = np.asarray(t_att, dtype=float)
+    tq = np.clip(np.asarray(t_out, dtype=float).reshape(-1), t_att[0], t_att[-1])
+    roll, pitch, yaw = (np.asarray(a, dtype=float).reshape(-1) for a in (roll, pitch, yaw))
+    if len(t_att) < 2:
+        i = np.zeros(len(tq), dtype=np.int64)
+        j, f = i, np.zeros(len(tq))
+    else:
+        i = np.clip(np.searchsorted(t_att, tq, side="right") - 1, 0, len(t_att) - 2)
+        j = i + 1
+        f = (tq - t_att[i]) / (t_att[j] - t_att[i])
+    q0 = _quaternion_zyx(roll[i], pitch[i], yaw[i])
+    q1 = _quaternion_zyx(roll[j], pitch[j], yaw[j])
+    dot = np.einsum("ij,ij->i", q0, q1)
+    q1[dot < 0.0] *= -1.0                      # the shortest arc
+    theta = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
+    small = theta < 1e-9
+    sin_t = np.where(small, 1.0, np.sin(theta))
+    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
+    w1 = np.where(small, f, np.sin(f * theta) / sin_t)
+    q = w0[:, None] * q0 + w1[:, None] * q1
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    w, x, y, z = q.T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
 
-    rot = Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll]))
-    if len(t_att) == 1:
-        return np.repeat(rot.as_matrix().reshape(1, 3, 3), len(t_out), axis=0)
-    tq = np.clip(np.asarray(t_out, dtype=float), t_att[0], t_att[-1])
-    return Slerp(np.asarray(t_att, dtype=float), rot)(tq).as_matrix()
+
+def _quaternion_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(N,4) unit quaternions [w, x, y, z] of R_z(yaw) R_y(pitch) R_x(roll)."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    return np.column_stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+                            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])
 
 
 @dataclass(frozen=True)

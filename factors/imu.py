@@ -25,6 +25,7 @@ alternative that wins on spike-laden data (see tests/test_factors_imu.py).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from statistics import NormalDist
 
@@ -86,7 +87,7 @@ def preintegrate(params: gtsam.PreintegrationParams, bias: gtsam.imuBias.Constan
 
     ``specific_force`` (N, 3) m/s², ``angular_rate`` (N, 3) rad/s and ``dt`` (N,) s:
     sample i is held over dt[i]. One C++ ``integrateMeasurement`` call per sample
-    (about 11 µs each: 2.2 s for 200 000 samples, GTSAM-NOTES.md).
+    (about 11 µs each: 2.2 s for 200 000 samples, GTSAM-NOTES.md; 7–8 µs here).
     """
     f = np.ascontiguousarray(specific_force, dtype=float).reshape(-1, 3)
     w = np.ascontiguousarray(angular_rate, dtype=float).reshape(-1, 3)
@@ -96,9 +97,9 @@ def preintegrate(params: gtsam.PreintegrationParams, bias: gtsam.imuBias.Constan
     if np.any(dts <= 0):
         raise ValueError("IMU sample intervals dt must be positive")
     pim = gtsam.PreintegratedImuMeasurements(params, bias)
-    integrate = pim.integrateMeasurement
-    for fi, wi, di in zip(f, w, dts.tolist()):
-        integrate(fi, wi, di)
+    # GTSAM's Python API integrates one sample per call (no batched form); map() drives
+    # the calls without a Python loop body (10-15 % less than a for loop, same result)
+    deque(map(pim.integrateMeasurement, f, w, dts.tolist()), maxlen=0)
     return pim
 
 

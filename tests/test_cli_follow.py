@@ -3,7 +3,8 @@
 At the end the smoothed result must equal ``smooth --online`` on the finished
 mission (within 0.05 m) and ``live.csv`` must hold, row for row, the navigator's
 causal estimates (``causal.csv`` of ``smooth --online``). The tail reader takes
-complete lines only and reads a restarted file again from its start.
+complete lines only and reads a restarted file again from its start. ``--rerun``
+streams the same estimates to a local Rerun server, which saves what it receives.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from auvgraph.cli.follow import _Tail
 from auvgraph.cli.main import main
@@ -97,3 +99,55 @@ def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monk
     assert "auvgraph follow: failed: made to fail" in capsys.readouterr().err
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["status"] == "failed"
     assert (tmp_path / "r" / "live.csv").is_file()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # a stream saved as it arrives has none
+def test_follow_streams_the_live_estimate_to_a_rerun_viewer(tmp_path):
+    """``--rerun`` to a local Rerun server (``rerun --save``: it listens as a viewer does and writes
+    what it receives): one position per keyframe, equal to live.csv's (float32), and the status."""
+    import json
+    import shutil
+    import signal
+
+    from rerun.chunk import RrdReader
+
+    mission = tmp_path / "m1"
+    shutil.copytree(MISSION, mission)
+    manifest = json.loads((mission / "mission.json").read_text())
+    manifest["log"] = {"complete": True}
+    (mission / "mission.json").write_text(json.dumps(manifest))
+    port, received = _free_port(), tmp_path / "received.rrd"
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    rerun = Path(sys.executable).with_name("rerun")
+    server = subprocess.Popen([str(rerun), "--save", str(received), "--port", str(port)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20.0
+        while "Listening" not in (line := server.stderr.readline()):   # the server is up
+            assert line and time.monotonic() < deadline, "the rerun server did not start"
+        assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / "r"), "--poll", "0.05",
+                     "--rerun", "--rerun-url", f"rerun+http://127.0.0.1:{port}/proxy"]) == 0
+        time.sleep(1.0)
+    finally:
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=20)
+    chunks = list(RrdReader(received).stream())
+    positions = [c.to_record_batch() for c in chunks if str(c.entity_path) == "/world/live/position"]
+    pos = np.array([p[0] for b in positions for p in b.column("Points3D:positions").to_pylist()])
+    t = np.concatenate([np.asarray(b.column("mission_time").to_pylist(), dtype="timedelta64[ns]")
+                        .astype(float) * 1e-9 for b in positions])
+    order = np.argsort(t)
+    live = _csv(tmp_path / "r" / "live.csv", cols=4)
+    assert len(pos) == len(live) > 150
+    np.testing.assert_allclose(t[order], live[:, 0], atol=1e-6)
+    np.testing.assert_allclose(pos[order], live[:, 1:4], rtol=1e-6, atol=1e-3)
+    status = [c for c in chunks if str(c.entity_path) == "/world/live/status"]
+    assert status and "ok" in str(status[0].to_record_batch().column("TextLog:text").to_pylist()[0])

@@ -17,7 +17,8 @@ writes it), or on SIGINT / SIGTERM, or after ``--idle-timeout`` seconds without 
 new row, the rest is read, the smoothed result is computed
 (:meth:`Navigator.finish`) and written into RESULT atomically (trajectory,
 currents, summary, causal.csv and live.csv). ``--rerun`` also streams the live
-estimate to a Rerun viewer on 127.0.0.1.
+estimate to a Rerun viewer on 127.0.0.1 (``--rerun-url``; :class:`LiveRecording` lists
+what it logs).
 """
 
 from __future__ import annotations
@@ -51,10 +52,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
                    help="how long to wait for mission.json to appear (default 60)")
     p.add_argument("--rerun", action="store_true", help="stream the live estimate to a Rerun viewer on 127.0.0.1")
+    p.add_argument("--rerun-url", default=RERUN_URL, metavar="URL",
+                   help="with --rerun: the viewer's gRPC address (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace RESULT if it exists")
     p.set_defaults(func=run)
 
 
+#: Where ``--rerun`` streams to: a Rerun viewer (or ``rerun --serve-grpc``) on this machine.
+RERUN_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_COLUMNS = ("t", "north", "east", "down", "vn", "ve", "vd", "sigma_north", "sigma_east", "sigma_down",
                 "cn", "ce", "status")
 
@@ -159,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     live = open(live_path, "w", encoding="utf-8")
     live.write(",".join(LIVE_COLUMNS) + "\n")
     live.flush()
-    viewer = _viewer(report) if args.rerun else None
+    viewer = _viewer(report, args.rerun_url, manifest.name) if args.rerun else None
     tails: dict[str, _Tail] = {}
     written = 0
     last_row = time.monotonic()
@@ -198,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
         written = _append_live(nav, live, written, viewer)
     finally:
         live.close()
+        if viewer is not None:
+            viewer.close()
         for s, h in old.items():
             signal.signal(s, h)
     result.summary["mission"] = manifest.name
@@ -229,11 +236,11 @@ def _manifest(path: Path) -> dict:
 
 
 def _append_live(nav, live, written: int, viewer) -> int:
-    """One line per keyframe committed since the last call."""
-    if nav.K <= written:
-        return written
+    """One line per keyframe committed since the last call (and the same keyframes to the viewer)."""
     from auvgraph.graph.verdict import LEVELS
 
+    if nav.K <= written:
+        return written
     est = nav.estimate()
     for k in range(written, nav.K):
         p, v, s = nav.causal_p[k], nav.causal_v[k], nav.causal_s[k]
@@ -243,31 +250,60 @@ def _append_live(nav, live, written: int, viewer) -> int:
         live.write(",".join(map(float.__repr__, cells)) + f",{status}\n")
     live.flush()
     if viewer is not None:
-        viewer(nav)
+        viewer.log(nav, written, est)
     return nav.K
 
 
-def _viewer(report):
-    """A function logging the newest estimate to a Rerun viewer on 127.0.0.1, or None."""
+class LiveRecording:
+    """The live estimate as a Rerun stream (``--rerun``): what the viewer receives.
+
+    Entities (NED, metres, timeline ``mission_time``): ``world`` RIGHT_HAND_Z_DOWN (static);
+    ``world/live/position`` Points3D, one row per keyframe (the causal position);
+    ``world/live/sigma`` Scalars, the horizontal 1-σ (m) where computed; ``world/live/status``
+    TextLog, the live verdict each time it changes (level INFO / WARN / ERROR for ok /
+    suspect / failed, the worst reason's sentence).
+    """
+
+    LEVEL = {0: "INFO", 1: "WARN", 2: "ERROR"}
+
+    def __init__(self, rec) -> None:
+        import rerun as rr
+
+        self.rr, self.rec = rr, rec
+        self.status = -1
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
+
+    def log(self, nav, first: int, est=None) -> None:
+        import numpy as np
+
+        rr, rec = self.rr, self.rec
+        for k in range(first, nav.K):
+            rec.set_time("mission_time", duration=float(nav._t_kf[k]))
+            rec.log("world/live/position", rr.Points3D([nav.causal_p[k]]))
+            sig = nav.causal_s[k, :2]
+            if np.all(np.isfinite(sig)):
+                rec.log("world/live/sigma", rr.Scalars([float(np.hypot(*sig))]))
+            level = int(nav.status_level[k])
+            if level != self.status:
+                self.status = level
+                worst = [r for r in (est.reasons if est is not None and k == nav.K - 1 else [])
+                         if r.get("level") != "ok"]
+                text = ("ok", "suspect", "failed")[level] + (f": {worst[0]['message']}" if worst else "")
+                rec.log("world/live/status", rr.TextLog(text, level=self.LEVEL[level]))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def _viewer(report, url: str = RERUN_URL, name: str = "live") -> LiveRecording | None:
+    """The live stream to the Rerun viewer at ``url``, or None (reported) without the SDK."""
     try:
         import rerun as rr
 
-        rr.init("auvgraph-follow")
-        if hasattr(rr, "connect_grpc"):
-            rr.connect_grpc("rerun+http://127.0.0.1:9876/proxy")
-        else:
-            rr.connect("127.0.0.1:9876")
-    except Exception as exc:  # no SDK or no viewer: the run goes on without it
+        rec = rr.RecordingStream("auvgraph-follow", recording_id=f"follow-{name}")
+        rec.connect_grpc(url)
+    except Exception as exc:  # no SDK or a bad address: the run goes on without it
         report(f"no Rerun viewer ({type(exc).__name__}: {str(exc)[:80]}); live.csv only")
         return None
-
-    def log(nav) -> None:
-        k = nav.K - 1
-        if hasattr(rr, "set_time"):
-            rr.set_time("mission_time", duration=float(nav._t_kf[k]))
-        else:
-            rr.set_time_seconds("mission_time", float(nav._t_kf[k]))
-        p = nav.causal_p[k]
-        rr.log("live/position", rr.Points3D([[p[1], p[0], -p[2]]]))
-
-    return log
+    return LiveRecording(rec)

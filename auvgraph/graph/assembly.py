@@ -78,17 +78,37 @@ class FaultChecks:
     older than 10 median intervals of the log) gets no model-velocity prior.
     ``stuck_depth_min_s`` / ``stuck_depth_min_motion_m``: a run of identical depth
     readings at least this long while the model says the vehicle moved at least
-    this far vertically is rejected. ``dvl_gate_chi2``: bottom-track
-    pings whose innovation against the smoother's prediction without DVL exceeds
-    this squared Mahalanobis distance (3 dof; 30.7 is p ≈ 1e-6) are rejected as a
-    false lock; None disables the pre-pass. ``dvl_gate_chi2_water`` (11.3, p ≈ 0.01)
-    and ``dvl_gate_separation`` (9, the hypotheses 3 σ apart): beyond the lower
-    bound a ping is also rejected when it fits the water-relative velocity
-    ``dvl_gate_water_ratio`` times better (in d²) than the ground velocity
-    (``auvgraph.graph.smoother.dvl_false_lock_gate``). ``dvl_gate_run_chi2`` /
-    ``dvl_gate_run_ratio`` / ``dvl_gate_run_separation``: a whole run of pings is
-    rejected when its mean d²_g exceeds the first, is that many times its mean d²_w,
-    and the hypotheses are on average that far apart (in d²).
+    this far vertically is rejected.
+
+    The DVL false-lock gate (:mod:`auvgraph.graph.false_lock`, which documents each
+    term): ``dvl_gate_chi2`` None switches it off (the pre-pass is not run; any
+    number: on; the name is that of the χ² gate it replaced, which scripts use to
+    turn it off). A segment of valid pings is rejected when the evidence favours a
+    false lock by ``dvl_gate_likelihood_ratio`` (ln LR summed over velocity,
+    altitude and persistence, each clipped to ±``dvl_gate_evidence_cap``). How the
+    ratio was chosen: 1000 : 1 (ln 6.9), the "decisive" grade of the usual
+    evidence scale, lies on a plateau of the false-lock study (``python -m
+    benchmarks false_lock``, 60 randomised descents; the gate's inputs captured
+    once and the rule re-run with other values): from 300 to 1000 every mission
+    kept every true ping and 98 % of the false locks were caught whole; at 100 one
+    mission lost true pings, at 30 three; above 3000 the catch fell to 95 %.
+    The other defaults, chosen on the same study: ``dvl_gate_layer_sigma_mps``
+    0.02 m/s, how far a scattering layer's velocity may differ from the water at
+    the vehicle (0.05 caught 88 % instead of 97 %, no true ping lost either way);
+    ``dvl_gate_current_floor_mps`` 0.05 and ``dvl_gate_current_spread`` 0.25, the
+    inflation σ_q of the predicted current (0.5: 97 % caught, 0 and 0.25: 98 %;
+    the floor between 0.01 and 0.05 changed nothing); ``dvl_gate_current_surprise``
+    0.05 and ``dvl_gate_current_broad`` 0.5 (× the mission's speed envelope), the
+    weight and σ of "a current the smoother did not foresee" (0.02 changed
+    nothing); ``dvl_gate_seabed_slope`` 0.1 (a 6° bed; 0.05 catches 98 %, 0.2 only
+    90 %: set it to the steepest slope of the survey area),
+    ``dvl_gate_seabed_sigma_m`` 1 m and ``dvl_gate_altitude_sigma_m`` 0.1 m (0.3
+    merges a false lock into the true one it runs into: 95 %) for the altitude
+    test; ``dvl_gate_persistence_s`` 30 s and ``dvl_gate_dropout_probability`` 0.2
+    (a true lock rarely loses more than one ping in five while in range) for
+    persistence; ``dvl_gate_max_range_m`` the DVL's range (None: the manifest's
+    ``sensors.dvl.max_range``, else the 90th
+    percentile of the valid altitudes).
     """
 
     imu_gap_s: float = 0.25
@@ -97,13 +117,20 @@ class FaultChecks:
     controls_stale_s: float = 2.0
     stuck_depth_min_s: float = 3.0
     stuck_depth_min_motion_m: float = 0.3
-    dvl_gate_chi2: float | None = 30.7
-    dvl_gate_chi2_water: float = 11.3
-    dvl_gate_separation: float = 9.0
-    dvl_gate_water_ratio: float = 4.0
-    dvl_gate_run_chi2: float = 4.0
-    dvl_gate_run_ratio: float = 2.0
-    dvl_gate_run_separation: float = 3.0
+    dvl_gate_chi2: float | None = 30.7    # None: the false-lock gate is off
+    dvl_gate_likelihood_ratio: float = 1000.0
+    dvl_gate_evidence_cap: float = 30.0
+    dvl_gate_layer_sigma_mps: float = 0.02
+    dvl_gate_current_floor_mps: float = 0.05
+    dvl_gate_current_spread: float = 0.25
+    dvl_gate_current_surprise: float = 0.05
+    dvl_gate_current_broad: float = 0.5
+    dvl_gate_seabed_slope: float = 0.1
+    dvl_gate_seabed_sigma_m: float = 1.0
+    dvl_gate_altitude_sigma_m: float = 0.1
+    dvl_gate_persistence_s: float = 30.0
+    dvl_gate_dropout_probability: float = 0.2
+    dvl_gate_max_range_m: float | None = None
     dvl_gate_window_s: float = 30.0   # test the first this-many seconds of each bottom-lock run
     dvl_online_hold_pings: int = 3    # online: onset pings wait until this many are tested (the run test)
 

@@ -49,6 +49,7 @@ import gtsam
 import numpy as np
 
 from auvgraph.errors import InsufficientDataError
+from auvgraph.graph import false_lock
 from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
@@ -447,7 +448,7 @@ class Navigator:
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
         self.adcp_taken: set = set()
-        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
+        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "pings": []}
         self.oldest_kept = 0
         self.left_currents: dict[int, tuple] = {}   # fixed lag: layer states marginalised, (estimate, covariance)
         self.prev_nav = None
@@ -692,49 +693,80 @@ class Navigator:
         run = self.dvl_run
         keep = np.ones(t.size, bool)
         if chk.dvl_gate_chi2 is not None:
+            # the rule of auvgraph.graph.false_lock on the run's pings so far
             for i in range(t.size):
                 if run["t_start"] is None or t[i] - run["t_last"] > 5.0:
-                    run.update(t_start=float(t[i]), d2=[], water=False)
+                    run.update(t_start=float(t[i]), pings=[])
                 run["t_last"] = float(t[i])
-                if t[i] > run["t_start"] + chk.dvl_gate_window_s and not run["water"]:
+                if t[i] > run["t_start"] + chk.dvl_gate_window_s:
                     continue
-                bad, tested, d2g, d2w, sep = self._dvl_test(lay, t[i:i + 1], vb[i:i + 1])
-                if tested[0]:
-                    run["d2"].append((d2g[0], d2w[0], sep[0]))
-                arr = np.array(run["d2"]).reshape(-1, 3)
-                if not run["water"] and dvl_stream.run_reads_water(arr[:, 0], arr[:, 1], arr[:, 2], chk):
-                    run["water"] = True
-                    run["reason"] = ("bottom track rejected as a false lock: the lock run's pings so far read the "
-                                     f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, "
-                                     f"{arr[:, 1].mean():.0f} as water-relative velocity; pings of the run before "
-                                     "the decision were already used)")
-                if run["water"]:
-                    self._condition("dvl_water_run", True, "dvl", run["t_start"], run["reason"], t1=float(t[i]),
-                                    merge_s=5.0)
-                if bad[0] or run["water"]:
+                run["pings"].append(self._dvl_ping(lay, float(t[i]), vb[i], float(d.data[sl, 4][ok][i])))
+                pings = false_lock.stack(run["pings"])
+                judged = false_lock.judge(pings, self._seabed_bounds(), chk, self._broad_current_sigma())
+                if judged.rejected[-1]:
                     keep[i] = False
-                    if bad[0] and not run["water"]:
-                        self._condition("dvl_false_lock", True, "dvl", float(t[i]),
-                                        "bottom track rejected as a false lock: valid pings disagree with the "
-                                        f"navigator's prediction without them (first: d² {d2g[0]:.0f} as ground "
-                                        f"velocity, {d2w[0]:.0f} as water-relative velocity)", merge_s=5.0)
+                    e = next(e for e in judged.evidence if e["t0"] <= t[i] <= e["t1"])
+                    self._condition("dvl_false_lock", True, "dvl", float(t[i]),
+                                    false_lock.reason(e, "the navigator's prediction without them",
+                                                      chk.dvl_gate_likelihood_ratio), merge_s=5.0)
         dvl_stream.emit(self.book, lay, t[keep], vb[keep])
 
-    def _dvl_test(self, lay: Layout, t: np.ndarray, vb: np.ndarray):
+    def _dvl_ping(self, lay: Layout, t: float, vb: np.ndarray, altitude: float) -> dict:
+        """One ping with the navigator's causal prediction (inputs of :class:`false_lock.Pings`)."""
         k = self.K - 1
-        R = lay.rotations(t)
+        R = lay.rotations(np.array([t]))[0]
         kk = k - 1 if k > 0 else 0
+        engine = self.smoother.engine
         try:
-            P = np.asarray(self.smoother.engine.marginalCovariance(V(kk)))
+            P = np.asarray(engine.marginalCovariance(V(kk)))
         except (RuntimeError, ValueError, IndexError):
             P = np.full((3, 3), np.nan)
-        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t[0] - self._t_kf[kk])) ** 2
-        v_hat = self._v[k][None, :]
+        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t - self._t_kf[kk])) ** 2
         s = int(self._state[k])
-        c = self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3)
-        _, shift = nearest_keyframe(lay.t_kf, t)
-        return dvl_stream.ping_tests(R, vb, v_hat, np.asarray(c)[None, :], P[None], dvl_stream.sigma(self.config, vb, shift),
-                                     self.checks)
+        c = np.asarray(self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3), dtype=float)
+        try:
+            P_c = np.asarray(engine.marginalCovariance(C(s))) if s >= 0 else np.eye(3) * self._broad_current_sigma() ** 2
+        except (RuntimeError, ValueError, IndexError):
+            P_c = np.eye(3) * self._broad_current_sigma() ** 2
+        if self.model is not None or self.model_velocity_body is not None:
+            rms = np.asarray(self.config.model_velocity_rms, dtype=float)
+            rel = R @ np.diag(rms ** 2) @ R.T
+        else:
+            rel = P + P_c
+        _, shift = nearest_keyframe(lay.t_kf, np.array([t]))
+        sig = dvl_stream.sigma(self.config, vb[None, :], shift)[0]
+        dep = self.buffers["depth"]
+        depth = float(np.interp(t, dep.t, dep.col(1))) if dep.m else np.nan
+        water, water_cov = np.full(3, np.nan), np.full((3, 3), np.nan)
+        if "water_track" in self.buffers:
+            w = self.buffers["water_track"]
+            sw = w.between(t - 0.6, t + 0.6)
+            if sw.stop > sw.start:
+                j = sw.start + int(np.argmin(np.abs(w.t[sw] - t)))
+                if dvl_stream.usable(w.data[j:j + 1, 4], w.data[j:j + 1, 1:4])[0]:
+                    water, water_cov = R @ w.data[j, 1:4], np.eye(3) * self.config.water_track_sigma ** 2
+        guesses = np.array([g[:2] for g in self.current_guess.values()]).reshape(-1, 2)
+        spread = float(np.sqrt(np.mean(np.sum((guesses - c[:2]) ** 2, axis=1)))) if len(guesses) else 0.0
+        return {"t": t, "velocity": R @ vb, "velocity_cov": R @ np.diag(sig ** 2) @ R.T,
+                "bottom": depth + altitude if altitude > 0 else np.nan, "position": self._p[k][:2].copy(),
+                "water": water, "water_cov": water_cov, "v_hat": self._v[k].copy(), "v_cov": P, "c_hat": c,
+                "c_cov": P_c, "model_cov": rel, "current_spread": spread}
+
+    def _seabed_bounds(self):
+        """The vehicle's depths and the invalid DVL pings so far (the altitude and persistence cues)."""
+        K = self.K
+        d = self.buffers["dvl"]
+        inv = d.col(5) <= 0.5
+        k_inv, _ = nearest_keyframe(self._t_kf[:K], d.t[inv])
+        return false_lock.SeabedBounds(
+            position=self._p[:K, :2], depth=self._depth[:K], invalid_t=d.t[inv],
+            invalid_position=self._p[k_inv, :2], invalid_depth=self._depth[k_inv],
+            max_range=self.checks.dvl_gate_max_range_m or float("inf"))
+
+    def _broad_current_sigma(self) -> float:
+        """σ of "a current the navigator did not foresee": a share of the fastest speed so far."""
+        speed = float(np.max(np.linalg.norm(self._v[:self.K, :2], axis=1))) if self.K else 0.0
+        return self.checks.dvl_gate_current_broad * max(0.5, speed)
 
     def _surface_current(self, t_k: float) -> np.ndarray:
         g = self.buffers["gps"]

@@ -23,8 +23,8 @@ import numpy as np
 from auvgraph.errors import InsufficientDataError
 from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
+from auvgraph.graph import false_lock, verdict
 from auvgraph.graph import online as online_solver
-from auvgraph.graph import verdict
 from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
@@ -67,45 +67,36 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
                         ) -> tuple[np.ndarray | None, list[dict]]:
     """Reject DVL pings that are valid = 1 but read the water, not the ground (a false lock).
 
-    Pre-pass: the same graph without the DVL factors is solved (batch); each valid
-    ping is compared with that prediction under two hypotheses, ground (a true
-    bottom lock) and water (a lock on a water layer, which reads the
-    water-relative velocity, thesis eq 5.6):
-
-        e_g = R_nb v_dvl − V̂_k,   e_w = R_nb v_dvl − (V̂_k − Ĉ_k),   S = P_V(k) + R_nb Σ_dvl R_nbᵀ,
-        d²_g = e_gᵀ S⁻¹ e_g,      d²_w = e_wᵀ S⁻¹ e_w
-
-    with V̂_k, Ĉ_k the predicted NED velocity and current of the nearest keyframe,
-    P_V the marginal covariance of V̂_k and Σ_dvl the DVL noise (inflated for the
-    time shift as the assembler does). A ping is rejected when d²_g exceeds
-    ``checks.dvl_gate_chi2`` (inconsistent with anything), or when it exceeds
-    ``checks.dvl_gate_chi2_water`` and the water hypothesis fits clearly better
-    (d²_w · ``checks.dvl_gate_water_ratio`` < d²_g) while the two are
-    distinguishable (ĈᵀS⁻¹Ĉ ≥ ``checks.dvl_gate_separation``), or when its whole
-    run of pings fits the water better on average (:func:`auvgraph.graph.streams.dvl.water_runs`). Measured (seeded
-    scenarios; tamar with a 10 s level run): false locks on tamar-m5 (0.7 m/s current) d²_g
-    230–300, d²_w ≤ 4; tamar-m3 (0.3 m/s) d²_g 28–53, d²_w ≤ 4; bluewater-500 at
-    210 m depth (0.18 m/s) d²_g 18–27, d²_w ≤ 4; true pings d²_g ≤ 13 (tamar-m5),
-    ≤ 18 with d²_w ≥ 6 where d²_g > 11.3 (bluewater-500). On tamar-m1 (0.08 m/s)
-    one ping cannot tell the hypotheses apart (ĈᵀS⁻¹Ĉ ≈ 5); the run test can.
+    Pre-pass: the same graph without the DVL factors is solved (batch) up to the last
+    ping judged; it gives, at each ping, the predicted ground velocity V̂ and the
+    current Ĉ of its layer with their marginal covariances, the vehicle's positions
+    and depths. Every valid ping goes, with those, its water-track ping (if any) and
+    its altitude, to the rule of :mod:`auvgraph.graph.false_lock` (velocity,
+    altitude and persistence evidence per segment of pings, rejected above
+    ``checks.dvl_gate_likelihood_ratio``). The pings judged are the first
+    ``checks.dvl_gate_window_s`` of each segment: a false lock starts where the beams
+    first report valid or jump to another target; a segment that begins as a true
+    lock is then carried by the DVL factors' robust kernel, and a long survey under
+    bottom lock costs little.
 
     Returns (bool per dvl.csv row: rejected; None when nothing was tested) and the
-    ``rejected`` records (runs of rejected pings). The online smoother uses the same
-    batch pre-pass, so for it the test is not causal.
+    ``rejected`` records, one per rejected segment with its evidence. The online
+    navigator applies the same rule causally (its own prediction, the data so far).
     """
     if checks.dvl_gate_chi2 is None or not mission.has("dvl") or len(mission.dvl) == 0:
         return None, []
     d = mission.dvl
     vb_all = d.as_array("vx", "vy", "vz")
-    rows = np.flatnonzero((d["valid"] > 0.5) & np.all(np.isfinite(vb_all), axis=1))
+    rows = np.flatnonzero(dvl_stream.usable(d["valid"], vb_all))
     if rows.size == 0:
         return None, []
-    # Only the onset of each lock run is tested (its first ``dvl_gate_window_s``): a
-    # false lock starts where the beams first report valid, and a run that begins as a
-    # true lock is then carried by the DVL factors' robust kernel. The pre-pass graph
-    # ends with the last tested ping, so a long survey under bottom lock costs little.
-    rows = rows[_lock_run_onsets(d.t[rows], checks.dvl_gate_window_s)]
-    t_end = float(d.t[rows[-1]]) + 1.0
+    att = mission.attitude
+    R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
+    v_ned = np.einsum("kij,kj->ki", R, vb_all[rows])
+    bottom = dvl_stream.bottom_depth(mission, d.t[rows], d["altitude"][rows])
+    seg = false_lock.segments(d.t[rows], bottom, v_ned, checks)
+    tested = dvl_stream.segment_onsets(d.t[rows], seg, checks.dvl_gate_window_s)
+    t_end = float(d.t[rows[tested][-1]]) + 1.0
     without = Mission(mission.manifest,
                       {k: (v.select(v.t <= t_end) if "t" in v and k != "current_truth" else v)
                        for k, v in mission.streams.items() if k != "dvl"}, mission.root)
@@ -113,35 +104,77 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
         prior = build_graph(without, model, config, checks=dataclasses.replace(checks, dvl_gate_chi2=None))
     except InsufficientDataError:
         return None, []   # no prediction without the DVL (no GPS): nothing to test against
-    rows = rows[(d.t[rows] >= prior.t_kf[0]) & (d.t[rows] <= prior.t_kf[-1])]
-    if rows.size == 0:
+    span = (d.t[rows] >= prior.t_kf[0]) & (d.t[rows] <= prior.t_kf[-1])
+    if not (span & tested).any():
         return None, []
+    rows, R, v_ned, bottom, tested = rows[span], R[span], v_ned[span], bottom[span], tested[span]
     # The prediction only has to be good to a fraction of its own sigma: a looser stop.
     pre = _optimise(mission, prior, step_tol=0.1)
     values = pre.values
     tree = pre.tree if pre.tree is not None else batch_solver.bayes_tree(prior.graph, values)
-    k_of, shift = nearest_keyframe(prior.t_kf, d.t[rows])
-    keys, where = np.unique(k_of, return_inverse=True)
-    P = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
-    v_hat = np.array([values.atVector(V(int(k))) for k in keys])[where]
+    t = d.t[rows]
+    k_of, shift = nearest_keyframe(prior.t_kf, t)
+    n = len(rows)
+    v_hat, c_hat = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    P_v, P_c = np.full((n, 3, 3), np.nan), np.full((n, 3, 3), np.nan)
+    keys, where = np.unique(k_of[tested], return_inverse=True)
     states = prior.layer_state_of_keyframe[keys]
-    c_hat = np.array([values.atVector(C(int(s))) if s >= 0 and values.exists(C(int(s))) else np.zeros(3)
-                      for s in states])[where]
-    att = mission.attitude
-    R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
-    vb = vb_all[rows]
-    bad, ok, d2_g, d2_w, sep = dvl_stream.ping_tests(R, vb, v_hat, c_hat, P, dvl_stream.sigma(config, vb, shift),
-                                                     checks)
-    bad |= dvl_stream.water_runs(d.t[rows], d2_g, d2_w, sep, ok, checks)
+    has_c = np.array([s >= 0 and values.exists(C(int(s))) for s in states], bool)
+    P_v[tested] = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
+    v_hat[tested] = np.array([values.atVector(V(int(k))) for k in keys])[where]
+    c_k = np.zeros((len(keys), 3))
+    c_k[has_c] = [values.atVector(C(int(s))) for s in states[has_c]]
+    Pc_k = np.full((len(keys), 3, 3), np.nan)
+    if has_c.any():
+        Pc_k[has_c] = batch_solver.vector_covariances(tree, [C(int(s)) for s in states[has_c]])
+    # no current state (no model, no water track, no ADCP): the current is unknown (the broad σ)
+    broad = checks.dvl_gate_current_broad * (prior.model_check.envelope if prior.model_check is not None
+                                             else verdict.speed_envelope(mission))
+    Pc_k[~has_c] = np.eye(3) * broad ** 2
+    c_hat[tested], P_c[tested] = c_k[where], Pc_k[where]
+    layer_c = np.array([values.atVector(C(int(s)))[:2] for s in prior.layer_states]).reshape(-1, 2)
+    spread = np.zeros(n)
+    if len(layer_c):
+        spread[tested] = np.sqrt(np.mean(np.sum((layer_c[None, :, :] - c_hat[tested][:, None, :2]) ** 2, axis=2),
+                                         axis=1))
+    position, _ = _states(values, prior.n_keyframes)
+    sig = dvl_stream.sigma(config, vb_all[rows], shift)
+    R_kf = prior.R_nb[k_of]
+    model_cov = np.full((n, 3, 3), np.nan)
+    if prior.has_model:
+        rms = np.asarray(prior.config.model_velocity_rms, dtype=float)
+        model_cov = np.einsum("kij,j,klj->kil", R_kf, rms ** 2, R_kf)
+    # the prediction's own uncertainty about the water-relative velocity V̂ − Ĉ (joint
+    # marginal; the rule uses one shared value per segment: taken at its middle ping)
+    seg = seg[span]
+    for label in np.unique(seg[tested]):
+        members = np.flatnonzero((seg == label) & tested)
+        i = members[members.size // 2]
+        s_i = int(prior.layer_state_of_keyframe[k_of[i]])
+        if s_i >= 0 and values.exists(C(s_i)):
+            rel = _relative_covariance(tree, int(k_of[i]), s_i)
+            if np.all(np.isfinite(rel)):
+                model_cov[members] = rel
+    water, water_cov = dvl_stream.water_at(mission, t, R, config)
+    pings = false_lock.Pings(
+        t=t, velocity=v_ned, velocity_cov=np.einsum("kij,kj,klj->kil", R, sig ** 2, R), bottom=bottom,
+        position=position[k_of, :2], water=water, water_cov=water_cov, v_hat=v_hat, v_cov=P_v, c_hat=c_hat,
+        c_cov=P_c, model_cov=model_cov, current_spread=spread, tested=tested)
+    bounds = dvl_stream.seabed_bounds(mission, position, prior.t_kf, checks)
+    judged = false_lock.judge(pings, bounds, checks, broad)
     exclude = np.zeros(len(d), bool)
-    exclude[rows[bad]] = True
-    reports = dvl_stream.false_lock_reports(d.t[rows], bad, d2_g, d2_w)
-    return exclude, reports
+    exclude[rows[judged.rejected]] = True
+    return exclude, false_lock.reports(judged, "the smoother's prediction without DVL",
+                                       checks.dvl_gate_likelihood_ratio)
 
 
-_lock_run_onsets = dvl_stream.lock_run_onsets
-_water_runs = dvl_stream.water_runs
-_mahalanobis2 = dvl_stream.mahalanobis2
+def _relative_covariance(tree, k: int, s: int) -> np.ndarray:
+    """Covariance of V(k) − C(s) from their joint marginal (NaN if it cannot be computed)."""
+    try:
+        joint = tree.jointMarginalCovariance([V(k), C(s)]).fullMatrix()
+    except RuntimeError:
+        return np.full((3, 3), np.nan)
+    return joint[:3, :3] + joint[3:, 3:] - joint[:3, 3:] - joint[3:, :3]
 
 
 def _optimise(mission, problem: GraphProblem, **solver_options) -> batch_solver.BatchSolution:

@@ -3,15 +3,16 @@
 Rows accepted: valid = 1 and a finite velocity (invalid pings are counted in a note).
 
 Check: the false lock (a ping flagged valid that reads the water, not the ground).
-Each ping at the onset of a lock run (its first ``FaultChecks.dvl_gate_window_s``)
-is compared with a prediction of the velocity made without the DVL under two
-hypotheses, ground and water (:func:`ping_tests`); a run of pings is also judged on
-its means (:func:`water_runs`). The prediction is the batch smoother's solution
-without DVL in batch (:func:`auvgraph.graph.smoother.dvl_false_lock_gate`, which has
-seen the whole mission) and the navigator's own causal estimate online
-(:class:`auvgraph.graph.navigator.Navigator`), where the run test is decided on the
-pings of the run so far and the onset pings wait until it is decided
-(``FaultChecks.dvl_online_hold_pings``).
+The rule is :mod:`auvgraph.graph.false_lock` (velocity against water track or the
+prediction, altitude against the seabed the vehicle and other locks imply,
+persistence of the lock while the seabed is in range); this module gathers its
+inputs from the mission (:func:`bottom_depth`, :func:`water_at`,
+:func:`seabed_bounds`). The prediction is the batch smoother's solution without DVL
+in batch (:func:`auvgraph.graph.smoother.dvl_false_lock_gate`, which has seen the
+whole mission) and the navigator's own causal estimate online
+(:class:`auvgraph.graph.navigator.Navigator`), where a run is judged on its pings so
+far and the onset pings wait until ``FaultChecks.dvl_online_hold_pings`` are
+tested.
 
 Factor: ``dvl`` (:func:`factors.anchors.dvl_velocity_factor`), body σ of the config
 inflated by the acceleration bound times the time shift.
@@ -65,72 +66,73 @@ def lock_run_onsets(t: np.ndarray, window_s: float) -> np.ndarray:
     return t <= starts[run] + window_s
 
 
-def mahalanobis2(e: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """eᵀ S⁻¹ e per row of (N,3) ``e`` with (N,3,3) ``S``."""
-    return np.einsum("ki,ki->k", e, np.linalg.solve(S, e[..., None])[..., 0])
+def segment_onsets(t: np.ndarray, segment: np.ndarray, window_s: float) -> np.ndarray:
+    """(N,) bool: pings within ``window_s`` of the first ping of their segment (labels increasing)."""
+    if t.size == 0:
+        return np.zeros(0, bool)
+    first = np.concatenate([[0], np.flatnonzero(np.diff(segment)) + 1])
+    start = np.repeat(t[first], np.diff(np.r_[first, t.size]))
+    return t <= start + window_s
 
 
-def ping_tests(R: np.ndarray, vb: np.ndarray, v_hat: np.ndarray, c_hat: np.ndarray, P: np.ndarray,
-               sig: np.ndarray, checks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(bad, ok, d²_g, d²_w, separation) of pings against a prediction without DVL.
-
-    e_g = R v_dvl − V̂, e_w = R v_dvl − (V̂ − Ĉ), S = P_V + R Σ_dvl Rᵀ; a ping is bad when
-    d²_g > ``dvl_gate_chi2``, or d²_g > ``dvl_gate_chi2_water`` with the water
-    hypothesis ``dvl_gate_water_ratio`` times better and the two ``dvl_gate_separation``
-    apart (ĈᵀS⁻¹Ĉ). ``ok``: the test could be evaluated (finite S).
-    """
-    n = len(vb)
-    v_dvl = np.einsum("kij,kj->ki", R, vb)
-    S = P + np.einsum("kij,kj,klj->kil", R, sig ** 2, R)
-    ok = np.all(np.isfinite(S), axis=(1, 2)) & np.all(np.isfinite(v_hat), axis=1)
-    d2_g, d2_w, sep = (np.full(n, np.nan) for _ in range(3))
-    S_ok = S[ok]
-    d2_g[ok] = mahalanobis2(v_dvl[ok] - v_hat[ok], S_ok)
-    d2_w[ok] = mahalanobis2(v_dvl[ok] - (v_hat[ok] - c_hat[ok]), S_ok)
-    sep[ok] = mahalanobis2(c_hat[ok], S_ok)
-    bad = ok & ((d2_g > checks.dvl_gate_chi2)
-                | ((d2_g > checks.dvl_gate_chi2_water) & (d2_w * checks.dvl_gate_water_ratio < d2_g)
-                   & (sep >= checks.dvl_gate_separation)))
-    return bad, ok, d2_g, d2_w, sep
+def bottom_depth(mission, t: np.ndarray, altitude: np.ndarray) -> np.ndarray:
+    """(N,) implied seabed depth (m): the depth sensor at ``t`` plus the DVL altitude (NaN where none)."""
+    alt = np.asarray(altitude, dtype=float)
+    if not mission.has("depth") or len(mission.depth) == 0:
+        return np.full(alt.shape, np.nan)
+    dep = mission.depth
+    return np.interp(t, dep.t, dep["depth"]) + np.where(alt > 0, alt, np.nan)
 
 
-def run_reads_water(d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarray, checks) -> bool:
-    """The run test on one run's testable pings (at least 3): does it read the water on average?"""
-    if d2_g.size < 3:
-        return False
-    g, w = float(np.mean(d2_g)), float(np.mean(d2_w))
-    return (g > checks.dvl_gate_run_chi2 and w * checks.dvl_gate_run_ratio < g
-            and float(np.mean(sep)) >= checks.dvl_gate_run_separation)
+def water_at(mission, t: np.ndarray, R: np.ndarray, config, max_dt: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
+    """((N,3) water track rotated to NED with the pings' attitude ``R``, (N,3,3) its covariance):
+    the valid water-track row nearest each ping within ``max_dt`` s, NaN where there is none."""
+    n = len(t)
+    out, cov = np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan)
+    if not mission.has("water_track") or len(mission.water_track) == 0:
+        return out, cov
+    wt = mission.water_track
+    vb = wt.as_array("vx", "vy", "vz")
+    ok = valid_velocity_rows(wt["valid"], vb)
+    if not ok.any():
+        return out, cov
+    tw, vb = wt.t[ok], vb[ok]
+    j = np.clip(np.searchsorted(tw, t), 1, max(len(tw) - 1, 1)) if len(tw) > 1 else np.zeros(n, int)
+    if len(tw) > 1:
+        j = np.where(np.abs(tw[j - 1] - t) <= np.abs(tw[j] - t), j - 1, j)
+    near = np.abs(tw[j] - t) <= max_dt
+    out[near] = np.einsum("kij,kj->ki", R[near], vb[j[near]])
+    cov[near] = np.eye(3) * config.water_track_sigma ** 2
+    return out, cov
 
 
-def water_runs(t: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray, sep: np.ndarray, ok: np.ndarray,
-               checks) -> np.ndarray:
-    """(N,) bool: pings of lock runs that read the water on average (the weak-current case).
-
-    A run is a sequence of tested pings without a gap over 3 median ping intervals
-    (see :func:`auvgraph.graph.smoother.dvl_false_lock_gate` for the measured figures).
-    """
-    out = np.zeros(t.size, bool)
-    if t.size < 3:
-        return out
-    run = run_labels(t, 3.0 * float(np.median(np.diff(t))))
-    for r in np.unique(run):
-        sel = (run == r) & ok
-        if run_reads_water(d2_g[sel], d2_w[sel], sep[sel], checks):
-            out[run == r] = True
-    return out
+def max_range(mission, checks) -> float:
+    """The DVL's range (m): ``checks.dvl_gate_max_range_m``, else the manifest's
+    ``sensors.dvl.max_range``, else the 90th percentile of the valid altitudes."""
+    if checks.dvl_gate_max_range_m is not None:
+        return float(checks.dvl_gate_max_range_m)
+    stated = (getattr(mission.manifest, "extra", {}) or {}).get("sensors", {}).get("dvl", {}).get("max_range")
+    try:
+        if stated is not None and np.isfinite(float(stated)) and float(stated) > 0:
+            return float(stated)
+    except (TypeError, ValueError):
+        pass
+    alt = mission.dvl["altitude"][mission.dvl["valid"] > 0.5]
+    alt = alt[np.isfinite(alt) & (alt > 0)]
+    return float(np.percentile(alt, 90)) if alt.size >= 3 else float("inf")
 
 
-def false_lock_reports(t: np.ndarray, bad: np.ndarray, d2_g: np.ndarray, d2_w: np.ndarray,
-                       against: str = "the smoother's prediction without DVL") -> list[dict]:
-    from auvgraph.graph.keyframes import time_runs
+def seabed_bounds(mission, position: np.ndarray, t_kf: np.ndarray, checks):
+    """:class:`auvgraph.graph.false_lock.SeabedBounds` from the keyframe positions (K,3)
+    at ``t_kf`` (the vehicle's depths) and the pings flagged invalid in that span."""
+    from auvgraph.graph.false_lock import SeabedBounds
+    from auvgraph.graph.keyframes import nearest_keyframe
 
-    reports = []
-    for t0, t1 in time_runs(t[bad], 5.0):
-        sel = bad & (t >= t0) & (t <= t1)
-        reports.append({"stream": NAME, "t0": t0, "t1": t1,
-                        "reason": f"bottom track rejected as a false lock: {int(sel.sum())} valid ping(s) "
-                                  f"disagree with {against} (median d² "
-                                  f"{float(np.median(d2_g[sel])):.0f} as ground velocity, "
-                                  f"{float(np.median(d2_w[sel])):.0f} as water-relative velocity)"})
-    return reports
+    d = mission.dvl
+    inv = (d["valid"] <= 0.5) & (d.t >= t_kf[0]) & (d.t <= t_kf[-1])
+    k_inv, _ = nearest_keyframe(t_kf, d.t[inv])
+    depth = (np.interp(d.t[inv], mission.depth.t, mission.depth["depth"]) if mission.has("depth")
+             else position[k_inv, 2])
+    return SeabedBounds(position=position[:, :2], depth=position[:, 2], invalid_t=d.t[inv],
+                        invalid_position=position[k_inv, :2], invalid_depth=depth,
+                        max_range=max_range(mission, checks))

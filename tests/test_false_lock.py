@@ -1,0 +1,137 @@
+"""The DVL false-lock rule (auvgraph.graph.false_lock) and its batch gate.
+
+Two kinds of case. The rule alone, on synthetic pings whose numbers are chosen to
+sit far from the threshold (ln 1000 = 6.9): a true lock in a deep current that
+opposes the one the smoother predicted is kept, the same pings reading the water
+are rejected, and without water track or a usable prediction the altitude decides.
+End to end, on short random descents of the simulated Gavia
+(:mod:`auvgraph.sim.random_currents`): an injected lock on a water layer is
+rejected whole and nothing of the true lock; without water track, in a weak
+current, the altitude and persistence evidence still reject it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from auvgraph.graph import false_lock
+from auvgraph.graph.assembly import FaultChecks
+
+CHECKS = FaultChecks()
+THRESHOLD = float(np.log(CHECKS.dvl_gate_likelihood_ratio))
+
+
+def _pings(n: int, delta: np.ndarray, c_hat: np.ndarray, water: bool = True, bottom: float = 60.0,
+           t0: float = 100.0, water_sigma: float = 0.3, model_sigma: float = 0.02) -> false_lock.Pings:
+    """``n`` pings at 1 Hz running north at 2 m/s whose bottom track exceeds the water-relative
+    velocity by ``delta`` (NED), with the smoother predicting the current ``c_hat``."""
+    t = t0 + np.arange(n, dtype=float)
+    water_rel = np.tile([2.0, 0.0, 0.1], (n, 1))
+    eye = np.tile(np.eye(3), (n, 1, 1))
+    return false_lock.Pings(
+        t=t, velocity=water_rel + delta, velocity_cov=eye * 0.004 ** 2, bottom=np.full(n, bottom),
+        position=np.column_stack([2.0 * (t - t0), np.zeros(n)]),
+        water=water_rel if water else np.full((n, 3), np.nan),
+        water_cov=eye * water_sigma ** 2 if water else np.full((n, 3, 3), np.nan),
+        v_hat=water_rel + c_hat, v_cov=eye * 0.03 ** 2, c_hat=np.tile(c_hat, (n, 1)), c_cov=eye * 0.03 ** 2,
+        model_cov=eye * model_sigma ** 2, current_spread=np.zeros(n))
+
+
+def _bounds(max_depth: float = 50.0) -> false_lock.SeabedBounds:
+    """The vehicle ran north at 2 m/s, from the surface 100 m south of the pings down to
+    ``max_depth`` 40 m north of the first (no invalid pings)."""
+    north = np.linspace(-100.0, 40.0, 71)
+    return false_lock.SeabedBounds(position=np.column_stack([north, np.zeros_like(north)]),
+                                   depth=(north + 100.0) / 140.0 * max_depth)
+
+
+def test_a_true_lock_in_a_deep_current_against_the_prediction_is_kept():
+    """Predicted +0.3 m/s (the current above, carried down), true −0.3 m/s below the
+    interface: the bottom track reads the ground, 0.3 m/s off the water track and
+    0.6 m/s off the prediction. The old χ² test called this a water reading."""
+    c_true, c_pred = np.array([-0.3, 0.0, 0.0]), np.array([0.3, 0.0, 0.0])
+    verdict = false_lock.judge(_pings(20, c_true, c_pred), _bounds(), CHECKS, broad_sigma=1.0)
+    assert not verdict.rejected.any()
+    assert verdict.evidence[0]["total"] < -THRESHOLD    # not a close call: decisively a true lock
+
+
+def test_the_same_pings_reading_the_water_are_rejected():
+    verdict = false_lock.judge(_pings(20, np.zeros(3), np.array([0.3, 0.0, 0.0])), _bounds(), CHECKS,
+                               broad_sigma=1.0)
+    assert verdict.rejected.all()
+    assert verdict.evidence[0]["velocity"] > THRESHOLD
+    assert verdict.evidence[0]["altitude"] == 0.0       # the velocity alone decided
+
+
+def test_without_water_track_or_a_current_the_altitude_decides():
+    """No water track, a current too weak to tell the readings apart (0.01 m/s): the
+    velocity is no evidence; a lock implying a seabed at 30 m on a vehicle that went
+    down to 50 m nearby is rejected, one implying 60 m is kept."""
+    weak = np.array([0.01, 0.0, 0.0])
+    above = false_lock.judge(_pings(15, np.zeros(3), weak, water=False, bottom=30.0), _bounds(), CHECKS, 1.0)
+    below = false_lock.judge(_pings(15, np.zeros(3), weak, water=False, bottom=60.0), _bounds(), CHECKS, 1.0)
+    assert abs(above.evidence[0]["velocity"]) < 2.0 and abs(below.evidence[0]["velocity"]) < 2.0
+    assert above.rejected.all() and above.evidence[0]["altitude"] > THRESHOLD
+    assert not below.rejected.any() and below.evidence[0]["altitude"] == 0.0
+
+
+def test_a_lock_lost_while_its_seabed_is_in_range_is_a_false_one():
+    """Persistence: after the lock the vehicle descends towards its implied seabed
+    (30 m) and the DVL reports invalid pings at 20-25 m altitude of it, inside a
+    30 m range: each one is ln 5 of evidence."""
+    weak = np.array([0.01, 0.0, 0.0])
+    bounds = dataclasses.replace(
+        _bounds(max_depth=10.0), invalid_t=np.arange(115.0, 125.0), invalid_position=np.zeros((10, 2)),
+        invalid_depth=np.linspace(5.0, 10.0, 10), max_range=30.0)
+    verdict = false_lock.judge(_pings(15, np.zeros(3), weak, water=False, bottom=30.0), bounds, CHECKS, 1.0)
+    e = verdict.evidence[0]
+    assert e["invalid_in_range"] == 10
+    assert e["persistence"] == pytest.approx(10 * np.log(1.0 / CHECKS.dvl_gate_dropout_probability))
+    assert verdict.rejected.all()
+
+
+def test_a_lock_that_moves_to_another_target_is_two_segments():
+    t = np.arange(10.0)
+    bottom = np.r_[np.full(5, 40.0), np.full(5, 55.0)]       # the implied seabed jumps by 15 m
+    velocity = np.tile([2.0, 0.0, 0.0], (10, 1))
+    np.testing.assert_array_equal(false_lock.segments(t, bottom, velocity, CHECKS), [0] * 5 + [1] * 5)
+
+
+# --------------------------------------------------------------------------- end to end
+
+@pytest.fixture(scope="module")
+def gavia():
+    from auvgraph.model.modelfile import gavia_baseline
+
+    return gavia_baseline()
+
+
+def _gate(mission, model):
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.smoother import dvl_false_lock_gate
+    from auvgraph.methods import SmoothOptions
+
+    return dvl_false_lock_gate(mission, model, GraphConfig.from_mission(mission, SmoothOptions(), model))
+
+
+@pytest.mark.parametrize("kind, seed, water_track, window, altitude", [
+    ("opposed", 7000, True, (41.0, 58.0), 16.0),   # deep current against the one above, water track
+    ("weak", 7033, False, (58.0, 72.0), 24.0),     # under 0.08 m/s, no water track: altitude and persistence
+])
+def test_an_injected_false_lock_is_rejected_and_the_true_lock_kept(gavia, kind, seed, water_track, window,
+                                                                    altitude):
+    from auvgraph.sim.random_currents import inject_false_lock, random_descent
+
+    mission = random_descent("gavia", kind, seed, water_track=water_track)
+    mission = inject_false_lock(mission, *window, np.random.default_rng(seed + 1), altitude)
+    exclude, reports = _gate(mission, gavia)
+    d = mission.dvl
+    false = (d.t >= window[0]) & (d.t < window[1])
+    np.testing.assert_array_equal(exclude, false & (d["valid"] > 0.5))     # every false ping, no true one
+    assert len(reports) >= 1 and all(window[0] <= r["t0"] and r["t1"] < window[1] for r in reports)
+    assert all("false lock" in r["reason"] and "ln LR" in r["reason"] for r in reports)
+    if not water_track:
+        assert all("altitude" in r["reason"] or "persistence" in r["reason"] for r in reports)

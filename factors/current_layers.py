@@ -10,6 +10,21 @@ the graph's equivalent is a random walk in depth,
 
 with σ_z in m/s/√m, and optionally a random walk in time for a current that is
 re-visited later (tide), C_new − C_old ~ N(0, σ_t² Δt).
+
+A current that changes in time at every depth together (a tide turning, a wind
+drift building up) would need a new state per layer every few seconds. Instead the
+current is split into the layer profile and a depth-uniform part T that walks in
+time blocks b,
+
+    c(z, t) = C_{j(z)} + T_{b(t)},   with [T, Ṫ] an integrated random walk
+                                     (:func:`common_current_transition_factor`)
+
+An ADCP sees other depths at the same time, so it separates the two: the shear
+C_{j'} − C_j at one moment carries no T. The vehicle's velocity over ground V_k is
+split as V_k = W_k + T_b (:func:`linear_sum_factor`), and the water-relative
+factors (model velocity, water track, ADCP bins) act on W_k and C_j exactly as
+they would on V_k and a layer current, so they stay two-key built-in factors
+(robust kernels included); the split is one linear three-key factor per keyframe.
 """
 
 from __future__ import annotations
@@ -18,6 +33,79 @@ import gtsam
 import numpy as np
 
 from .robust import robust
+
+
+def linear_factor(terms, sigma=None, sqrt_information=None) -> gtsam.LinearContainerFactor:
+    """e = Σ_i A_i x_i for vector keys (two or three terms ``(key, A_i)``), whitened.
+
+    The noise is ``sigma`` (scalar or per row) or a square-root information matrix
+    L⁻¹ (e ~ N(0, L Lᵀ); rows whitened as L⁻¹ e). Held by GTSAM's C++
+    ``LinearContainerFactor`` around a zero linearisation point: vectors add, so the
+    linear factor is the relation itself at every estimate (no Python call on
+    linearisation). Gaussian: a linear factor has no robust kernel, so this is for
+    definitions and process models, not for measurements.
+    """
+    terms = [(int(k), np.atleast_2d(np.asarray(A, dtype=float))) for k, A in terms]
+    if not 2 <= len(terms) <= 3:
+        raise ValueError("linear_factor takes two or three (key, matrix) terms")
+    m = terms[0][1].shape[0]
+    if any(A.shape[0] != m for _, A in terms):
+        raise ValueError("every term's matrix must have the same number of rows")
+    if sqrt_information is None:
+        sig = np.broadcast_to(np.asarray(sigma, dtype=float), (m,))
+        if not np.all(sig > 0):
+            raise ValueError("sigma must be positive")
+        W = np.diag(1.0 / sig)
+    else:
+        W = np.asarray(sqrt_information, dtype=float).reshape(m, m)
+    blocks = [x for k, A in terms for x in (k, W @ A)]
+    jac = gtsam.JacobianFactor(*blocks, np.zeros(m), gtsam.noiseModel.Unit.Create(m))
+    zero = gtsam.Values()
+    for k, A in terms:
+        zero.insert(k, np.zeros(A.shape[1]))
+    return gtsam.LinearContainerFactor(jac, zero)
+
+
+def linear_sum_factor(out_key: int, in_keys, sigma: float, in_dims=None) -> gtsam.LinearContainerFactor:
+    """e = x_out − Σ_i P_i x_in_i (3-vectors; P_i picks the first three entries of a longer input).
+
+    For definitions with a small σ: V = W + T, Q = C + T (T the first half of the
+    depth-uniform current's [T, Ṫ] state: ``in_dims`` (3, 6))."""
+    in_keys = [int(k) for k in in_keys]
+    in_dims = [3] * len(in_keys) if in_dims is None else [int(d) for d in in_dims]
+    terms = [(out_key, np.eye(3))] + [(k, -np.eye(3, d)) for k, d in zip(in_keys, in_dims)]
+    return linear_factor(terms, sigma=sigma)
+
+
+def common_current_start_factor(t_key: int, sigma_current, sigma_rate) -> gtsam.PriorFactorVector:
+    """e = [T_0, Ṫ_0] (NED m/s, m/s²), σ per axis: the layers carry the mean current, T its change."""
+    sig = np.concatenate([np.broadcast_to(np.asarray(sigma_current, dtype=float), (3,)),
+                          np.broadcast_to(np.asarray(sigma_rate, dtype=float), (3,))])
+    return gtsam.PriorFactorVector(int(t_key), np.zeros(6), gtsam.noiseModel.Diagonal.Sigmas(sig.copy()))
+
+
+def common_current_transition_factor(t_prev: int, t_next: int, dt: float, sigma_rate_walk: float
+                                     ) -> gtsam.LinearContainerFactor:
+    """The depth-uniform current's state s = [T, Ṫ] over Δt: e = s_next − F s_prev, e ~ N(0, Q).
+
+    Ṫ performs a random walk (σ_r in m/s²/√s, a white-noise jerk), so over Δt::
+
+        F = [[I, Δt I], [0, I]],    Q = σ_r² [[Δt³/3 I, Δt²/2 I], [Δt²/2 I, Δt I]]
+
+    A current that changes at a steady rate (a tide over an hour) costs nothing.
+    Two keys only, the previous block and the next, so a fixed-lag window that
+    holds the last block keeps every key a new factor needs.
+    """
+    if not dt > 0:
+        raise ValueError("dt must be positive")
+    dt = float(dt)
+    eye = np.eye(3)
+    F = np.block([[eye, dt * eye], [np.zeros((3, 3)), eye]])
+    q = float(sigma_rate_walk) ** 2
+    Q = q * np.block([[dt ** 3 / 3.0 * eye, dt ** 2 / 2.0 * eye], [dt ** 2 / 2.0 * eye, dt * eye]])
+    L = np.linalg.cholesky(Q)
+    W = np.linalg.solve(L, np.eye(6))
+    return linear_factor([(t_next, np.eye(6)), (t_prev, -F)], sqrt_information=W)
 
 
 def layer_of_depth(depth, thickness: float, top: float = 0.0) -> np.ndarray:

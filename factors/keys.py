@@ -7,7 +7,17 @@ X(k)     vehicle pose at keyframe k (body FRD -> NED)  gtsam.Pose3
 V(k)     vehicle velocity over ground at k, NED, m/s   3-vector
 B(k)     IMU bias at keyframe k (accel, gyro)          imuBias.ConstantBias
 C(j)     water velocity over ground in layer j, NED    3-vector
+T(b)     depth-uniform part of the current in time     6-vector
+         block b (tide, wind drift) and its rate:
+         [T (NED m/s), dT/dt (NED m/s²)]
+W(k)     vehicle velocity relative to the water moving 3-vector
+         at T at keyframe k: V(k) − T(b(k)), NED
+Q(i)     current at a reported layer state i and its   3-vector
+         reference time: C(i) + T(b), NED
 =======  ==========================================  ==================
+
+With T the current in layer j at time t is C(s(j, t)) + T(b(t)); see
+:mod:`factors.current_layers`.
 """
 
 from __future__ import annotations
@@ -33,3 +43,18 @@ def B(k: int) -> int:
 def C(j: int) -> int:
     """Key of the NED water velocity over ground (m/s) of current layer ``j``."""
     return gtsam.symbol("c", int(j))
+
+
+def T(b: int) -> int:
+    """Key of [T, dT/dt] (NED m/s, m/s²), the depth-uniform, time-varying current in time block ``b``."""
+    return gtsam.symbol("t", int(b))
+
+
+def W(k: int) -> int:
+    """Key of the velocity relative to the depth-uniform water motion, V(k) − T(b(k)) (NED m/s)."""
+    return gtsam.symbol("w", int(k))
+
+
+def Q(i: int) -> int:
+    """Key of the current reported for layer state ``i``: C(i) + T(b) at its reference time (NED m/s)."""
+    return gtsam.symbol("q", int(i))

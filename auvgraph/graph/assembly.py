@@ -60,7 +60,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import runs as _runs
 from auvgraph.graph.streams import water_track as water_track_stream
 from factors import anchors, current_layers
-from factors.keys import B, C, V, X
+from factors.keys import B, C, Q, T, V, W, X
 
 #: Layer-state index = epoch · EPOCH_STRIDE + layer index.
 EPOCH_STRIDE = 100_000
@@ -162,6 +162,8 @@ class GraphProblem:
     imu_pims: list = field(default_factory=list)  # pim of interval k (keyframe k → k+1)
     c_surface: np.ndarray = field(default_factory=lambda: np.zeros(2))  # initial current guess (NED m/s)
     model_check: object | None = None     # auvgraph.graph.model_check.ModelCheck (None without a model)
+    common_of_keyframe: np.ndarray | None = None  # (K,) block of the depth-uniform current T (None: no T)
+    report_keys: dict = field(default_factory=dict)  # layer state -> key of its reported current Q (with T)
 
     @property
     def n_keyframes(self) -> int:
@@ -302,6 +304,91 @@ class LayerStates:
             order = sorted(range(len(self.states)), key=lambda i: (self.epoch[i], self.layer[i]))
         pick = lambda xs: np.asarray([xs[i] for i in order], dtype=np.int64)  # noqa: E731
         return pick(self.states), pick(self.layer), pick(self.epoch), pick(self.step)
+
+
+class CommonCurrent:
+    """The depth-uniform, time-varying part T of the current (:mod:`factors.current_layers`).
+
+    One state T(b) = [T, Ṫ] per ``common_current_block_s`` from the first
+    keyframe; the first gets a tight zero prior on T (the layer states carry the
+    mean current) and ``common_current_rate_sigma`` on Ṫ, each next one the
+    integrated random walk from the previous. At every keyframe that has water
+    factors, V(k) = W(k) + T(b(k)) (the water-relative factors act on W(k), see
+    :meth:`Layout.water_key`). Per reported layer state i, Q(i) = C(i) + T(b) at
+    the middle of the state's use: the current the profile reports, whose
+    marginal is a single key's. The batch calls :meth:`emit_all`, the navigator
+    :meth:`emit_keyframe` per keyframe.
+    """
+
+    def __init__(self, config: GraphConfig, t0: float) -> None:
+        self.config = config
+        self.t0 = float(t0)
+        self.blocks: list[int] = []        # T blocks emitted so far
+        self.t_first: dict[int, float] = {}  # block -> time of its first keyframe
+
+    def block(self, t) -> np.ndarray:
+        return np.floor((np.asarray(t, dtype=float) - self.t0) / self.config.common_current_block_s
+                        + 1e-9).astype(np.int64)
+
+    def emit_keyframe(self, book: FactorBook, t: float, k: int, b: int, values: gtsam.Values | None = None,
+                      guess_v=None, guess_t=None) -> None:
+        """Keyframe k in block b: T(b)'s prior or walk when b is new, and V(k) = W(k) + T(b).
+
+        With ``values``, the new variables' first guesses go in: W(k) = ``guess_v``
+        (the velocity guess less T's), T(b) = ``guess_t`` ([T, Ṫ], default zero)."""
+        cfg = self.config
+        if b not in self.t_first:
+            if self.blocks:
+                prev = self.blocks[-1]
+                book.add(current_layers.common_current_transition_factor(
+                    T(prev), T(b), max(float(t) - self.t_first[prev], 1e-3), cfg.common_current_rate_walk),
+                    "common_current_walk", t, k)
+            else:
+                rate = cfg.common_current_rate_sigma
+                book.add(current_layers.common_current_start_factor(
+                    T(b), cfg.common_current_start_sigma, [rate, rate, 1e-2 * rate]), "common_current_prior", t, k)
+            self.blocks.append(int(b))
+            self.t_first[int(b)] = float(t)
+            if values is not None:
+                values.insert(T(int(b)), np.zeros(6) if guess_t is None else np.asarray(guess_t, dtype=float))
+        book.add(current_layers.linear_sum_factor(V(k), [W(k), T(int(b))], cfg.common_current_split_sigma,
+                                                  in_dims=(3, 6)), "velocity_split", t, k)
+        if values is not None:
+            values.insert(W(k), np.zeros(3) if guess_v is None else np.asarray(guess_v, dtype=float))
+
+    def emit_all(self, book: FactorBook, t_kf: np.ndarray, values: gtsam.Values, guess_v: np.ndarray,
+                 key_step: dict) -> np.ndarray:
+        """Batch: every keyframe's split and every block's prior or walk; the block per keyframe."""
+        b_kf = self.block(t_kf)
+        for k in range(len(t_kf)):
+            new = int(b_kf[k]) not in self.t_first
+            self.emit_keyframe(book, float(t_kf[k]), k, int(b_kf[k]), values, guess_v[k])
+            key_step[W(k)] = k
+            if new:
+                key_step[T(int(b_kf[k]))] = k
+        return b_kf
+
+    def emit_reported(self, book: FactorBook, t_kf: np.ndarray, b_kf: np.ndarray, layers: "LayerStates",
+                      reported: np.ndarray, values: gtsam.Values, key_step: dict) -> None:
+        """Q(s) = C(s) + T(b) for the layer states ``reported`` (positions in ``layers``)."""
+        for i in np.asarray(reported, dtype=int).tolist():
+            s = layers.states[i]
+            k_ref = (layers.step[i] + layers.last_use(i)) // 2
+            b = int(b_kf[k_ref])
+            book.add(current_layers.linear_sum_factor(Q(s), [C(s), T(b)], self.config.common_current_split_sigma,
+                                                      in_dims=(3, 6)),
+                     "current_report", t_kf[k_ref], max(layers.last_use(i), layers.step[i]))
+            values.insert(Q(s), np.zeros(3))
+            key_step[Q(s)] = max(layers.last_use(i), layers.step[i])
+
+
+def reported_states(layer_index: np.ndarray, usage: np.ndarray) -> np.ndarray:
+    """Per visited layer (increasing depth), the position of its state used by the most factors."""
+    out = []
+    for j in np.unique(layer_index):
+        cand = np.flatnonzero(layer_index == j)
+        out.append(cand[np.argmax(usage[cand])])
+    return np.asarray(out, dtype=int)
 
 
 def layer_epoch_step(state: dict, t: float, j: int, gap_s: float, max_s: float) -> int:
@@ -513,6 +600,10 @@ def build_graph(mission, model, config: GraphConfig, *,
         key_step[C(int(s))] = int(step)
 
     book = FactorBook()
+    common = None
+    if uses_current and config.common_current_block_s > 0:
+        common = CommonCurrent(config, t_kf[0])
+        layout.common_of_kf = common.emit_all(book, t_kf, initial, init_v, key_step)
     # ---- IMU ----------------------------------------------------------------
     pre = imu_stream.Preintegration(config, checks)
     imu_rej = np.asarray(imu_rej, bool)
@@ -563,6 +654,12 @@ def build_graph(mission, model, config: GraphConfig, *,
 
     states, st_layer, st_epoch, _ = layers.arrays()
     usage = np.array([layout.usage.get(int(s), 0) for s in states], dtype=int)
+    report_keys: dict[int, int] = {}
+    if common is not None and len(states):
+        order = sorted(range(len(layers.states)), key=lambda i: (layers.epoch[i], layers.layer[i]))
+        reported = [order[i] for i in reported_states(st_layer, usage)]
+        common.emit_reported(book, t_kf, layout.common_of_kf, layers, np.asarray(reported), initial, key_step)
+        report_keys = {int(layers.states[i]): int(Q(layers.states[i])) for i in reported}
     return GraphProblem(
         graph=book.graph, initial=initial, t_kf=t_kf, R_nb=R_kf, bias_of_keyframe=bias_of_kf,
         layer_state_of_keyframe=layout.layer_state_kf, layer_states=states, layer_index=st_layer,
@@ -570,7 +667,8 @@ def build_graph(mission, model, config: GraphConfig, *,
         layer_usage=usage, factor_type=book.types, factor_time=np.asarray(book.times),
         factor_step=np.asarray(book.steps, dtype=np.int64), key_step=key_step, rejected=rejected,
         imu_outliers_t=imu_t[imu_rej], notes=notes, config=config, has_model=has_model,
-        imu_pims=pims, c_surface=c_surface, model_check=check)
+        imu_pims=pims, c_surface=c_surface, model_check=check,
+        common_of_keyframe=layout.common_of_kf, report_keys=report_keys)
 
 
 def emit_start_priors(book: FactorBook, layout: Layout) -> None:

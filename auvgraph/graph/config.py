@@ -111,6 +111,19 @@ class GraphConfig:
     current_time_walk_max_sigma: float = 0.4     # m/s: a revisit whose walk σ exceeds this gets no link
     layer_revisit_gap_s: float = 300.0           # a layer visited again after this long gets a new state
     layer_epoch_max_s: float = 120.0             # and no layer state spans more than this (a current that changes in time)
+    common_current_block_s: float = 10.0         # s per state of the depth-uniform, time-varying current T
+                                                 # (factors.current_layers; 0: no T, layers only). A tide
+                                                 # growing 0.6 %/s on a 480 s descent: 4.2 % of distance
+                                                 # without T (the ADCP tied each layer state to bins seen
+                                                 # a minute earlier or later)
+    common_current_rate_sigma: float = 1.0e-4    # m/s², prior on T's rate of change: a 1 m/s tidal stream
+                                                 # turns at up to 1.4e-4; the data override it where they
+                                                 # see a trend (npsauv-growing, 6e-4: 0.39 %). At 1e-3 a
+                                                 # trend fitted to the model error at the bottom lock was
+                                                 # carried back over the descent (tamar-m3 0.06 -> 0.34 %)
+    common_current_rate_walk: float = 2.0e-6     # m/s²/√s, random walk of that rate (white-noise jerk)
+    common_current_start_sigma: float = 1.0e-3   # m/s, T's first block: the layers carry the mean current
+    common_current_split_sigma: float = 1.0e-4   # m/s, V = W + T and Q = C + T (definitions, near exact)
 
     # --- measurement alignment -------------------------------------------------
     alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe

@@ -51,7 +51,7 @@ import numpy as np
 from auvgraph.errors import InsufficientDataError
 from auvgraph.graph import false_lock
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
+from auvgraph.graph.assembly import CommonCurrent, FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe
 from auvgraph.graph.streams import FactorBook, Layout
@@ -65,7 +65,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import water_track as water_track_stream
 from auvgraph.io.tables import CURRENT_COLUMNS, STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
-from factors.keys import B, C, V, X
+from factors.keys import B, C, T, V, X
 
 #: Seconds between a keyframe's time and its commit (see the module docstring): the IMU gate's
 #: half window (0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
@@ -259,6 +259,7 @@ class Navigator:
         self._layer = np.empty(cap, dtype=np.int64)
         self._epoch = np.empty(cap, dtype=np.int64)
         self._bias = np.empty(cap, dtype=np.int64)
+        self._common = np.full(cap, -1, dtype=np.int64)   # block of the depth-uniform current T (-1: none)
         self.causal_p = np.empty((cap, 3))
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
@@ -439,6 +440,8 @@ class Navigator:
         self._t0 = float(t_start)
         cfg = self.config
         self.layers = LayerStates(cfg)
+        self.common = CommonCurrent(cfg, self._t0) if cfg.common_current_block_s > 0 else None
+        self.common_guess = np.zeros(6)   # the newest estimate of [T, Ṫ] (the next block's first guess)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
@@ -458,7 +461,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
+        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "_common", "causal_p", "causal_v",
                      "causal_s", "latency_ms", "cpu_ms", "status_level"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -475,7 +478,8 @@ class Navigator:
         return _StreamLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
-                      config=self.config, state_of=self.layers.state_of, usage=self._usage)
+                      config=self.config, state_of=self.layers.state_of, usage=self._usage,
+                      common_of_kf=self._common[:K] if self.common is not None else None)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -494,6 +498,8 @@ class Navigator:
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
+        if self.common is not None:
+            self._common[k] = int(self.common.block(t_k))
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -555,6 +561,10 @@ class Navigator:
                 guess = np.array(self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0])))
                 values.insert(C(sk), guess)
                 self.current_guess[sk] = guess
+            if self.common is not None:   # V(k) = W(k) + T(b): the water factors below act on W(k)
+                self.common.emit_keyframe(self.book, t_k, k, int(self._common[k]), values,
+                                          guess_v=values.atVector(V(k)) - self.common_guess[:3],
+                                          guess_t=self.common_guess)
 
         attitude_stream.emit(self.book, lay, k, k + 1)
         depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
@@ -858,6 +868,8 @@ class Navigator:
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
+        if self.common is not None and est.valueExists(T(int(self._common[k]))):
+            self.common_guess = est.calculateEstimateVector(T(int(self._common[k])))
 
     # ---- the live health verdict ------------------------------------------------------
     def _note_speed(self, row: np.ndarray, valid_col: int) -> None:
@@ -1073,15 +1085,23 @@ class Navigator:
         c, Pc = np.full(3, np.nan), nan3
         profile = []
         if s >= 0:
-            c = est.calculateEstimateVector(C(s))
+            # with the depth-uniform current T the current is C(s) + T(b); its covariance is
+            # taken as P_C + P_T (iSAM2 gives single-key marginals; C and T are anticorrelated
+            # by their split, so this errs on the large side)
+            t_key = T(int(self._common[k])) if self.common is not None else None
+            t_now = est.calculateEstimateVector(t_key)[:3] if t_key is not None and est.valueExists(t_key) \
+                else np.zeros(3)
+            c = est.calculateEstimateVector(C(s)) + t_now
             try:
                 Pc = np.asarray(est.marginalCovariance(C(s)))
+                if t_key is not None and est.valueExists(t_key):
+                    Pc = Pc + np.asarray(est.marginalCovariance(t_key))[:3, :3]
             except RuntimeError:
                 pass
             e = int(self._epoch[k])
             for (ee, j), st in sorted(self.layers.state_of.items()):
                 if ee == e and est.valueExists(C(st)):
-                    cj = est.calculateEstimateVector(C(st))
+                    cj = est.calculateEstimateVector(C(st)) + t_now
                     profile.append((float(current_layers.layer_centre_depth(np.array([j]),
                                                                             self.config.layer_thickness_m)[0]),
                                     float(cj[0]), float(cj[1])))

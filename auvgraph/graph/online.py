@@ -128,6 +128,9 @@ RELINEARIZE_THRESHOLDS = {
     "v": [1e3, 1e3, 1e3],
     "b": [1e-2, 1e-2, 1e-2, 1e-4, 1e-4, 1e-4],
     "c": [1e3, 1e3, 1e3],
+    "t": [1e3] * 6,         # the depth-uniform current [T, Ṫ] and its split (linear, as the layers)
+    "w": [1e3, 1e3, 1e3],
+    "q": [1e3, 1e3, 1e3],
 }
 #: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad) for GTSAM's
 #: fixed lag, whose window estimates are read as keyframes leave it. The newest keyframe
@@ -384,7 +387,7 @@ class _Smoother:
         groups = gtsam.KeyGroupMap()
         for key in graph.keyVector():
             groups.insert2(key, 1)
-            if chr(gtsam.Symbol(key).chr()) == "c":
+            if chr(gtsam.Symbol(key).chr()) in "ct":   # layers and the depth-uniform current: hubs
                 self.layer_touch[key] = t_now
         for key, t in list(self.layer_touch.items()):
             if t < t_now - self.root_layers_s:
@@ -923,5 +926,7 @@ def _initial_guess(key: int, k: int, init: gtsam.Values, prev_nav, prev_bias, pr
         prev_state = int(problem.layer_state_of_keyframe[k - 1]) if k > 0 else -1
         if prev_state in current_guess:
             return np.array(current_guess[prev_state])
+        return init.atVector(key)
+    if ch in ("w", "t", "q"):  # the depth-uniform current's split (assembly.CommonCurrent): batch guess
         return init.atVector(key)
     raise ValueError(f"unexpected key {sym}")

@@ -210,7 +210,7 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
-    cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
+    cur_cov = batch_solver.vector_covariances(tree, reported_current_keys(problem, reported))
     position, velocity = _states(values, problem.n_keyframes)
     residuals, downweighted = residual_report(problem, values)
     rejected = _load_notes(mission) + problem.rejected + downweighted
@@ -218,8 +218,7 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
     summary.update({"iterations": sol.iterations, "initial_graph_error": sol.initial_error,
                     "final_graph_error": sol.final_error})
     _note_missing_sigmas(summary, pos_cov, cur_cov)
-    currents = current_table(problem, {int(s): values.atVector(C(int(s))) for s in problem.layer_states},
-                             reported, cur_cov)
+    currents = current_table(problem, reported_currents(problem, values), reported, cur_cov)
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
                    "residuals": residuals, "rejected": rejected, "problem": problem}
     result = Result(trajectory=trajectory_table(problem.t_kf, position, velocity, pos_cov),
@@ -257,7 +256,7 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
     if lag is None:
         tree = batch_solver.bayes_tree(problem.graph, values)
         pos_cov = batch_solver.position_covariances(tree, values, K)
-        cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported_layer_states(problem)])
+        cur_cov = batch_solver.vector_covariances(tree, reported_current_keys(problem, reported_layer_states(problem)))
         residuals, downweighted = residual_report(problem, values)
         final_error = float(problem.graph.error(values))
     else:
@@ -282,6 +281,8 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
     truth_metrics = causal_truth_metrics(mission, problem.t_kf, sol.causal_position, sol.causal_sigma)
     summary.update(truth_metrics)
     cur = {s: v for s, v in sol.final_current.items()}
+    if problem.report_keys and lag is None:
+        cur.update(reported_currents(problem, values))
     currents = current_table(problem, cur, reported_layer_states(problem), cur_cov)
     causal = trajectory_table(problem.t_kf, sol.causal_position, sol.causal_velocity, None,
                               sigma=sol.causal_sigma, name="causal")
@@ -332,6 +333,26 @@ def reported_layer_states(problem: GraphProblem) -> np.ndarray:
         cand = np.flatnonzero(problem.layer_index == j)
         out.append(cand[np.argmax(problem.layer_usage[cand])])
     return np.asarray(out, dtype=int)
+
+
+def reported_current_keys(problem: GraphProblem, reported: np.ndarray) -> list[int]:
+    """The key whose marginal is the current reported for each state at ``reported``.
+
+    C(s), or with the depth-uniform current T (:class:`~auvgraph.graph.assembly.CommonCurrent`)
+    Q(s) = C(s) + T(b) at the middle of the state's use."""
+    return [int(problem.report_keys.get(int(s), C(int(s)))) for s in problem.layer_states[reported]]
+
+
+def reported_currents(problem: GraphProblem, values: gtsam.Values) -> dict:
+    """Layer state -> its current estimate (NED m/s): Q(s) where reported with T, else C(s)."""
+    out = {}
+    for s in problem.layer_states:
+        key = problem.report_keys.get(int(s), C(int(s)))
+        if values.exists(key):
+            out[int(s)] = values.atVector(key)
+        elif values.exists(C(int(s))):
+            out[int(s)] = values.atVector(C(int(s)))
+    return out
 
 
 def current_table(problem: GraphProblem, estimates: dict, reported: np.ndarray, cov: np.ndarray) -> Table:

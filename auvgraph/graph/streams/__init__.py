@@ -69,7 +69,8 @@ class Layout:
     initial values; online: the smoother's prediction), used where a factor needs a
     linearisation-free value (the attitude prior's free translation, the GPS σ of a
     fix moved to its keyframe). ``state_of`` maps (epoch, layer) to the layer-state
-    index; ``usage`` counts the model and water factors on each state.
+    index; ``usage`` counts the model and water factors on each state;
+    ``common_of_kf`` the block of the depth-uniform current T at each keyframe.
     """
 
     t_kf: np.ndarray
@@ -84,6 +85,7 @@ class Layout:
     config: object
     state_of: dict = field(default_factory=dict)
     usage: dict = field(default_factory=dict)
+    common_of_kf: np.ndarray | None = None   # T block per keyframe (None: no depth-uniform current T)
     _slerp: object = field(default=None, repr=False)
 
     @property
@@ -112,6 +114,15 @@ class Layout:
                                 Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll])))
         tq = np.clip(np.asarray(t, dtype=float), ta[0], ta[-1])
         return self._slerp(tq).as_matrix()
+
+    def water_key(self, k: int) -> int:
+        """The velocity key the water-relative factors of keyframe ``k`` act on.
+
+        V(k) over ground, or with the depth-uniform current T (``common_of_kf``)
+        W(k) = V(k) − T(b(k)): the layer states then carry the current less T."""
+        from factors.keys import V, W
+
+        return W(k) if self.common_of_kf is not None else V(k)
 
     def use(self, state: int, n: int = 1) -> None:
         self.usage[int(state)] = self.usage.get(int(state), 0) + n

@@ -16,7 +16,7 @@ import numpy as np
 
 from auvgraph.graph.keyframes import nearest_keyframe
 from factors import current_layers, water
-from factors.keys import C, V
+from factors.keys import C
 
 NAME = "adcp"
 COLUMNS = ("bin", "range", "ux", "uy", "uz", "valid")
@@ -95,6 +95,6 @@ def emit(book, layout, grp: dict | None) -> None:
         k = int(grp["k"][i])
         s = layout.state_of[(int(layout.epoch_kf[k]), int(grp["layer"][i]))]
         layout.use(s)
-        book.add(water.adcp_bin_factor(V(k), C(s), grp["R"][i], grp["u"][i], grp["sigma"][i],
+        book.add(water.adcp_bin_factor(layout.water_key(k), C(s), grp["R"][i], grp["u"][i], grp["sigma"][i],
                                        robust_kernel=config.robust_kernel),
                  "adcp", grp["t"][i], int(step[i]))

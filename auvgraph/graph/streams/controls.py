@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from factors import model_velocity
-from factors.keys import C, V
+from factors.keys import C
 
 NAME = "controls"
 COLUMNS = ("rpm",)
@@ -75,5 +75,5 @@ def emit(book, layout, ks: np.ndarray, v_model: np.ndarray, sig_model: np.ndarra
     for k, v in zip(np.asarray(ks, dtype=int).tolist(), v_model):
         s = int(layout.layer_state_kf[k])
         layout.use(s)
-        book.add(model_velocity.model_velocity_factor(V(k), C(s), layout.R_kf[k], v, sig_model),
+        book.add(model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model),
                  "model_velocity", layout.t_kf[k], k)

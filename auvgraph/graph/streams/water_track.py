@@ -12,7 +12,7 @@ import numpy as np
 
 from auvgraph.graph.streams import valid_velocity_rows
 from factors import water
-from factors.keys import C, V
+from factors.keys import C
 
 NAME = "water_track"
 COLUMNS = ("vx", "vy", "vz", "valid")
@@ -32,6 +32,6 @@ def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
         k = int(k_of[i])
         s = int(layout.layer_state_kf[k])
         layout.use(s)
-        book.add(water.water_track_factor(V(k), C(s), R_ping[i], vb[i], np.full(3, sig[i]),
+        book.add(water.water_track_factor(layout.water_key(k), C(s), R_ping[i], vb[i], np.full(3, sig[i]),
                                           robust_kernel=config.robust_kernel),
                  "water_track", t[i], int(step[i]))

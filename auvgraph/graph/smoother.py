@@ -31,7 +31,7 @@ from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
 from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
-from factors.keys import C, V, X
+from factors.keys import C, V, W, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
 MEASUREMENT_TYPES = ("gps", "depth", "dvl", "water_track", "adcp", "model_velocity")
@@ -94,7 +94,10 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
     v_ned = np.einsum("kij,kj->ki", R, vb_all[rows])
     bottom = dvl_stream.bottom_depth(mission, d.t[rows], d["altitude"][rows])
-    seg = false_lock.segments(d.t[rows], bottom, v_ned, checks)
+    # the depth sensor's part of the implied seabed's σ
+    bottom_sigma = config.depth_sigma(np.interp(d.t[rows], mission.depth.t, mission.depth["depth"]))
+    seg = false_lock.segments(d.t[rows], bottom, v_ned, checks, np.hypot(checks.dvl_gate_altitude_sigma_m,
+                                                                          bottom_sigma))
     tested = dvl_stream.segment_onsets(d.t[rows], seg, checks.dvl_gate_window_s)
     t_end = float(d.t[rows[tested][-1]]) + 1.0
     without = Mission(mission.manifest,
@@ -108,6 +111,7 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     if not (span & tested).any():
         return None, []
     rows, R, v_ned, bottom, tested = rows[span], R[span], v_ned[span], bottom[span], tested[span]
+    bottom_sigma = bottom_sigma[span]
     # The prediction only has to be good to a fraction of its own sigma: a looser stop.
     pre = _optimise(mission, prior, step_tol=0.1)
     values = pre.values
@@ -127,6 +131,12 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     Pc_k = np.full((len(keys), 3, 3), np.nan)
     if has_c.any():
         Pc_k[has_c] = batch_solver.vector_covariances(tree, [C(int(s)) for s in states[has_c]])
+    split = prior.common_of_keyframe is not None
+    if split:   # with the depth-uniform current T the current at the vehicle is C + T = C + V − W
+        for i in np.flatnonzero(has_c):
+            k, s_k = int(keys[i]), int(states[i])
+            c_k[i] += values.atVector(V(k)) - values.atVector(W(k))
+            Pc_k[i] = _combination_covariance(tree, [V(k), W(k), C(s_k)], [1.0, -1.0, 1.0])
     # no current state (no model, no water track, no ADCP): the current is unknown (the broad σ)
     broad = checks.dvl_gate_current_broad * (prior.model_check.envelope if prior.model_check is not None
                                              else verdict.speed_envelope(mission))
@@ -152,14 +162,15 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
         i = members[members.size // 2]
         s_i = int(prior.layer_state_of_keyframe[k_of[i]])
         if s_i >= 0 and values.exists(C(s_i)):
-            rel = _relative_covariance(tree, int(k_of[i]), s_i)
+            vel = W(int(k_of[i])) if split else V(int(k_of[i]))   # the water-relative velocity is vel − C
+            rel = _combination_covariance(tree, [vel, C(s_i)], [1.0, -1.0])
             if np.all(np.isfinite(rel)):
                 model_cov[members] = rel
     water, water_cov = dvl_stream.water_at(mission, t, R, config)
     pings = false_lock.Pings(
         t=t, velocity=v_ned, velocity_cov=np.einsum("kij,kj,klj->kil", R, sig ** 2, R), bottom=bottom,
         position=position[k_of, :2], water=water, water_cov=water_cov, v_hat=v_hat, v_cov=P_v, c_hat=c_hat,
-        c_cov=P_c, model_cov=model_cov, current_spread=spread, tested=tested)
+        c_cov=P_c, model_cov=model_cov, current_spread=spread, tested=tested, bottom_sigma=bottom_sigma)
     bounds = dvl_stream.seabed_bounds(mission, position, prior.t_kf, checks)
     judged = false_lock.judge(pings, bounds, checks, broad)
     exclude = np.zeros(len(d), bool)
@@ -168,13 +179,14 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
                                        checks.dvl_gate_likelihood_ratio)
 
 
-def _relative_covariance(tree, k: int, s: int) -> np.ndarray:
-    """Covariance of V(k) − C(s) from their joint marginal (NaN if it cannot be computed)."""
+def _combination_covariance(tree, keys, coefficients) -> np.ndarray:
+    """Covariance of Σ a_i x_i over 3-vector keys (V − C, C + V − W) from their joint marginal (NaN if none)."""
     try:
-        joint = tree.jointMarginalCovariance([V(k), C(s)]).fullMatrix()
+        joint = tree.jointMarginalCovariance([int(k) for k in keys]).fullMatrix()
     except RuntimeError:
         return np.full((3, 3), np.nan)
-    return joint[:3, :3] + joint[3:, 3:] - joint[:3, 3:] - joint[3:, :3]
+    A = np.hstack([a * np.eye(3) for a in coefficients])
+    return A @ joint @ A.T
 
 
 def _optimise(mission, problem: GraphProblem, **solver_options) -> batch_solver.BatchSolution:

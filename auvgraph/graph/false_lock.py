@@ -84,6 +84,12 @@ class Pings:
     model_cov: np.ndarray          # covariance of the predicted water-relative velocity V̂ − Ĉ
     current_spread: np.ndarray     # (N,) σ_q before the floor: RMS |Ĉ − Ĉ_layer| over the visited layers
     tested: np.ndarray | None = None   # (N,) bool: judged (None: all)
+    bottom_sigma: np.ndarray | None = None  # (N,) 1-σ of ``bottom`` (None: ``dvl_gate_altitude_sigma_m``)
+
+    def bottom_sigmas(self, checks) -> np.ndarray:
+        """(N,) 1-σ of the implied seabed: the altitude's, with the depth sensor's where given."""
+        alt = np.full(len(self.t), checks.dvl_gate_altitude_sigma_m)
+        return alt if self.bottom_sigma is None else np.hypot(alt, np.asarray(self.bottom_sigma, dtype=float))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -113,13 +119,15 @@ class Verdict:
     evidence: list[dict]
 
 
-def segments(t: np.ndarray, bottom: np.ndarray, velocity: np.ndarray, checks) -> np.ndarray:
+def segments(t: np.ndarray, bottom: np.ndarray, velocity: np.ndarray, checks,
+             bottom_sigma: np.ndarray | None = None) -> np.ndarray:
     """(N,) segment label: lock runs (gap ≤ max(5 s, 3 median intervals)) cut where the
     implied seabed or the horizontal velocity jumps between consecutive pings.
 
-    Seabed jump tolerance: slope × the distance run + 1 m + 4 altitude σ; velocity:
-    ``alignment`` (0.5 m/s² × Δt) + 0.1 m/s (a lock moving between ground and water
-    changes the velocity by the current)."""
+    Seabed jump tolerance: slope × the distance run + 1 m + 3 σ of the difference
+    (``bottom_sigma``, the implied seabed's 1-σ, default the altitude σ); velocity:
+    0.5 m/s² × Δt + 0.1 m/s (a lock moving between ground and water changes the
+    velocity by the current)."""
     n = t.size
     if n == 0:
         return np.zeros(0, int)
@@ -130,7 +138,8 @@ def segments(t: np.ndarray, bottom: np.ndarray, velocity: np.ndarray, checks) ->
     dt = np.diff(t)
     dist = np.linalg.norm(velocity[1:, :2], axis=1) * dt
     db = np.abs(np.diff(bottom))
-    tol_b = checks.dvl_gate_seabed_slope * dist + 1.0 + 4.0 * checks.dvl_gate_altitude_sigma_m
+    sig = np.full(n, checks.dvl_gate_altitude_sigma_m) if bottom_sigma is None else np.asarray(bottom_sigma)
+    tol_b = checks.dvl_gate_seabed_slope * dist + 1.0 + 3.0 * np.hypot(sig[1:], sig[:-1])
     jump_b = np.isfinite(db) & (db > tol_b)
     dv = np.linalg.norm(np.diff(velocity[:, :2], axis=0), axis=1)
     jump_v = dv > 0.1 + 0.5 * dt
@@ -212,20 +221,22 @@ def _seabed_floor(position: np.ndarray, ref_position: np.ndarray, ref_depth: np.
 
 
 def altitude_llr(bottom: np.ndarray, position: np.ndarray, ref_position: np.ndarray, ref_depth: np.ndarray,
-                 checks) -> tuple[float, float]:
-    """(ln p(F)/p(T), violation Δ in m) of a segment's implied seabed against the references."""
+                 checks, sigma: float | None = None) -> tuple[float, float]:
+    """(ln p(F)/p(T), violation Δ in m) of a segment's implied seabed against the references
+    (Δ less three ``sigma``, the implied seabed's 1-σ, default the altitude σ)."""
     ok = np.isfinite(bottom)
     if not ok.any() or len(ref_depth) == 0:
         return 0.0, float("nan")
+    sigma = checks.dvl_gate_altitude_sigma_m if sigma is None else sigma
     floor = _seabed_floor(position[ok], ref_position, ref_depth, checks.dvl_gate_seabed_slope)
-    violation = float(np.median(floor - bottom[ok])) - 3.0 * checks.dvl_gate_altitude_sigma_m
+    violation = float(np.median(floor - bottom[ok])) - 3.0 * sigma
     if violation <= 0.0:
         return 0.0, violation
     return 0.5 * (violation / checks.dvl_gate_seabed_sigma_m) ** 2, violation
 
 
 def persistence_llr(t: np.ndarray, bottom: np.ndarray, position: np.ndarray, bounds: SeabedBounds,
-                    checks) -> tuple[float, int]:
+                    checks, sigma: float | None = None) -> tuple[float, int]:
     """(ln p(F)/p(T), count) from the invalid pings near the segment while its seabed would be in range."""
     ok = np.isfinite(bottom)
     if not ok.any() or bounds.invalid_t.size == 0 or not np.isfinite(bounds.max_range):
@@ -237,7 +248,8 @@ def persistence_llr(t: np.ndarray, bottom: np.ndarray, position: np.ndarray, bou
         return 0.0, 0
     pos = bounds.invalid_position[near]
     dist = np.min(np.linalg.norm(pos[:, None, :] - position[ok][None, :, :], axis=2), axis=1)
-    spread = checks.dvl_gate_seabed_slope * dist + 3.0 * checks.dvl_gate_altitude_sigma_m
+    sigma = checks.dvl_gate_altitude_sigma_m if sigma is None else sigma
+    spread = checks.dvl_gate_seabed_slope * dist + 3.0 * sigma
     alt_lo = b - spread - bounds.invalid_depth[near]
     alt_hi = b + spread - bounds.invalid_depth[near]
     in_range = (alt_lo > bounds.min_range + 1.0) & (alt_hi < 0.9 * bounds.max_range)
@@ -249,16 +261,19 @@ def judge(p: Pings, bounds: SeabedBounds, checks, broad_sigma: float) -> Verdict
     """Segments, their evidence and the decision (see the module docstring)."""
     n = len(p)
     tested = np.ones(n, bool) if p.tested is None else np.asarray(p.tested, bool)
-    seg = segments(p.t, p.bottom, p.velocity, checks)
+    bsig = p.bottom_sigmas(checks)
+    seg = segments(p.t, p.bottom, p.velocity, checks, bsig)
     cap = checks.dvl_gate_evidence_cap
     threshold = float(np.log(checks.dvl_gate_likelihood_ratio))
     labels = [int(s) for s in np.unique(seg[tested])]
     fixed: dict[int, dict] = {}
+    sigma_of: dict[int, float] = {}
     for s in labels:
         sel = (seg == s) & tested
         v, detail = velocity_llr(p, sel, checks, broad_sigma)
-        own, viol = altitude_llr(p.bottom[sel], p.position[sel], bounds.position, bounds.depth, checks)
-        pers, n_inv = persistence_llr(p.t[sel], p.bottom[sel], p.position[sel], bounds, checks)
+        sigma = sigma_of[s] = float(np.nanmedian(bsig[sel]))
+        own, viol = altitude_llr(p.bottom[sel], p.position[sel], bounds.position, bounds.depth, checks, sigma)
+        pers, n_inv = persistence_llr(p.t[sel], p.bottom[sel], p.position[sel], bounds, checks, sigma)
         fixed[s] = dict(detail, t0=float(p.t[sel][0]), t1=float(p.t[sel][-1]), pings=int(sel.sum()),
                         velocity=float(np.clip(v, -cap, cap)), vehicle_depth=float(min(own, cap)),
                         vehicle_depth_violation_m=viol, persistence=float(min(pers, cap)),
@@ -273,7 +288,8 @@ def judge(p: Pings, bounds: SeabedBounds, checks, broad_sigma: float) -> Verdict
         for s in labels:
             sel = (seg == s) & tested
             other = ref & (seg != s)
-            lock, viol = altitude_llr(p.bottom[sel], p.position[sel], p.position[other], p.bottom[other], checks)
+            lock, viol = altitude_llr(p.bottom[sel], p.position[sel], p.position[other], p.bottom[other], checks,
+                                      sigma_of[s])
             e = dict(fixed[s], other_locks=float(min(lock, threshold)), other_locks_violation_m=viol)
             e["altitude"] = max(e["vehicle_depth"], e["other_locks"])
             e["total"] = e["velocity"] + e["altitude"] + e["persistence"]
@@ -322,4 +338,5 @@ def stack(pings: list[dict]) -> Pings:
     """:class:`Pings` from one dict per ping (the navigator's run so far)."""
     return Pings(**{name: np.array([p[name] for p in pings], dtype=float)
                     for name in ("t", "velocity", "velocity_cov", "bottom", "position", "water", "water_cov",
-                                 "v_hat", "v_cov", "c_hat", "c_cov", "model_cov", "current_spread")})
+                                 "v_hat", "v_cov", "c_hat", "c_cov", "model_cov", "current_spread", "bottom_sigma")
+                    if name in pings[0]})

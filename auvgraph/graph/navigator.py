@@ -738,6 +738,12 @@ class Navigator:
             P_c = np.asarray(engine.marginalCovariance(C(s))) if s >= 0 else np.eye(3) * self._broad_current_sigma() ** 2
         except (RuntimeError, ValueError, IndexError):
             P_c = np.eye(3) * self._broad_current_sigma() ** 2
+        if s >= 0 and self.common is not None:   # the current there is C + T (assembly.CommonCurrent)
+            c = c + self.common_guess[:3]
+            try:
+                P_c = P_c + np.asarray(engine.marginalCovariance(T(int(self._common[kk]))))[:3, :3]
+            except (RuntimeError, ValueError, IndexError):
+                pass
         if self.model is not None or self.model_velocity_body is not None:
             rms = np.asarray(self.config.model_velocity_rms, dtype=float)
             rel = R @ np.diag(rms ** 2) @ R.T
@@ -760,7 +766,8 @@ class Navigator:
         return {"t": t, "velocity": R @ vb, "velocity_cov": R @ np.diag(sig ** 2) @ R.T,
                 "bottom": depth + altitude if altitude > 0 else np.nan, "position": self._p[k][:2].copy(),
                 "water": water, "water_cov": water_cov, "v_hat": self._v[k].copy(), "v_cov": P, "c_hat": c,
-                "c_cov": P_c, "model_cov": rel, "current_spread": spread}
+                "c_cov": P_c, "model_cov": rel, "current_spread": spread,
+                "bottom_sigma": float(self.config.depth_sigma(np.array([depth]))[0]) if np.isfinite(depth) else 0.0}
 
     def _seabed_bounds(self):
         """The vehicle's depths and the invalid DVL pings so far (the altitude and persistence cues)."""

@@ -3,7 +3,9 @@
 Variables (keys in :mod:`factors.keys`): per keyframe k the pose X(k) (body FRD →
 NED), the NED velocity over ground V(k) and the IMU bias B(b(k)) (one per keyframe,
 or one per block of ``bias_block_s``); per current-layer state the NED water
-velocity over ground C(s).
+velocity over ground C(s); per ``common_current_block_s`` the depth-uniform,
+time-varying current [T, Ṫ](b) (:class:`CommonCurrent`), with W(k) = V(k) − T(b(k))
+the velocity the water-relative factors act on.
 
 The factors of each sensor are made by its stream handler
 (:mod:`auvgraph.graph.streams`, one module per stream with its checks), which
@@ -14,8 +16,8 @@ builds them through the :mod:`factors` module that owns the relation:
   prior on the first bias;
 * ``attitude``: attitude prior on every X(k) (INS attitude slerped to the keyframe);
 * ``depth``: depth (Keller) on the nearest keyframe, shifted to the keyframe time by ḋ·δt;
-* ``controls``: model velocity V_k − C_j − R_nb v_model (thesis eq 5.6) with the
-  current of the keyframe's layer, σ inflated for the model error's time correlation;
+* ``controls``: model velocity V_k − C_j − R_nb v_model (thesis eq 5.6; W_k with T)
+  with the current of the keyframe's layer, σ inflated for the model error's time correlation;
 * ``gps``, ``dvl``: GPS fixes at the surface, DVL bottom track where valid (both on
   keyframes placed at their own times);
 * ``water_track``, ``adcp``: water track and ADCP bins (grouped per ping and layer)

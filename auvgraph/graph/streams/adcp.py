@@ -6,8 +6,8 @@ pings are thinned to one per ``adcp_ping_interval_s`` per head (and per
 ``adcp_ping_interval_locked_s`` within 1 s of a valid bottom-track ping), the
 first ping of each slot kept, which is causal. The layers a ping sees create
 layer states (they extend the profile). Factor: ``adcp``
-(:func:`factors.water.adcp_bin_factor`) per (ping, layer) group on V_k and the
-layer's state.
+(:func:`factors.water.adcp_bin_factor`) per (ping, layer) group on the keyframe's
+velocity key (:meth:`Layout.water_key`: V_k, or W_k = V_k − T) and the layer's state.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 The model (:mod:`auvgraph.model.hydrodynamics`) turns the RPM, the INS attitude and
 the IMU rates into the water-relative body velocity v_m; the factor is thesis eq
-5.6, V_k − C_j − R_nb v_m = 0 on the keyframe's layer state, σ inflated for the
+5.6, V_k − C_j − R_nb v_m = 0 on the keyframe's layer state (W_k in place of V_k
+with the depth-uniform current T, :meth:`Layout.water_key`), σ inflated for the
 model error's time correlation (:func:`factors.model_velocity.correlated_sigma`).
 
 Checks:

@@ -2,8 +2,9 @@
 
 Rows accepted: valid = 1 and a finite velocity; no further check (the robust
 kernel carries single bad pings). Factor: ``water_track``
-(:func:`factors.water.water_track_factor`) on V_k and the current state of the
-keyframe's layer, σ inflated by the acceleration bound times the time shift.
+(:func:`factors.water.water_track_factor`) on the keyframe's water-relative velocity
+key (:meth:`Layout.water_key`: V_k, or W_k = V_k − T with the depth-uniform current)
+and the current state of the keyframe's layer, σ inflated by the acceleration bound times the time shift.
 """
 
 from __future__ import annotations

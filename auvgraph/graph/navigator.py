@@ -1093,8 +1093,7 @@ class Navigator:
         profile = []
         if s >= 0:
             # with the depth-uniform current T the current is C(s) + T(b); its covariance is
-            # taken as P_C + P_T (iSAM2 gives single-key marginals; C and T are anticorrelated
-            # by their split, so this errs on the large side)
+            # taken as P_C + P_T (iSAM2 gives single-key marginals; their correlation is left out)
             t_key = T(int(self._common[k])) if self.common is not None else None
             t_now = est.calculateEstimateVector(t_key)[:3] if t_key is not None and est.valueExists(t_key) \
                 else np.zeros(3)

@@ -43,6 +43,7 @@ each window's reasons are kept with its index.
 
 Usage::
 
+    auvgraph smooth MISSION --out RESULT --window 3600 --overlap 600
     python -m auvgraph.windows MISSION --out RESULT --window 3600 --overlap 600
 
 (the same options and exit statuses as ``auvgraph smooth``: 0 written, 2 bad input,

@@ -4,7 +4,10 @@ pipeline, and the online smoothers over the whole hour.
 Figures (``main() -> dict``), each with its target:
 
 Timed figures of the batch (end to end, bare solves) are the best of ``REPEATS``
-runs each, taken side by side.
+runs each, taken side by side; beside the wall-clock seconds the process's CPU
+seconds (``*_cpu_s``, ``phases.cpu``), which a loaded shared host disturbs far
+less (the same work, whatever the other processes do), and the ratio of those
+(``end_to_end_over_bare_cpu``).
 
 * ``end_to_end_s``: load the mission directory, ``--method graph`` exactly as the
   command line runs it (DVL false-lock pre-pass, graph, solve, sigmas), write the
@@ -14,14 +17,19 @@ runs each, taken side by side.
   write, and what the split leaves unaccounted against the end-to-end run.
 * ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
   with the pipeline's own solver (auvgraph.graph.batch): Gauss–Newton, each
-  iteration linearise → COLAMD ordering → multifrontal QR, for the same number of
-  iterations as the pipeline took (``gauss_newton_s``: ``gtsam.GaussNewtonOptimizer``
-  with MULTIFRONTAL_QR, COLAMD, its tolerances at zero and ``maxIterations`` = the
-  pipeline's count, so both do the same eliminations; ``gauss_newton_loop_s``: the
-  same iteration written with bare GTSAM calls and the pipeline's stopping rule,
-  max |δ| ≤ 2 cm or a relative decrease ≤ 1e-7). ``end_to_end_over_bare`` is the
-  end-to-end time over ``gauss_newton_s`` (target ≤ 1.3, issue 18; it was 2):
-  everything above 1 is our overhead (pre-pass, build, sigmas, checks, I/O). LM
+  iteration linearise → COLAMD ordering → multifrontal Cholesky, and at the point
+  where Cholesky's steps stop one multifrontal QR elimination (the check, whose
+  tree gives the marginals), the same number of eliminations of each kind as the
+  pipeline (``gauss_newton_s``: ``gtsam.GaussNewtonOptimizer`` with
+  MULTIFRONTAL_CHOLESKY, COLAMD, its tolerances at zero and ``maxIterations`` =
+  the pipeline's Cholesky count, then the QR eliminations with bare calls;
+  ``gauss_newton_loop_s``: the same iteration written with bare GTSAM calls and
+  the pipeline's stopping rule, max |δ| ≤ 2 cm or a relative decrease ≤ 1e-7).
+  ``end_to_end_over_bare`` is the end-to-end time over ``gauss_newton_s`` (target
+  ≤ 1.3, issue 18): everything above 1 is our overhead (pre-pass, build, sigmas,
+  checks, I/O). ``gauss_newton_qr_s`` is the earlier solver, QR at every
+  iteration (``GaussNewtonOptimizer`` with MULTIFRONTAL_QR for the iterations the
+  pipeline takes with ``cholesky=False``, ``phases.solve_qr_only_s``), and LM
   (relative tolerance 1e-7, the earlier reference) is kept as ``lm_s``.
 * ``thesis``: the thesis pipeline (``--method thesis``) on the same mission, its
   time and final error beside ours.
@@ -59,6 +67,8 @@ from auvgraph.methods import SmoothOptions, method_function
 from auvgraph.model.modelfile import gavia_baseline
 
 SCENARIO = "bluewater-1h"
+#: solve_batch's arguments for the earlier solver, QR at every iteration (none before Cholesky steps existed)
+_QR_ONLY = {"cholesky": False} if "cholesky" in batch_solver.solve_batch.__code__.co_varnames else {}
 REPEATS = 2  # end to end and bare solves: the best of this many, side by side
 TARGETS = {"end_to_end_s": 10.0, "end_to_end_over_bare": 1.3, "online_p99_ms": 10.0,
            "fixed_lag_rss_growth_pct": 10.0}
@@ -78,12 +88,13 @@ def _final_error_pct(mission, result):
 
 def _end_to_end(mission_dir: Path, out_dir: Path, model, options) -> dict:
     """Load, ``--method graph`` through the methods registry, write: the user's path."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     mission = load_mission(mission_dir)
     result = method_function("graph")(mission, model, options)
     write_result(result, out_dir)
     wall = time.perf_counter() - t0
-    return {"end_to_end_s": wall, "target_end_to_end_s": TARGETS["end_to_end_s"],
+    return {"end_to_end_s": wall, "end_to_end_cpu_s": time.process_time() - c0,
+            "target_end_to_end_s": TARGETS["end_to_end_s"],
             "iterations": result.summary.get("iterations"),
             "final_error_pct_distance": _final_error_pct(mission, result)}
 
@@ -92,26 +103,37 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     """The batch pipeline of ``solve`` phase by phase (internal functions of auvgraph.graph)."""
     from auvgraph.graph import smoother
     from auvgraph.io.results import Result
-    from factors.keys import C
+    from factors.keys import C, X
 
-    t = [time.perf_counter()]
+    t, c = [time.perf_counter()], [time.process_time()]
+
+    def mark():
+        t.append(time.perf_counter())
+        c.append(time.process_time())
+
     mission = load_mission(mission_dir)
-    t.append(time.perf_counter())
+    mark()
     config = GraphConfig.from_mission(mission, options, model)
     exclude, reports = smoother.dvl_false_lock_gate(mission, model, config)
-    t.append(time.perf_counter())
+    mark()
     problem = build_graph(mission, model, config, dvl_exclude=exclude, dvl_exclude_reports=reports)
-    t.append(time.perf_counter())
+    mark()
     sol = batch_solver.solve_batch(problem.graph, problem.initial)
-    t.append(time.perf_counter())
+    mark()
+    # the earlier solver (QR at every iteration), timed beside it and left out of the total
+    q0, qc0 = time.perf_counter(), time.process_time()
+    qr_only = batch_solver.solve_batch(problem.graph, problem.initial, **_QR_ONLY)
+    qr_only_s, qr_only_cpu_s = time.perf_counter() - q0, time.process_time() - qc0
+    t[-1] += qr_only_s
+    c[-1] += qr_only_cpu_s
     values = sol.values
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
     cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
-    t.append(time.perf_counter())
+    mark()
     residuals, _ = residual_report(problem, values)
-    t.append(time.perf_counter())
+    mark()
     position, velocity = smoother._states(values, problem.n_keyframes)
     currents = smoother.current_table(problem, {int(s): values.atVector(C(int(s))) for s in problem.layer_states},
                                       reported, cur_cov)
@@ -119,49 +141,84 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
                     currents=currents, summary=smoother._summary(problem, "graph", []),
                     diagnostics={"position_cov": pos_cov})
     smoother._with_verdict(mission, problem, result, residuals, sol.initial_error, sol.final_error, [])
-    t.append(time.perf_counter())
+    mark()
     write_result(result, out_dir)
-    t.append(time.perf_counter())
+    mark()
     names = ("load_s", "false_lock_prepass_s", "build_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
              "write_s")
     phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
     phases["total_s"] = t[-1] - t[0]
+    phases["cpu"] = {n: c[i + 1] - c[i] for i, n in enumerate(names)}
+    phases["cpu"]["total_s"] = c[-1] - c[0]
+    phases["cpu"]["solve_qr_only_s"] = qr_only_cpu_s
+    position = np.array([values.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])
+    position_qr = np.array([qr_only.values.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])
+    phases.update({"solve_qr_only_s": qr_only_s, "iterations_qr_only": qr_only.iterations,
+                   "max_position_difference_qr_only_m": float(np.max(np.abs(position - position_qr))),
+                   "cholesky_iterations": getattr(sol, "cholesky_iterations", 0)})
     phases.update({"iterations": sol.iterations, "solver": sol.method, "keyframes": problem.n_keyframes,
                    "factors": int(problem.graph.size()), "layer_states": int(len(problem.layer_states))})
-    return phases, mission, problem, int(sol.iterations)
+    n_cholesky = int(getattr(sol, "cholesky_iterations", 0))
+    return phases, mission, problem, (n_cholesky, int(sol.iterations) - n_cholesky, int(qr_only.iterations))
 
 
-def _bare(problem, iterations: int) -> dict:
-    """The same graph solved by bare GTSAM with the pipeline's solver (see the module docstring)."""
-    out = {"iterations": iterations}
+def _gn_params(solver: str, iterations: int) -> gtsam.GaussNewtonParams:
     gn = gtsam.GaussNewtonParams()
-    gn.setLinearSolverType("MULTIFRONTAL_QR")
+    gn.setLinearSolverType(solver)
     gn.setOrderingType("COLAMD")
     gn.setMaxIterations(int(iterations))
     gn.setRelativeErrorTol(0.0)
     gn.setAbsoluteErrorTol(0.0)
     gn.setErrorTol(0.0)
-    t0 = time.perf_counter()
-    optimizer = gtsam.GaussNewtonOptimizer(problem.graph, problem.initial, gn)
-    optimizer.optimize()
-    out["gauss_newton_s"] = time.perf_counter() - t0
-    out["gauss_newton_iterations"] = int(optimizer.iterations())
+    return gn
 
-    t0 = time.perf_counter()
-    values, error, done = problem.initial, problem.graph.error(problem.initial), 0
-    while done < 100:
-        done += 1
+
+def _bare(problem, iterations: tuple[int, int, int]) -> dict:
+    """The same graph solved by bare GTSAM with the pipeline's solver (see the module docstring)."""
+    n_cholesky, n_qr, n_qr_only = iterations
+    out = {"cholesky_iterations": n_cholesky, "qr_iterations": n_qr}
+    t0, c0 = time.perf_counter(), time.process_time()
+    values = problem.initial
+    if n_cholesky:
+        optimizer = gtsam.GaussNewtonOptimizer(problem.graph, values, _gn_params("MULTIFRONTAL_CHOLESKY", n_cholesky))
+        values = optimizer.optimize()
+        out["gauss_newton_cholesky_iterations"] = int(optimizer.iterations())
+    for _ in range(n_qr):   # the QR check (and any QR steps after it)
         delta = problem.graph.linearize(values).eliminateMultifrontal(
             gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR).optimize()
         values = values.retract(delta)
-        new_error = problem.graph.error(values)
+    out["gauss_newton_s"] = time.perf_counter() - t0
+    out["gauss_newton_cpu_s"] = time.process_time() - c0
+
+    t0 = time.perf_counter()
+    values, error, done, qr = problem.initial, problem.graph.error(problem.initial), 0, False
+    while done < 100:
+        done += 1
+        linear = problem.graph.linearize(values)
+        if qr:
+            tree = linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
+        else:
+            tree = linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD)
+        delta = tree.optimize()
         step = float(np.max(np.abs(delta.vector())))
+        if qr and step <= 0.02:
+            break
+        values = values.retract(delta)
+        new_error = problem.graph.error(values)
         stop = step <= 0.02 or error - new_error <= 1e-7 * new_error
         error = new_error
         if stop:
-            break
+            if qr:
+                break
+            qr = True
     out["gauss_newton_loop_s"] = time.perf_counter() - t0
     out["gauss_newton_loop_iterations"] = done
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    gtsam.GaussNewtonOptimizer(problem.graph, problem.initial, _gn_params("MULTIFRONTAL_QR", n_qr_only)).optimize()
+    out["gauss_newton_qr_s"] = time.perf_counter() - t0
+    out["gauss_newton_qr_cpu_s"] = time.process_time() - c0
+    out["gauss_newton_qr_iterations"] = n_qr_only
 
     lm = gtsam.LevenbergMarquardtParams()
     lm.setLinearSolverType("MULTIFRONTAL_QR")
@@ -241,6 +298,10 @@ def main(fixed_lag_s: float = 30.0, batch_only: bool = False) -> dict:
         out["end_to_end_over_bare"] = out["end_to_end_s"] / bare["gauss_newton_s"]
         out["end_to_end_over_bare_loop"] = out["end_to_end_s"] / bare["gauss_newton_loop_s"]
         out["end_to_end_over_bare_lm"] = out["end_to_end_s"] / bare["lm_s"]
+        out["end_to_end_over_bare_qr"] = out["end_to_end_s"] / bare["gauss_newton_qr_s"]
+        # CPU seconds: steadier than wall time on a loaded shared host (same work, same ratio)
+        out["end_to_end_cpu_s"] = min(r["end_to_end_cpu_s"] for r in runs)
+        out["end_to_end_over_bare_cpu"] = out["end_to_end_cpu_s"] / bare["gauss_newton_cpu_s"]
         out["solve_over_bare"] = phases["solve_s"] / bare["gauss_newton_s"]
         out["target_ratio"] = TARGETS["end_to_end_over_bare"]
 

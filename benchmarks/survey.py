@@ -13,9 +13,15 @@ Figures (``main() -> dict``): per length the simulation time, the smoothing wall
 time, peak and base memory; the growth exponents b of time ∝ hoursᵇ and memory ∝
 hoursᵇ (least squares on the logs over all lengths, and between consecutive
 lengths), targets: time ≤ 1.15, memory ≤ 1.1 (on the data's share, peak − base;
-the whole peak's exponent is printed too). With the 8 h run (``--hours 1 2 4 8``),
-the 8 h day is also smoothed in windows (``python -m auvgraph.windows``, 3600 s
-windows, 600 s overlap) and its joins compared with the batch.
+the whole peak's exponent is printed too). Each length's DVL false-lock pre-pass
+(``auvgraph.graph.smoother.dvl_false_lock_gate``) is also run alone in a fresh
+interpreter, so that the growth of the rest (smoothing time − pre-pass time) is
+printed beside the whole. Times are wall-clock and CPU seconds of the process
+(``*_cpu_s``, ``cpu_time_exponent``): on a loaded shared host the CPU seconds
+are the steadier measure of the same work. The longest length (2 h or more) is also smoothed in
+windows (``auvgraph smooth --window 3600 --overlap 600``) and, at every join, both
+windows' positions are compared with the batch's in units of each window's own
+reported 1-σ (``windowed``; ``--no-windows`` skips it).
 
 Not in the default ``make bench`` set: 1 + 2 + 4 h take about 6 minutes on a quiet
 2-core machine (8 h adds about 10 more). Run: ``python -m benchmarks survey`` or
@@ -57,19 +63,33 @@ def child(argv: list[str]) -> dict:
         from auvgraph.cli.main import main as entry
 
         args = ["--quiet", "smooth", mission, "--out", out]
-    else:
-        from auvgraph.windows import main as windows_main
-
+    elif kind == "prepass":
         def entry(a):
-            return windows_main(a)
+            from auvgraph.graph.config import GraphConfig
+            from auvgraph.graph.smoother import dvl_false_lock_gate
+            from auvgraph.io.mission import load_mission
+            from auvgraph.methods import SmoothOptions
+            from auvgraph.model.modelfile import gavia_baseline
 
-        args = [mission, "--out", out, "--window", str(WINDOW_S), "--overlap", str(OVERLAP_S)]
+            m = load_mission(a[0])
+            t, c = time.perf_counter(), time.process_time()
+            model = gavia_baseline()
+            dvl_false_lock_gate(m, model, GraphConfig.from_mission(m, SmoothOptions(), model))
+            return time.perf_counter() - t, time.process_time() - c
+
+        args = [mission]
+    else:
+        from auvgraph.cli.main import main as entry
+
+        args = ["--quiet", "smooth", mission, "--out", out, "--window", str(WINDOW_S), "--overlap", str(OVERLAP_S)]
     base = _rss_mb()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     status = entry(args)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"status": status, "wall_s": wall, "peak_rss_mb": peak, "base_rss_mb": base}
+    if kind == "prepass":   # the pre-pass alone, without loading the mission
+        (wall, cpu), status = status, 0
+    return {"status": status, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak, "base_rss_mb": base}
 
 
 def _run_child(kind: str, mission: Path, out: Path) -> dict:
@@ -97,11 +117,11 @@ def _joins_against_batch(result_dir: Path, batch_dir: Path) -> list[dict]:
         for side in ("before", "after"):
             diff = np.asarray(join[f"position_{side}_ned_m"]) - p_batch
             worst = max(worst, float(np.max(np.abs(diff) / np.asarray(join[f"sigma_{side}_ned_m"]))))
-        out.append({"t": join["t"], "max_abs_diff_over_window_sigma": worst})
+        out.append({"t": join["t"], "max_abs_diff_over_window_sigma": round(worst, 3)})
     return out
 
 
-def main(hours=HOURS) -> dict:
+def main(hours=HOURS, windows: bool = True) -> dict:
     from auvgraph.io.mission import write_mission
     from auvgraph.sim.scenarios import simulate_scenario
 
@@ -117,22 +137,37 @@ def main(hours=HOURS) -> dict:
             mission_dir = write_mission(mission, Path(tmp) / f"survey-{h}h")
             del mission
             run = _run_child("smooth", mission_dir, Path(tmp) / f"result-{h}h")
+            pre = _run_child("prepass", mission_dir, Path(tmp) / "unused")
             row = {"hours": h, "simulate_s": round(simulate_s, 1), "smooth_s": round(run["wall_s"], 1),
                    "peak_rss_mb": round(run["peak_rss_mb"]), "base_rss_mb": round(run["base_rss_mb"]),
-                   "data_rss_mb": round(run["peak_rss_mb"] - run["base_rss_mb"]), "exit": run["status"]}
+                   "data_rss_mb": round(run["peak_rss_mb"] - run["base_rss_mb"]), "exit": run["status"],
+                   "smooth_cpu_s": round(run["cpu_s"], 1), "prepass_cpu_s": round(pre["cpu_s"], 1),
+                   "prepass_s": round(pre["wall_s"], 1), "prepass_peak_rss_mb": round(pre["peak_rss_mb"]),
+                   "smooth_without_prepass_cpu_s": round(run["cpu_s"] - pre["cpu_s"], 1),
+                   "load_average": round(os.getloadavg()[0], 1)}
             rows.append(row)
             print(row, flush=True)
-        if 8 in hours:
-            win = _run_child("windows", Path(tmp) / "survey-8h", Path(tmp) / "windowed-8h")
-            out["windowed_8h"] = {"smooth_s": round(win["wall_s"], 1), "peak_rss_mb": round(win["peak_rss_mb"]),
-                                  "exit": win["status"],
-                                  "joins": _joins_against_batch(Path(tmp) / "windowed-8h", Path(tmp) / "result-8h")}
+        longest = max(hours)
+        if windows and longest >= 2:
+            name = f"survey-{longest}h"
+            win = _run_child("windows", Path(tmp) / name, Path(tmp) / f"windowed-{longest}h")
+            joins = _joins_against_batch(Path(tmp) / f"windowed-{longest}h", Path(tmp) / f"result-{longest}h")
+            out["windowed"] = {"hours": longest, "smooth_s": round(win["wall_s"], 1),
+                               "peak_rss_mb": round(win["peak_rss_mb"]), "exit": win["status"], "joins": joins,
+                               "every_join_within_1_sigma": all(j["max_abs_diff_over_window_sigma"] <= 1.0
+                                                                for j in joins)}
     out["runs"] = rows
     if len(rows) >= 2:
         h = [r["hours"] for r in rows]
         out["time_exponent"] = exponent(h, [r["smooth_s"] for r in rows])
         out["memory_exponent"] = exponent(h, [max(r["data_rss_mb"], 1) for r in rows])
         out["peak_memory_exponent"] = exponent(h, [r["peak_rss_mb"] for r in rows])
+        # CPU seconds: a loaded shared host disturbs them far less than wall time
+        out["cpu_time_exponent"] = exponent(h, [r["smooth_cpu_s"] for r in rows])
+        out["cpu_time_exponent_without_prepass"] = exponent(h, [max(r["smooth_without_prepass_cpu_s"], 0.1)
+                                                                for r in rows])
+        out["prepass_cpu_time_exponent"] = exponent(h, [max(r["prepass_cpu_s"], 0.1) for r in rows])
+        out["prepass_share_of_cpu_time"] = [round(r["prepass_cpu_s"] / r["smooth_cpu_s"], 3) for r in rows]
         out["time_exponent_pairs"] = [round(exponent(h[i:i + 2], [r["smooth_s"] for r in rows[i:i + 2]]), 3)
                                       for i in range(len(rows) - 1)]
         out["memory_exponent_pairs"] = [round(exponent(h[i:i + 2], [max(r["data_rss_mb"], 1) for r in rows[i:i + 2]]), 3)
@@ -147,7 +182,11 @@ def main(hours=HOURS) -> dict:
 if __name__ == "__main__":
     if len(sys.argv) >= 5 and sys.argv[1] == "--child":
         print(json.dumps(child(sys.argv[2:5])))
-    elif len(sys.argv) > 2 and sys.argv[1] == "--hours":
-        main(tuple(int(h) for h in sys.argv[2:]))
     else:
-        main()
+        argv = sys.argv[1:]
+        no_windows = "--no-windows" in argv
+        argv = [a for a in argv if a != "--no-windows"]
+        if len(argv) > 1 and argv[0] == "--hours":
+            main(tuple(int(h) for h in argv[1:]), windows=not no_windows)
+        else:
+            main(windows=not no_windows)

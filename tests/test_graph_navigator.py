@@ -63,10 +63,8 @@ def test_streaming_handlers_make_the_batch_factors(descent):
     assert t_nav[:-1] == pytest.approx(problem.t_kf[:len(t_nav) - 1], abs=1e-9)
     assert abs(len(t_nav) - problem.n_keyframes) <= 1
     K = min(len(t_nav), problem.n_keyframes) - 1   # keyframes both have, the last excepted
-    # the batch alone adds Q = C + T per reported layer (what currents.csv reports, not data)
     batch = Counter((ty, round(t, 6), int(st)) for ty, t, st in
-                    zip(problem.factor_type, problem.factor_time, problem.factor_step)
-                    if st < K and ty != "current_report")
+                    zip(problem.factor_type, problem.factor_time, problem.factor_step) if st < K)
     stream = Counter((ty, round(t, 6), int(st)) for ty, t, st in
                      zip(nav.book.types, nav.book.times, nav.book.steps) if st < K)
     assert stream == batch
@@ -280,3 +278,75 @@ def test_fixed_lag_writes_the_current_profile(descent, monkeypatch):
     assert deep.sum() >= 5
     for c in ("cn", "ce"):
         np.testing.assert_allclose(cur[c][deep], batch[c][deep], atol=0.02)
+
+
+def _with_bad_rows(rows, bad: dict):
+    """``rows`` with the first row of each stream at or after a time replaced: {(stream, t): values}."""
+    out, pending = [], dict(bad)
+    for t, name, values in rows:
+        hit = next((key for key in pending if key[0] == name and t >= key[1]), None)
+        if hit is not None:
+            values = np.asarray(pending.pop(hit), dtype=float)
+        out.append((t, name, values))
+    assert not pending
+    return out
+
+
+def test_bad_rows_arriving_live_are_dropped_and_reported(descent):
+    """A NaN reading of the IMU, attitude, depth or GPS, a depth of 1e12 m, a fix 1e12 m away, a roll
+    of 1e12 rad, a NaN DVL ping flagged valid: each is dropped (or left out by its handler) and
+    reported, the loop goes on; without the two fixes the end moves by less than 0.05 m."""
+    mission, _, mv = descent
+    rows = list(mission_rows(mission))
+    nan3 = [np.nan] * 3
+    bad = {("gps", 4.0): [np.nan, 0.0, 1.5], ("gps", 6.0): [1e12, 0.0, 1.5], ("imu", 20.0): nan3 + [0.0] * 3,
+           ("attitude", 22.0): [1e12, 0.0, 0.4], ("depth", 24.0): [np.nan], ("depth", 30.0): [1e12],
+           ("attitude", 35.0): [0.0, np.nan, 0.4], ("dvl", 52.0): nan3 + [8.0, 1.0]}
+    clean = _streamed(mission, mv)
+    nav = Navigator(None, _config(mission), model_velocity_body=mv)
+    for t, name, values in _with_bad_rows(rows, bad):
+        nav.push(name, t, values)
+    nav.flush()
+    assert nav.K == clean.K and np.all(np.isfinite(nav.causal_p[:nav.K]))
+    assert nav.bad_rows == {"gps": 2, "imu": 1, "attitude": 2, "depth": 2}
+    reports = [r for r in nav.rejected if "dropped" in r["reason"]]
+    for stream, t in bad:   # each within a report of its stream (rows less than 5 s apart: one report)
+        if stream != "dvl":
+            assert any(r["stream"] == stream and r["t0"] - 1e-9 <= t + 0.05 and t <= r["t1"] + 1.0
+                       for r in reports), (stream, t)
+    # two of the ten surface fixes are lost (σ 1.5 m each): the end moves within its 1-σ
+    end = np.linalg.norm(nav.causal_p[nav.K - 1, :2] - clean.causal_p[clean.K - 1, :2])
+    assert end < np.hypot(*clean.causal_s[clean.K - 1, :2])
+    # the rest costs a sample of 100 Hz IMU or 25 Hz attitude, a 1 Hz depth reading, one ping
+    nav = Navigator(None, _config(mission), model_velocity_body=mv)
+    for t, name, values in _with_bad_rows(rows, {key: v for key, v in bad.items() if key[0] != "gps"}):
+        nav.push(name, t, values)
+    nav.flush()
+    assert np.linalg.norm(nav.causal_p[nav.K - 1, :2] - clean.causal_p[clean.K - 1, :2]) < 0.05
+
+
+def test_heading_jumps_of_two_pi_change_nothing_live(descent):
+    """docs/reliability.md's heading jumps: ψ and ψ ± 2π are one rotation for the navigator too."""
+    from auvgraph.sim import faults
+
+    mission, _, mv = descent
+    jumped = faults.heading_jumps(mission, [20.0, 35.0, 50.0])
+    a, b = _streamed(mission, mv), _streamed(jumped, mv)
+    assert a.K == b.K
+    np.testing.assert_allclose(b.causal_p[:b.K], a.causal_p[:a.K], atol=1e-6)
+
+
+def test_a_diverging_model_is_left_out_live(tamar):
+    """Positive linear damping (the open-loop speed grows without bound, docs/reliability.md): the
+    navigator leaves the model prior out from the keyframe its speed passes 2× the envelope, the
+    causal estimate stays a vehicle's, and the result says so (suspect, model_diverges)."""
+    from auvgraph.model.modelfile import gavia_baseline
+
+    model = gavia_baseline().with_parameters(alpha6=30.0, beta4=0.5, gamma3=0.5)
+    nav, result = run_mission(tamar, model, lag_s=30.0)
+    assert np.max(np.abs(nav.causal_v[:nav.K])) < 3.0          # the vehicle's own speed (~2 m/s)
+    (entry,) = [r for r in nav.rejected if r["reason"].startswith("model velocity")]
+    assert entry["decided_t"] < 20.0 and entry["t1"] >= nav._t_kf[nav.K - 1] - 1.0
+    assert np.all(nav.status_level[:nav.K] < 2)
+    assert result.summary["status"] == "suspect"
+    assert "model_diverges" in {r["code"] for r in result.summary["reasons"]}

@@ -49,9 +49,8 @@ import gtsam
 import numpy as np
 
 from auvgraph.errors import InsufficientDataError
-from auvgraph.graph import false_lock
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import CommonCurrent, FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
+from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe
 from auvgraph.graph.streams import FactorBook, Layout
@@ -65,7 +64,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import water_track as water_track_stream
 from auvgraph.io.tables import CURRENT_COLUMNS, STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
-from factors.keys import B, C, T, V, X
+from factors.keys import B, C, V, X
 
 #: Seconds between a keyframe's time and its commit (see the module docstring): the IMU gate's
 #: half window (0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
@@ -74,6 +73,15 @@ from factors.keys import B, C, T, V, X
 LATENCY_S = 1.1
 #: Streams the navigator takes (truth and current_truth are for evaluation only).
 INPUT_STREAMS = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp")
+#: Streams whose rows must be finite throughout (a row with a NaN or infinite value is dropped and
+#: reported); DVL, water track and ADCP rows carry their own validity, controls a NaN RPM.
+FINITE_STREAMS = ("imu", "attitude", "depth", "gps")
+#: Readings no vehicle on Earth can make (physical bounds, not a vehicle's): a depth outside the
+#: oceans (the deepest is ~11 km; a 1e12 m reading would otherwise ask for 1e12 current layers),
+#: a fix farther from the origin than half the Earth's circumference, a fix σ that is not positive,
+#: a roll outside ±π or a pitch outside ±π/2 (the Z-Y-X Euler convention's own ranges).
+PHYSICAL_DEPTH_M = (-100.0, 11_000.0)
+PHYSICAL_HORIZONTAL_M = 2.0e7
 #: Seconds of history the fixed-lag navigator keeps beyond the lag (gate windows, model inputs).
 HISTORY_MARGIN_S = 30.0
 #: iSAM2 checks which rotations to relinearise every this many updates (GTSAM's default; the
@@ -246,6 +254,7 @@ class Navigator:
         self.rejected: list[dict] = []
         self.dropped_rows: dict[str, int] = {}
         self.late_rows: dict[str, int] = {}
+        self.bad_rows: dict[str, int] = {}       # rows dropped for a non-finite value
         self._started = False
         self.K = 0
         cap = 1024
@@ -259,7 +268,6 @@ class Navigator:
         self._layer = np.empty(cap, dtype=np.int64)
         self._epoch = np.empty(cap, dtype=np.int64)
         self._bias = np.empty(cap, dtype=np.int64)
-        self._common = np.full(cap, -1, dtype=np.int64)   # block of the depth-uniform current T (-1: none)
         self.causal_p = np.empty((cap, 3))
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
@@ -299,6 +307,21 @@ class Navigator:
         row = np.empty(len(STREAM_COLUMNS[stream]))
         row[0] = float(t)
         row[1:] = np.asarray(values, dtype=float)[:len(row) - 1]
+        if not np.isfinite(row[0]) or (stream in FINITE_STREAMS and not np.all(np.isfinite(row))):
+            # a NaN or infinite reading of a stream every factor of which would carry it (the
+            # velocity streams flag their own invalid rows; a NaN RPM leaves the model out)
+            self.bad_rows[stream] = self.bad_rows.get(stream, 0) + 1
+            if np.isfinite(row[0]):
+                self._condition(f"bad_{stream}", True, stream, float(row[0]), "row with a non-finite value dropped "
+                                "(counted in summary.bad_rows)", merge_s=5.0)
+            return
+        if (stream == "depth" and not PHYSICAL_DEPTH_M[0] <= row[1] <= PHYSICAL_DEPTH_M[1]) or \
+                (stream == "gps" and (max(abs(row[1]), abs(row[2])) > PHYSICAL_HORIZONTAL_M or row[3] <= 0)) or \
+                (stream == "attitude" and (abs(row[1]) > np.pi or abs(row[2]) > 0.5 * np.pi)):
+            self.bad_rows[stream] = self.bad_rows.get(stream, 0) + 1
+            self._condition(f"bad_{stream}", True, stream, float(row[0]), "row with a physically impossible value "
+                            "dropped (counted in summary.bad_rows)", merge_s=5.0)
+            return
         buf = self.buffers.get(stream)
         if buf is None:
             buf = self.buffers[stream] = _Buffer(len(row))
@@ -440,8 +463,6 @@ class Navigator:
         self._t0 = float(t_start)
         cfg = self.config
         self.layers = LayerStates(cfg)
-        self.common = CommonCurrent(cfg, self._t0) if cfg.common_current_block_s > 0 else None
-        self.common_guess = np.zeros(6)   # the newest estimate of [T, Ṫ] (the next block's first guess)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
@@ -451,7 +472,7 @@ class Navigator:
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
         self.adcp_taken: set = set()
-        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "pings": []}
+        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
         self.oldest_kept = 0
         self.left_currents: dict[int, tuple] = {}   # fixed lag: layer states marginalised, (estimate, covariance)
         self.prev_nav = None
@@ -461,7 +482,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "_common", "causal_p", "causal_v",
+        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
                      "causal_s", "latency_ms", "cpu_ms", "status_level"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -478,8 +499,7 @@ class Navigator:
         return _StreamLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
-                      config=self.config, state_of=self.layers.state_of, usage=self._usage,
-                      common_of_kf=self._common[:K] if self.common is not None else None)
+                      config=self.config, state_of=self.layers.state_of, usage=self._usage)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -498,8 +518,6 @@ class Navigator:
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
-        if self.common is not None:
-            self._common[k] = int(self.common.block(t_k))
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -561,10 +579,6 @@ class Navigator:
                 guess = np.array(self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0])))
                 values.insert(C(sk), guess)
                 self.current_guess[sk] = guess
-            if self.common is not None:   # V(k) = W(k) + T(b): the water factors below act on W(k)
-                self.common.emit_keyframe(self.book, t_k, k, int(self._common[k]), values,
-                                          guess_v=values.atVector(V(k)) - self.common_guess[:3],
-                                          guess_t=self.common_guess)
 
         attitude_stream.emit(self.book, lay, k, k + 1)
         depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
@@ -703,87 +717,49 @@ class Navigator:
         run = self.dvl_run
         keep = np.ones(t.size, bool)
         if chk.dvl_gate_chi2 is not None:
-            # the rule of auvgraph.graph.false_lock on the run's pings so far
             for i in range(t.size):
                 if run["t_start"] is None or t[i] - run["t_last"] > 5.0:
-                    run.update(t_start=float(t[i]), pings=[])
+                    run.update(t_start=float(t[i]), d2=[], water=False)
                 run["t_last"] = float(t[i])
-                if t[i] > run["t_start"] + chk.dvl_gate_window_s:
+                if t[i] > run["t_start"] + chk.dvl_gate_window_s and not run["water"]:
                     continue
-                run["pings"].append(self._dvl_ping(lay, float(t[i]), vb[i], float(d.data[sl, 4][ok][i])))
-                pings = false_lock.stack(run["pings"])
-                judged = false_lock.judge(pings, self._seabed_bounds(), chk, self._broad_current_sigma())
-                if judged.rejected[-1]:
+                bad, tested, d2g, d2w, sep = self._dvl_test(lay, t[i:i + 1], vb[i:i + 1])
+                if tested[0]:
+                    run["d2"].append((d2g[0], d2w[0], sep[0]))
+                arr = np.array(run["d2"]).reshape(-1, 3)
+                if not run["water"] and dvl_stream.run_reads_water(arr[:, 0], arr[:, 1], arr[:, 2], chk):
+                    run["water"] = True
+                    run["reason"] = ("bottom track rejected as a false lock: the lock run's pings so far read the "
+                                     f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, "
+                                     f"{arr[:, 1].mean():.0f} as water-relative velocity; pings of the run before "
+                                     "the decision were already used)")
+                if run["water"]:
+                    self._condition("dvl_water_run", True, "dvl", run["t_start"], run["reason"], t1=float(t[i]),
+                                    merge_s=5.0)
+                if bad[0] or run["water"]:
                     keep[i] = False
-                    e = next(e for e in judged.evidence if e["t0"] <= t[i] <= e["t1"])
-                    self._condition("dvl_false_lock", True, "dvl", float(t[i]),
-                                    false_lock.reason(e, "the navigator's prediction without them",
-                                                      chk.dvl_gate_likelihood_ratio), merge_s=5.0)
+                    if bad[0] and not run["water"]:
+                        self._condition("dvl_false_lock", True, "dvl", float(t[i]),
+                                        "bottom track rejected as a false lock: valid pings disagree with the "
+                                        f"navigator's prediction without them (first: d² {d2g[0]:.0f} as ground "
+                                        f"velocity, {d2w[0]:.0f} as water-relative velocity)", merge_s=5.0)
         dvl_stream.emit(self.book, lay, t[keep], vb[keep])
 
-    def _dvl_ping(self, lay: Layout, t: float, vb: np.ndarray, altitude: float) -> dict:
-        """One ping with the navigator's causal prediction (inputs of :class:`false_lock.Pings`)."""
+    def _dvl_test(self, lay: Layout, t: np.ndarray, vb: np.ndarray):
         k = self.K - 1
-        R = lay.rotations(np.array([t]))[0]
+        R = lay.rotations(t)
         kk = k - 1 if k > 0 else 0
-        engine = self.smoother.engine
         try:
-            P = np.asarray(engine.marginalCovariance(V(kk)))
+            P = np.asarray(self.smoother.engine.marginalCovariance(V(kk)))
         except (RuntimeError, ValueError, IndexError):
             P = np.full((3, 3), np.nan)
-        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t - self._t_kf[kk])) ** 2
+        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t[0] - self._t_kf[kk])) ** 2
+        v_hat = self._v[k][None, :]
         s = int(self._state[k])
-        c = np.asarray(self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3), dtype=float)
-        try:
-            P_c = np.asarray(engine.marginalCovariance(C(s))) if s >= 0 else np.eye(3) * self._broad_current_sigma() ** 2
-        except (RuntimeError, ValueError, IndexError):
-            P_c = np.eye(3) * self._broad_current_sigma() ** 2
-        if s >= 0 and self.common is not None:   # the current there is C + T (assembly.CommonCurrent)
-            c = c + self.common_guess[:3]
-            try:
-                P_c = P_c + np.asarray(engine.marginalCovariance(T(int(self._common[kk]))))[:3, :3]
-            except (RuntimeError, ValueError, IndexError):
-                pass
-        if self.model is not None or self.model_velocity_body is not None:
-            rms = np.asarray(self.config.model_velocity_rms, dtype=float)
-            rel = R @ np.diag(rms ** 2) @ R.T
-        else:
-            rel = P + P_c
-        _, shift = nearest_keyframe(lay.t_kf, np.array([t]))
-        sig = dvl_stream.sigma(self.config, vb[None, :], shift)[0]
-        dep = self.buffers["depth"]
-        depth = float(np.interp(t, dep.t, dep.col(1))) if dep.m else np.nan
-        water, water_cov = np.full(3, np.nan), np.full((3, 3), np.nan)
-        if "water_track" in self.buffers:
-            w = self.buffers["water_track"]
-            sw = w.between(t - 0.6, t + 0.6)
-            if sw.stop > sw.start:
-                j = sw.start + int(np.argmin(np.abs(w.t[sw] - t)))
-                if dvl_stream.usable(w.data[j:j + 1, 4], w.data[j:j + 1, 1:4])[0]:
-                    water, water_cov = R @ w.data[j, 1:4], np.eye(3) * self.config.water_track_sigma ** 2
-        guesses = np.array([g[:2] for g in self.current_guess.values()]).reshape(-1, 2)
-        spread = float(np.sqrt(np.mean(np.sum((guesses - c[:2]) ** 2, axis=1)))) if len(guesses) else 0.0
-        return {"t": t, "velocity": R @ vb, "velocity_cov": R @ np.diag(sig ** 2) @ R.T,
-                "bottom": depth + altitude if altitude > 0 else np.nan, "position": self._p[k][:2].copy(),
-                "water": water, "water_cov": water_cov, "v_hat": self._v[k].copy(), "v_cov": P, "c_hat": c,
-                "c_cov": P_c, "model_cov": rel, "current_spread": spread,
-                "bottom_sigma": float(self.config.depth_sigma(np.array([depth]))[0]) if np.isfinite(depth) else 0.0}
-
-    def _seabed_bounds(self):
-        """The vehicle's depths and the invalid DVL pings so far (the altitude and persistence cues)."""
-        K = self.K
-        d = self.buffers["dvl"]
-        inv = d.col(5) <= 0.5
-        k_inv, _ = nearest_keyframe(self._t_kf[:K], d.t[inv])
-        return false_lock.SeabedBounds(
-            position=self._p[:K, :2], depth=self._depth[:K], invalid_t=d.t[inv],
-            invalid_position=self._p[k_inv, :2], invalid_depth=self._depth[k_inv],
-            max_range=self.checks.dvl_gate_max_range_m or float("inf"))
-
-    def _broad_current_sigma(self) -> float:
-        """σ of "a current the navigator did not foresee": a share of the fastest speed so far."""
-        speed = float(np.max(np.linalg.norm(self._v[:self.K, :2], axis=1))) if self.K else 0.0
-        return self.checks.dvl_gate_current_broad * max(0.5, speed)
+        c = self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3)
+        _, shift = nearest_keyframe(lay.t_kf, t)
+        return dvl_stream.ping_tests(R, vb, v_hat, np.asarray(c)[None, :], P[None], dvl_stream.sigma(self.config, vb, shift),
+                                     self.checks)
 
     def _surface_current(self, t_k: float) -> np.ndarray:
         g = self.buffers["gps"]
@@ -831,7 +807,7 @@ class Navigator:
             self._n_vm += 1
 
     def _model_usable(self, t_k: float, v_m: np.ndarray) -> bool:
-        """Causal controls checks at keyframe time t_k: finite model velocity, fresh RPM."""
+        """Causal controls checks at keyframe time t_k: finite model velocity, fresh RPM, not diverging."""
         ctl = self.buffers["controls"]
         finite = bool(np.all(np.isfinite(v_m)))
         self._condition("controls_nan", not finite, "controls", t_k, controls_stream.NOT_FINITE_REASON)
@@ -840,7 +816,20 @@ class Navigator:
         limit = controls_stream.stale_limit(tc, self.checks)
         stale = controls_stream.age(tc[-1:], np.array([t_k]))[0] > limit
         self._condition("controls_stale", finite and stale, "controls", t_k, controls_stream.stale_reason(limit))
-        return finite and not stale
+        fast = False
+        if finite and self.model is not None:
+            # the model check's divergence rule (docs/reliability.md), keyframe by keyframe: a model
+            # velocity above model_speed_factor × max(envelope so far, the model's top speed)
+            from auvgraph.graph.verdict import DEFAULT
+
+            top = DEFAULT.model_speed_factor * max(self.envelope() or 0.5, float(self.model.speed_range[1]))
+            speed = float(np.linalg.norm(v_m))
+            fast = speed > top
+            self._condition("model_diverges", fast, "controls", t_k,
+                            f"model velocity {speed:.3g} m/s, above {DEFAULT.model_speed_factor:g}× the envelope "
+                            f"and the model's top speed ({top:.2f} m/s): the model prior is left out (the model "
+                            "diverges or is of another vehicle)")
+        return finite and not stale and not fast
 
     def _condition(self, key: str, active: bool, stream: str, t: float, reason: str, t1: float | None = None,
                    merge_s: float = 0.0) -> None:
@@ -875,8 +864,6 @@ class Navigator:
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
-        if self.common is not None and est.valueExists(T(int(self._common[k]))):
-            self.common_guess = est.calculateEstimateVector(T(int(self._common[k])))
 
     # ---- the live health verdict ------------------------------------------------------
     def _note_speed(self, row: np.ndarray, valid_col: int) -> None:
@@ -1092,22 +1079,15 @@ class Navigator:
         c, Pc = np.full(3, np.nan), nan3
         profile = []
         if s >= 0:
-            # with the depth-uniform current T the current is C(s) + T(b); its covariance is
-            # taken as P_C + P_T (iSAM2 gives single-key marginals; their correlation is left out)
-            t_key = T(int(self._common[k])) if self.common is not None else None
-            t_now = est.calculateEstimateVector(t_key)[:3] if t_key is not None and est.valueExists(t_key) \
-                else np.zeros(3)
-            c = est.calculateEstimateVector(C(s)) + t_now
+            c = est.calculateEstimateVector(C(s))
             try:
                 Pc = np.asarray(est.marginalCovariance(C(s)))
-                if t_key is not None and est.valueExists(t_key):
-                    Pc = Pc + np.asarray(est.marginalCovariance(t_key))[:3, :3]
             except RuntimeError:
                 pass
             e = int(self._epoch[k])
             for (ee, j), st in sorted(self.layers.state_of.items()):
                 if ee == e and est.valueExists(C(st)):
-                    cj = est.calculateEstimateVector(C(st)) + t_now
+                    cj = est.calculateEstimateVector(C(st))
                     profile.append((float(current_layers.layer_centre_depth(np.array([j]),
                                                                             self.config.layer_thickness_m)[0]),
                                     float(cj[0]), float(cj[1])))
@@ -1159,6 +1139,7 @@ class Navigator:
                                   "max": float(lat.max())},
             "fixed_lag_s": self.lag_s, "online_keyframes": int(K),
             "late_rows": dict(self.late_rows), "repeated_rows_dropped": dict(self.dropped_rows),
+            "bad_rows": dict(self.bad_rows),
         }
         if self.lag_s is None:
             if mission is None:
@@ -1197,7 +1178,13 @@ class Navigator:
                 from auvgraph.graph import verdict
 
                 envelope = verdict.speed_envelope(mission, self.model)
-                verdict.apply(summary, verdict.trajectory_checks(mission, result, envelope, expects_sigmas=True))
+                reasons = verdict.trajectory_checks(mission, result, envelope, expects_sigmas=True)
+                dropped = [r for r in self.rejected if r["reason"].startswith("model velocity")]
+                if dropped:  # the causal divergence rule left the model prior out
+                    reasons.append(verdict.reason("model_diverges", "suspect",
+                                                  f"the model diverged from {dropped[0]['t0']:.1f} s on: its prior "
+                                                  "was left out there (live)", dropped[0]["t0"]))
+                verdict.apply(summary, reasons)
                 summary.update(self.truth_metrics(mission))
         result.summary["method"] = "graph-online"
         if self.lag_s is None:

@@ -319,3 +319,24 @@ def test_graph_gate_uses_the_configured_scale_and_fill():
         GraphConfig(imu_gate_fill="hold").validate()
     with pytest.raises(ValueError, match="imu_gate_scale_quantile"):
         GraphConfig(imu_gate_scale_quantile=0.0).validate()
+
+
+def test_graph_thesis_gate_checks_every_axis():
+    # spikes on body z only (x, y clean): the thesis' x, y test lets them all through,
+    # the graph's OR gate (GraphConfig.imu_gate_or_axes, all three) rejects each one
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.streams import imu as imu_stream
+
+    rng = np.random.default_rng(9)
+    a = 0.01 * rng.standard_normal((2000, 3))
+    a[:, 2] -= 9.81
+    spikes = rng.random(2000) < 0.2
+    spikes[0] = False
+    a[spikes, 2] += rng.choice([-1.0, 1.0], int(spikes.sum())) * rng.uniform(0.5, 4.0, int(spikes.sum()))
+    _, rejected_xy = or_gate(a, 0.25, axes=(0, 1))
+    assert not rejected_xy.any()
+    clean, rejected = imu_stream.gate(a, 100.0, GraphConfig(imu_gate="thesis"))
+    assert np.array_equal(rejected, spikes)
+    assert np.abs(clean[:, 2] + 9.81).max() < 0.1
+    with pytest.raises(ValueError, match="imu_gate_or_axes"):
+        GraphConfig(imu_gate_or_axes=(0, 3)).validate()

@@ -50,6 +50,11 @@ class GraphConfig:
     robust_kernel: str | None = "huber"    # M-estimator on measurement factors (None: Gaussian)
     imu_gate: str = "robust"               # "robust" (Hampel), "thesis" (OR gate), "none"
     imu_gate_threshold: float = 0.25       # OR gate: m/s² between consecutive samples (thesis §5.3)
+    imu_gate_or_axes: tuple[int, ...] = (0, 1, 2)  # OR gate: body axes checked. The thesis checks x and y
+                                           # (its filter fuses only those); the graph integrates z too, and a
+                                           # spike that passes on x, y leaks its z into the horizontal at dive
+                                           # pitch: x, y only on gavia-deep-shear (20 % spikes) held one value
+                                           # for 47 s and the graph ended 92 % off
     imu_gate_window_s: float = 0.5         # Hampel gate: window length
     imu_gate_n_sigmas: float = 4.0         # Hampel gate: MAD multiples
     imu_gate_floor_mps2: float = 0.1       # Hampel gate: never reject a deviation below this (m/s²):
@@ -172,6 +177,8 @@ class GraphConfig:
             raise ValueError("layer_thickness_m must be positive")
         if self.imu_gate not in ("robust", "thesis", "none"):
             raise ValueError(f"imu_gate must be 'robust', 'thesis' or 'none', not {self.imu_gate!r}")
+        if not self.imu_gate_or_axes or not set(self.imu_gate_or_axes) <= {0, 1, 2}:
+            raise ValueError("imu_gate_or_axes must name body axes among 0, 1, 2")
         if not 0.0 < self.imu_gate_scale_quantile < 1.0:
             raise ValueError("imu_gate_scale_quantile must be in (0, 1)")
         if self.imu_gate_fill not in ("interpolate", "median"):

@@ -55,7 +55,7 @@ def gate(specific_force: np.ndarray, rate_hz: float, config) -> tuple[np.ndarray
     if config.imu_gate == "none":
         return specific_force, np.zeros(len(specific_force), bool)
     if config.imu_gate == "thesis":
-        return imu.or_gate(specific_force, threshold=config.imu_gate_threshold)
+        return imu.or_gate(specific_force, threshold=config.imu_gate_threshold, axes=config.imu_gate_or_axes)
     return imu.hampel_gate(specific_force, window=gate_window(rate_hz, config), n_sigmas=config.imu_gate_n_sigmas,
                            min_scale=config.imu_gate_floor_mps2 / config.imu_gate_n_sigmas,
                            scale_quantile=config.imu_gate_scale_quantile, fill=config.imu_gate_fill)

@@ -63,8 +63,10 @@ def test_streaming_handlers_make_the_batch_factors(descent):
     assert t_nav[:-1] == pytest.approx(problem.t_kf[:len(t_nav) - 1], abs=1e-9)
     assert abs(len(t_nav) - problem.n_keyframes) <= 1
     K = min(len(t_nav), problem.n_keyframes) - 1   # keyframes both have, the last excepted
+    # the batch alone adds Q = C + T per reported layer (what currents.csv reports, not data)
     batch = Counter((ty, round(t, 6), int(st)) for ty, t, st in
-                    zip(problem.factor_type, problem.factor_time, problem.factor_step) if st < K)
+                    zip(problem.factor_type, problem.factor_time, problem.factor_step)
+                    if st < K and ty != "current_report")
     stream = Counter((ty, round(t, 6), int(st)) for ty, t, st in
                      zip(nav.book.types, nav.book.times, nav.book.steps) if st < K)
     assert stream == batch

@@ -49,8 +49,9 @@ import gtsam
 import numpy as np
 
 from auvgraph.errors import InsufficientDataError
+from auvgraph.graph import false_lock
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
+from auvgraph.graph.assembly import CommonCurrent, FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe
 from auvgraph.graph.streams import FactorBook, Layout
@@ -64,7 +65,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import water_track as water_track_stream
 from auvgraph.io.tables import CURRENT_COLUMNS, STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
-from factors.keys import B, C, V, X
+from factors.keys import B, C, T, V, X
 
 #: Seconds between a keyframe's time and its commit (see the module docstring): the IMU gate's
 #: half window (0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
@@ -268,6 +269,7 @@ class Navigator:
         self._layer = np.empty(cap, dtype=np.int64)
         self._epoch = np.empty(cap, dtype=np.int64)
         self._bias = np.empty(cap, dtype=np.int64)
+        self._common = np.full(cap, -1, dtype=np.int64)   # block of the depth-uniform current T (-1: none)
         self.causal_p = np.empty((cap, 3))
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
@@ -463,6 +465,8 @@ class Navigator:
         self._t0 = float(t_start)
         cfg = self.config
         self.layers = LayerStates(cfg)
+        self.common = CommonCurrent(cfg, self._t0) if cfg.common_current_block_s > 0 else None
+        self.common_guess = np.zeros(6)   # the newest estimate of [T, Ṫ] (the next block's first guess)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
@@ -472,7 +476,7 @@ class Navigator:
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
         self.adcp_taken: set = set()
-        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "d2": [], "water": False}
+        self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "pings": []}
         self.oldest_kept = 0
         self.left_currents: dict[int, tuple] = {}   # fixed lag: layer states marginalised, (estimate, covariance)
         self.prev_nav = None
@@ -482,7 +486,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "causal_p", "causal_v",
+        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "_common", "causal_p", "causal_v",
                      "causal_s", "latency_ms", "cpu_ms", "status_level"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -499,7 +503,8 @@ class Navigator:
         return _StreamLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
-                      config=self.config, state_of=self.layers.state_of, usage=self._usage)
+                      config=self.config, state_of=self.layers.state_of, usage=self._usage,
+                      common_of_kf=self._common[:K] if self.common is not None else None)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -518,6 +523,8 @@ class Navigator:
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
+        if self.common is not None:
+            self._common[k] = int(self.common.block(t_k))
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -579,6 +586,10 @@ class Navigator:
                 guess = np.array(self.current_guess.get(prev_state, np.array([c_surf[0], c_surf[1], 0.0])))
                 values.insert(C(sk), guess)
                 self.current_guess[sk] = guess
+            if self.common is not None:   # V(k) = W(k) + T(b): the water factors below act on W(k)
+                self.common.emit_keyframe(self.book, t_k, k, int(self._common[k]), values,
+                                          guess_v=values.atVector(V(k)) - self.common_guess[:3],
+                                          guess_t=self.common_guess)
 
         attitude_stream.emit(self.book, lay, k, k + 1)
         depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
@@ -717,49 +728,87 @@ class Navigator:
         run = self.dvl_run
         keep = np.ones(t.size, bool)
         if chk.dvl_gate_chi2 is not None:
+            # the rule of auvgraph.graph.false_lock on the run's pings so far
             for i in range(t.size):
                 if run["t_start"] is None or t[i] - run["t_last"] > 5.0:
-                    run.update(t_start=float(t[i]), d2=[], water=False)
+                    run.update(t_start=float(t[i]), pings=[])
                 run["t_last"] = float(t[i])
-                if t[i] > run["t_start"] + chk.dvl_gate_window_s and not run["water"]:
+                if t[i] > run["t_start"] + chk.dvl_gate_window_s:
                     continue
-                bad, tested, d2g, d2w, sep = self._dvl_test(lay, t[i:i + 1], vb[i:i + 1])
-                if tested[0]:
-                    run["d2"].append((d2g[0], d2w[0], sep[0]))
-                arr = np.array(run["d2"]).reshape(-1, 3)
-                if not run["water"] and dvl_stream.run_reads_water(arr[:, 0], arr[:, 1], arr[:, 2], chk):
-                    run["water"] = True
-                    run["reason"] = ("bottom track rejected as a false lock: the lock run's pings so far read the "
-                                     f"water on average (mean d² {arr[:, 0].mean():.0f} as ground, "
-                                     f"{arr[:, 1].mean():.0f} as water-relative velocity; pings of the run before "
-                                     "the decision were already used)")
-                if run["water"]:
-                    self._condition("dvl_water_run", True, "dvl", run["t_start"], run["reason"], t1=float(t[i]),
-                                    merge_s=5.0)
-                if bad[0] or run["water"]:
+                run["pings"].append(self._dvl_ping(lay, float(t[i]), vb[i], float(d.data[sl, 4][ok][i])))
+                pings = false_lock.stack(run["pings"])
+                judged = false_lock.judge(pings, self._seabed_bounds(), chk, self._broad_current_sigma())
+                if judged.rejected[-1]:
                     keep[i] = False
-                    if bad[0] and not run["water"]:
-                        self._condition("dvl_false_lock", True, "dvl", float(t[i]),
-                                        "bottom track rejected as a false lock: valid pings disagree with the "
-                                        f"navigator's prediction without them (first: d² {d2g[0]:.0f} as ground "
-                                        f"velocity, {d2w[0]:.0f} as water-relative velocity)", merge_s=5.0)
+                    e = next(e for e in judged.evidence if e["t0"] <= t[i] <= e["t1"])
+                    self._condition("dvl_false_lock", True, "dvl", float(t[i]),
+                                    false_lock.reason(e, "the navigator's prediction without them",
+                                                      chk.dvl_gate_likelihood_ratio), merge_s=5.0)
         dvl_stream.emit(self.book, lay, t[keep], vb[keep])
 
-    def _dvl_test(self, lay: Layout, t: np.ndarray, vb: np.ndarray):
+    def _dvl_ping(self, lay: Layout, t: float, vb: np.ndarray, altitude: float) -> dict:
+        """One ping with the navigator's causal prediction (inputs of :class:`false_lock.Pings`)."""
         k = self.K - 1
-        R = lay.rotations(t)
+        R = lay.rotations(np.array([t]))[0]
         kk = k - 1 if k > 0 else 0
+        engine = self.smoother.engine
         try:
-            P = np.asarray(self.smoother.engine.marginalCovariance(V(kk)))
+            P = np.asarray(engine.marginalCovariance(V(kk)))
         except (RuntimeError, ValueError, IndexError):
             P = np.full((3, 3), np.nan)
-        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t[0] - self._t_kf[kk])) ** 2
-        v_hat = self._v[k][None, :]
+        P = P + np.eye(3) * (self.config.alignment_accel_mps2 * (t - self._t_kf[kk])) ** 2
         s = int(self._state[k])
-        c = self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3)
-        _, shift = nearest_keyframe(lay.t_kf, t)
-        return dvl_stream.ping_tests(R, vb, v_hat, np.asarray(c)[None, :], P[None], dvl_stream.sigma(self.config, vb, shift),
-                                     self.checks)
+        c = np.asarray(self.current_guess.get(s, np.zeros(3)) if s >= 0 else np.zeros(3), dtype=float)
+        try:
+            P_c = np.asarray(engine.marginalCovariance(C(s))) if s >= 0 else np.eye(3) * self._broad_current_sigma() ** 2
+        except (RuntimeError, ValueError, IndexError):
+            P_c = np.eye(3) * self._broad_current_sigma() ** 2
+        if s >= 0 and self.common is not None:   # the current there is C + T (assembly.CommonCurrent)
+            c = c + self.common_guess[:3]
+            try:
+                P_c = P_c + np.asarray(engine.marginalCovariance(T(int(self._common[kk]))))[:3, :3]
+            except (RuntimeError, ValueError, IndexError):
+                pass
+        if self.model is not None or self.model_velocity_body is not None:
+            rms = np.asarray(self.config.model_velocity_rms, dtype=float)
+            rel = R @ np.diag(rms ** 2) @ R.T
+        else:
+            rel = P + P_c
+        _, shift = nearest_keyframe(lay.t_kf, np.array([t]))
+        sig = dvl_stream.sigma(self.config, vb[None, :], shift)[0]
+        dep = self.buffers["depth"]
+        depth = float(np.interp(t, dep.t, dep.col(1))) if dep.m else np.nan
+        water, water_cov = np.full(3, np.nan), np.full((3, 3), np.nan)
+        if "water_track" in self.buffers:
+            w = self.buffers["water_track"]
+            sw = w.between(t - 0.6, t + 0.6)
+            if sw.stop > sw.start:
+                j = sw.start + int(np.argmin(np.abs(w.t[sw] - t)))
+                if dvl_stream.usable(w.data[j:j + 1, 4], w.data[j:j + 1, 1:4])[0]:
+                    water, water_cov = R @ w.data[j, 1:4], np.eye(3) * self.config.water_track_sigma ** 2
+        guesses = np.array([g[:2] for g in self.current_guess.values()]).reshape(-1, 2)
+        spread = float(np.sqrt(np.mean(np.sum((guesses - c[:2]) ** 2, axis=1)))) if len(guesses) else 0.0
+        return {"t": t, "velocity": R @ vb, "velocity_cov": R @ np.diag(sig ** 2) @ R.T,
+                "bottom": depth + altitude if altitude > 0 else np.nan, "position": self._p[k][:2].copy(),
+                "water": water, "water_cov": water_cov, "v_hat": self._v[k].copy(), "v_cov": P, "c_hat": c,
+                "c_cov": P_c, "model_cov": rel, "current_spread": spread,
+                "bottom_sigma": float(self.config.depth_sigma(np.array([depth]))[0]) if np.isfinite(depth) else 0.0}
+
+    def _seabed_bounds(self):
+        """The vehicle's depths and the invalid DVL pings so far (the altitude and persistence cues)."""
+        K = self.K
+        d = self.buffers["dvl"]
+        inv = d.col(5) <= 0.5
+        k_inv, _ = nearest_keyframe(self._t_kf[:K], d.t[inv])
+        return false_lock.SeabedBounds(
+            position=self._p[:K, :2], depth=self._depth[:K], invalid_t=d.t[inv],
+            invalid_position=self._p[k_inv, :2], invalid_depth=self._depth[k_inv],
+            max_range=self.checks.dvl_gate_max_range_m or float("inf"))
+
+    def _broad_current_sigma(self) -> float:
+        """σ of "a current the navigator did not foresee": a share of the fastest speed so far."""
+        speed = float(np.max(np.linalg.norm(self._v[:self.K, :2], axis=1))) if self.K else 0.0
+        return self.checks.dvl_gate_current_broad * max(0.5, speed)
 
     def _surface_current(self, t_k: float) -> np.ndarray:
         g = self.buffers["gps"]
@@ -864,6 +913,8 @@ class Navigator:
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
+        if self.common is not None and est.valueExists(T(int(self._common[k]))):
+            self.common_guess = est.calculateEstimateVector(T(int(self._common[k])))
 
     # ---- the live health verdict ------------------------------------------------------
     def _note_speed(self, row: np.ndarray, valid_col: int) -> None:
@@ -1079,15 +1130,22 @@ class Navigator:
         c, Pc = np.full(3, np.nan), nan3
         profile = []
         if s >= 0:
-            c = est.calculateEstimateVector(C(s))
+            # with the depth-uniform current T the current is C(s) + T(b); its covariance is
+            # taken as P_C + P_T (iSAM2 gives single-key marginals; their correlation is left out)
+            t_key = T(int(self._common[k])) if self.common is not None else None
+            t_now = est.calculateEstimateVector(t_key)[:3] if t_key is not None and est.valueExists(t_key) \
+                else np.zeros(3)
+            c = est.calculateEstimateVector(C(s)) + t_now
             try:
                 Pc = np.asarray(est.marginalCovariance(C(s)))
+                if t_key is not None and est.valueExists(t_key):
+                    Pc = Pc + np.asarray(est.marginalCovariance(t_key))[:3, :3]
             except RuntimeError:
                 pass
             e = int(self._epoch[k])
             for (ee, j), st in sorted(self.layers.state_of.items()):
                 if ee == e and est.valueExists(C(st)):
-                    cj = est.calculateEstimateVector(C(st))
+                    cj = est.calculateEstimateVector(C(st)) + t_now
                     profile.append((float(current_layers.layer_centre_depth(np.array([j]),
                                                                             self.config.layer_thickness_m)[0]),
                                     float(cj[0]), float(cj[1])))

@@ -1,5 +1,13 @@
 """Online smoother: iSAM2 (or a fixed-lag iSAM2) fed keyframe by keyframe.
 
+One step per keyframe, :class:`OnlineStep` (screening, stamps, handover, update or
+recovery, the causal read-out), shared by the two drivers: the streaming navigator
+(:class:`auvgraph.graph.navigator.Navigator`, which assembles each keyframe from
+the rows that have arrived; ``smooth --online`` and ``auvgraph follow`` run it) and
+:func:`solve_online`, which feeds an already built batch graph (``solve_problem``
+with ``online``, the update-only figures of benchmarks/smoothing.py, the tests of
+this module's machinery). The rest of this docstring describes that machinery.
+
 At keyframe k the update adds exactly the factors that would have arrived
 onboard by then (``GraphProblem.factor_step == k``) and the variables first seen
 at k. New states are initialised from the smoother's own prediction: the pose and

@@ -549,7 +549,7 @@ class Navigator:
             self._imu_interval(lay, k)
             nav = self.pims[-1].predict(self.prev_nav, self.prev_bias)  # interval k−1 → k
             if self.gain is None:
-                self.gain = _attitude_gain(cfg)
+                self.gain = online_solver.steady_attitude_gain(cfg, 1.0 / cfg.keyframe_rate_hz)
             innovation = gtsam.Rot3.Logmap(nav.attitude().between(gtsam.Rot3(R_k)))
             pose = gtsam.Pose3(nav.attitude().compose(gtsam.Rot3.Expmap(self.gain * innovation)), nav.position())
             self._p[k], self._v[k] = nav.position(), nav.velocity()
@@ -1264,15 +1264,6 @@ def _currents_table(rows: list[tuple]) -> Table:
 class _Options:
     online: bool = False
     fixed_lag_s: float | None = None
-
-
-def _attitude_gain(cfg: GraphConfig) -> np.ndarray:
-    """Steady-state INS attitude gain (:func:`auvgraph.graph.online.attitude_gain`) at the keyframe rate."""
-    dt = 1.0 / cfg.keyframe_rate_hz
-    q = cfg.gyro_noise_density ** 2 * dt
-    r = np.asarray(cfg.attitude_sigma_rpy, dtype=float) ** 2
-    p_prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r))
-    return p_prior / (p_prior + r)
 
 
 _SAVGOL: dict = {}

@@ -906,6 +906,11 @@ def attitude_gain(problem: GraphProblem) -> np.ndarray:
     """
     cfg = problem.config or GraphConfig()
     dt = float(np.median(np.diff(problem.t_kf))) if problem.n_keyframes > 1 else 1.0 / cfg.keyframe_rate_hz
+    return steady_attitude_gain(cfg, dt)
+
+
+def steady_attitude_gain(cfg: GraphConfig, dt: float) -> np.ndarray:
+    """(3,) the steady-state gain of :func:`attitude_gain` for keyframes ``dt`` seconds apart."""
     q = cfg.gyro_noise_density ** 2 * dt
     r = np.asarray(cfg.attitude_sigma_rpy, dtype=float) ** 2
     p_prior = 0.5 * (q + np.sqrt(q * q + 4.0 * q * r))

@@ -14,6 +14,9 @@ W(k)     vehicle velocity relative to the water moving 3-vector
          at T at keyframe k: V(k) − T(b(k)), NED
 Q(i)     current at a reported layer state i and its   3-vector
          reference time: C(i) + T(b), NED
+A(0)     model calibration (surge scale, sway and      3-vector
+         heave offsets in m/s), see
+         factors.model_velocity.calibration_matrix
 =======  ==========================================  ==================
 
 With T the current in layer j at time t is C(s(j, t)) + T(b(t)); see
@@ -58,3 +61,8 @@ def W(k: int) -> int:
 def Q(i: int) -> int:
     """Key of the current reported for layer state ``i``: C(i) + T(b) at its reference time (NED m/s)."""
     return gtsam.symbol("q", int(i))
+
+
+def A(i: int) -> int:
+    """Key of the model calibration (k_u, b_v, b_w): surge scale and sway/heave offsets (m/s)."""
+    return gtsam.symbol("a", int(i))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from .linear import linear_factor
 from .robust import gaussian_ned, robust
 
 #: Body-axes RMS error (u, v, w) of the baseline model against DVL-aided INS, m/s (thesis Table 2.4).
@@ -48,6 +49,40 @@ def model_velocity_factor(v_key: int, c_key: int, R_nb, v_model_body, sigma_body
     measured = R @ np.asarray(v_model_body, dtype=float).reshape(3)
     noise = robust(gaussian_ned(R, sigma_body), robust_kernel, robust_k)
     return gtsam.BetweenFactorVector(c_key, v_key, measured, noise)
+
+
+def calibration_matrix(v_model_body) -> np.ndarray:
+    """M(v_m) (3,3): the body-velocity change per calibration parameter a = (k_u, b_v, b_w).
+
+    The calibrated water-relative velocity is v_m + M a = ((1 + k_u) u_m, v_m + b_v, w_m + b_w):
+    a surge scale (a thrust or drag change since identification) and sway and heave
+    offsets (a trim or payload change), the thesis' alteration (eqs 2.16–2.17) reduced
+    to what a mission can observe."""
+    v = np.asarray(v_model_body, dtype=float).reshape(3)
+    return np.diag([v[0], 1.0, 1.0])
+
+
+def calibrated_model_velocity_factor(v_key: int, c_key: int, a_key: int, R_nb, v_model_body, sigma_body
+                                     ) -> gtsam.LinearContainerFactor:
+    """e = V_k − C_j − R_nb (v_model + M(v_model) a) (NED, m/s), body-axes sigma rotated to NED.
+
+    The model-velocity prior with the calibration state a = A(0) (:func:`calibration_matrix`):
+    linear in V, C and a (R_nb and v_model are known), so it is one linear three-key
+    factor (:func:`factors.linear.linear_factor`); at a = 0 it equals
+    :func:`model_velocity_factor`. Gaussian, as that factor is.
+    """
+    R = _matrix(R_nb)
+    v = np.asarray(v_model_body, dtype=float).reshape(3)
+    sig = np.broadcast_to(np.asarray(sigma_body, dtype=float), (3,))
+    sqrt_info = np.diag(1.0 / sig) @ R.T    # Σ_NED = R diag(σ²) Rᵀ
+    return linear_factor([(v_key, np.eye(3)), (c_key, -np.eye(3)), (a_key, -R @ calibration_matrix(v))],
+                         sqrt_information=sqrt_info, rhs=R @ v)
+
+
+def calibration_prior_factor(a_key: int, sigma) -> gtsam.PriorFactorVector:
+    """e = a (the calibration starts at the identified model), σ per parameter (k_u, b_v, b_w)."""
+    sig = np.broadcast_to(np.asarray(sigma, dtype=float), (3,)).copy()
+    return gtsam.PriorFactorVector(int(a_key), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 
 def model_sigma(velocity_rms=BASELINE_MODEL_RMS, speed: float = 0.0, speed_fraction: float = 0.0,

@@ -12,9 +12,9 @@ from factors.current_layers import (
     layer_centre_depth,
     layer_of_depth,
     layer_smoothness_factor,
-    linear_factor,
     linear_sum_factor,
 )
+from factors.linear import linear_factor
 from factors.keys import C, T, V, W
 
 

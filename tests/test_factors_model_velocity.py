@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 
 from factors import custom
-from factors.keys import C, V
-from factors.model_velocity import BASELINE_MODEL_RMS, correlated_sigma, model_sigma, model_velocity_factor
+from factors.keys import A, C, V
+from factors.model_velocity import (
+    BASELINE_MODEL_RMS,
+    calibrated_model_velocity_factor,
+    calibration_matrix,
+    correlated_sigma,
+    model_sigma,
+    model_velocity_factor,
+)
 
 R_NB = gtsam.Rot3.Ypr(1.2, -0.44, 0.03).matrix()  # heading 69°, pitch −25° (nose down), roll 2°
 V_MODEL = np.array([2.0, 0.05, 0.1])               # body axes, relative to water
@@ -110,3 +117,48 @@ def test_custom_version_matches_builtin_and_its_jacobians():
     for key in (V(0), C(0)):
         np.testing.assert_allclose(cols_cf[key], cols_bi[key], atol=1e-9)
     np.testing.assert_allclose(b_cf, b_bi, atol=1e-9)
+
+
+# --- the model calibrated in the graph: A(0) = (k_u, b_v, b_w) ---------------------------
+
+def _with_calibration(vals, a):
+    vals.insert(A(0), np.asarray(a, dtype=float))
+    return vals
+
+
+def test_calibrated_factor_at_zero_calibration_is_the_plain_prior():
+    plain = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA)
+    cal = calibrated_model_velocity_factor(V(0), C(0), A(0), R_NB, V_MODEL, SIGMA)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        vals = truth_values()
+        vals.update(V(0), vals.atVector(V(0)) + rng.normal(scale=0.1, size=3))
+        assert cal.error(_with_calibration(gtsam.Values(vals), np.zeros(3))) == pytest.approx(plain.error(vals),
+                                                                                            rel=1e-9)
+
+
+def test_calibration_scales_surge_and_offsets_sway_and_heave():
+    """At V = C + R((1 + k_u) u, v + b_v, w + b_w) the calibrated factor is zero; and its
+    Jacobian in a is −Σ^{-1/2} R M(v_model) (numerically, by central differences)."""
+    a = np.array([-0.08, 0.03, -0.02])
+    cal = calibrated_model_velocity_factor(V(0), C(0), A(0), R_NB, V_MODEL, SIGMA)
+    vals = gtsam.Values()
+    vals.insert(C(0), CURRENT)
+    vals.insert(V(0), CURRENT + R_NB @ (V_MODEL + calibration_matrix(V_MODEL) @ a))
+    vals.insert(A(0), a)
+    assert cal.error(vals) == pytest.approx(0.0, abs=1e-18)
+    J = np.asarray(cal.linearize(vals).jacobian()[0], dtype=float)[:, 6:9]
+    eps = 1e-6
+    num = np.zeros((3, 3))
+    for i in range(3):
+        cols = []
+        for sgn in (1.0, -1.0):
+            moved = gtsam.Values(vals)
+            moved.update(A(0), a + sgn * eps * np.eye(3)[i])
+            cols.append(-np.asarray(cal.linearize(moved).jacobian()[1], dtype=float))  # whitened error
+        num[:, i] = (cols[0] - cols[1]) / (2 * eps)
+    np.testing.assert_allclose(J, num, rtol=1e-6, atol=1e-6)
+    expected = -np.diag(1.0 / SIGMA) @ R_NB.T @ R_NB @ calibration_matrix(V_MODEL)
+    np.testing.assert_allclose(J, expected, rtol=1e-9, atol=1e-9)
+    # surge scale multiplies u, the offsets add to v and w
+    np.testing.assert_allclose(calibration_matrix(V_MODEL) @ a, [a[0] * V_MODEL[0], a[1], a[2]])

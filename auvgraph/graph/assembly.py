@@ -62,7 +62,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import runs as _runs
 from auvgraph.graph.streams import water_track as water_track_stream
 from factors import anchors, current_layers
-from factors.keys import B, C, Q, T, V, W, X
+from factors.keys import A, B, C, Q, T, V, W, X
 
 #: Layer-state index = epoch · EPOCH_STRIDE + layer index.
 EPOCH_STRIDE = 100_000
@@ -166,6 +166,7 @@ class GraphProblem:
     model_check: object | None = None     # auvgraph.graph.model_check.ModelCheck (None without a model)
     common_of_keyframe: np.ndarray | None = None  # (K,) block of the depth-uniform current T (None: no T)
     report_keys: dict = field(default_factory=dict)  # layer state -> key of its reported current Q (with T)
+    calibration_key: int | None = None    # A(0), the model calibration state (None: the model as identified)
 
     @property
     def n_keyframes(self) -> int:
@@ -618,6 +619,9 @@ def build_graph(mission, model, config: GraphConfig, *,
 
     # ---- weak start priors: keep every incremental system determined ---------
     emit_start_priors(book, layout)
+    if has_model and config.model_calibration:   # the model calibrated on the mission itself
+        layout.calibration_key = A(0)
+        controls_stream.emit_calibration_prior(book, layout, initial, key_step)
 
     # ---- attitude, depth, GPS, DVL -------------------------------------------
     attitude_stream.emit(book, layout, 0, K)
@@ -670,7 +674,7 @@ def build_graph(mission, model, config: GraphConfig, *,
         factor_step=np.asarray(book.steps, dtype=np.int64), key_step=key_step, rejected=rejected,
         imu_outliers_t=imu_t[imu_rej], notes=notes, config=config, has_model=has_model,
         imu_pims=pims, c_surface=c_surface, model_check=check,
-        common_of_keyframe=layout.common_of_kf, report_keys=report_keys)
+        common_of_keyframe=layout.common_of_kf, report_keys=report_keys, calibration_key=layout.calibration_key)
 
 
 def emit_start_priors(book: FactorBook, layout: Layout) -> None:

@@ -130,6 +130,11 @@ class GraphConfig:
     common_current_start_sigma: float = 1.0e-3   # m/s, T's first block: the layers carry the mean current
     common_current_split_sigma: float = 1.0e-4   # m/s, V = W + T and Q = C + T (definitions, near exact)
 
+    # --- model calibration in the graph ------------------------------------------------
+    model_calibration: bool = True               # estimate A(0) = (surge scale k_u, sway b_v, heave b_w)
+    model_calibration_sigma: tuple = (0.1, 0.05, 0.05)  # its prior: a 10 % surge change (≈ 20 % thrust), 5 cm/s
+                                                 # offsets (a trim or payload change since identification)
+
     # --- measurement alignment -------------------------------------------------
     alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe
 

@@ -65,7 +65,7 @@ from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import water_track as water_track_stream
 from auvgraph.io.tables import CURRENT_COLUMNS, STREAM_COLUMNS, Manifest, Mission, Table
 from factors import current_layers
-from factors.keys import B, C, T, V, X
+from factors.keys import A, B, C, T, V, X
 
 #: Seconds between a keyframe's time and its commit (see the module docstring): the IMU gate's
 #: half window (0.25 s), the anchors that may still move a grid point (0.375 s at 2 Hz), the next
@@ -295,6 +295,7 @@ class Navigator:
         self._open: dict[str, dict] = {}
         self._last_emitted_t = -np.inf
         self._usage: dict = {}
+        self.calibration_key: int | None = None   # A(0) once started with a model (see _start)
         self._last_estimate: Estimate | None = None
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
@@ -467,6 +468,8 @@ class Navigator:
         self.layers = LayerStates(cfg)
         self.common = CommonCurrent(cfg, self._t0) if cfg.common_current_block_s > 0 else None
         self.common_guess = np.zeros(6)   # the newest estimate of [T, Ṫ] (the next block's first guess)
+        has_model = self.model is not None or self.model_velocity_body is not None
+        self.calibration_key = A(0) if has_model and cfg.model_calibration else None
         self.pre = imu_stream.Preintegration(cfg, self.checks)
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
@@ -504,7 +507,8 @@ class Navigator:
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
                       config=self.config, state_of=self.layers.state_of, usage=self._usage,
-                      common_of_kf=self._common[:K] if self.common is not None else None)
+                      common_of_kf=self._common[:K] if self.common is not None else None,
+                      calibration_key=self.calibration_key)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -545,6 +549,7 @@ class Navigator:
             values.insert(B(0), gtsam.imuBias.ConstantBias())
             imu_stream.emit_start(self.book, lay, self.pre)
             emit_start_priors(self.book, lay)
+            controls_stream.emit_calibration_prior(self.book, lay, values)
         else:
             self._imu_interval(lay, k)
             nav = self.pims[-1].predict(self.prev_nav, self.prev_bias)  # interval k−1 → k

@@ -139,6 +139,7 @@ RELINEARIZE_THRESHOLDS = {
     "t": [1e3] * 6,         # the depth-uniform current [T, Ṫ] and its split (linear, as the layers)
     "w": [1e3, 1e3, 1e3],
     "q": [1e3, 1e3, 1e3],
+    "a": [1e3, 1e3, 1e3],   # the model calibration (enters the model-velocity factor linearly)
 }
 #: Wildfire threshold of the back-substitution (tangent units: m, m/s, rad) for GTSAM's
 #: fixed lag, whose window estimates are read as keyframes leave it. The newest keyframe
@@ -940,6 +941,6 @@ def _initial_guess(key: int, k: int, init: gtsam.Values, prev_nav, prev_bias, pr
         if prev_state in current_guess:
             return np.array(current_guess[prev_state])
         return init.atVector(key)
-    if ch in ("w", "t", "q"):  # the depth-uniform current's split (assembly.CommonCurrent): batch guess
+    if ch in ("w", "t", "q", "a"):  # the current's split (assembly.CommonCurrent), the calibration: batch guess
         return init.atVector(key)
     raise ValueError(f"unexpected key {sym}")

@@ -230,6 +230,7 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
     summary.update({"iterations": sol.iterations, "initial_graph_error": sol.initial_error,
                     "final_graph_error": sol.final_error})
     _note_missing_sigmas(summary, pos_cov, cur_cov)
+    _report_calibration(summary, problem, values, tree)
     currents = current_table(problem, reported_currents(problem, values), reported, cur_cov)
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
                    "residuals": residuals, "rejected": rejected, "problem": problem}
@@ -283,6 +284,7 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
     summary = _summary(problem, "graph-online", rejected)
     if lag is None:
         _note_missing_sigmas(summary, pos_cov, cur_cov)
+        _report_calibration(summary, problem, values, tree)
     lat = sol.latency_ms
     summary.update({
         "iterations": sol.extra_updates, "final_graph_error": final_error,
@@ -311,6 +313,38 @@ def _solve_online(mission, problem: GraphProblem, options) -> Result:
 def _load_notes(mission) -> list[dict]:
     """What the loader repaired (``Mission.load_notes``, e.g. duplicated rows dropped)."""
     return [dict(note) for note in getattr(mission, "load_notes", [])]
+
+
+#: A calibration parameter whose posterior σ is above this fraction of its prior's was not
+#: observed by the mission: the prior holds and the summary says so.
+CALIBRATION_OBSERVED_RATIO = 0.7
+CALIBRATION_NAMES = ("surge_scale", "sway_offset_mps", "heave_offset_mps")
+
+
+def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Values, tree) -> None:
+    """summary["model_calibration"]: the estimated A(0) with its σ and what the mission observed.
+
+    ``surge_scale`` is 1 + k_u (the factor on the model's surge), the offsets are in
+    m/s; a parameter is "observed" when the data shrank its σ below
+    :data:`CALIBRATION_OBSERVED_RATIO` of the prior's (which data do: the water
+    track sees the water-relative velocity directly; GPS at the surface and the
+    DVL bottom lock see it against the current where the heading changes)."""
+    key = problem.calibration_key
+    if key is None or not values.exists(key):
+        return
+    a = values.atVector(key)
+    cov = batch_solver.vector_covariances(tree, [key])[0]
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0)) if np.all(np.isfinite(cov)) else np.full(3, np.nan)
+    prior = np.asarray(problem.config.model_calibration_sigma, dtype=float)
+    observed = [bool(np.isfinite(s) and s < CALIBRATION_OBSERVED_RATIO * p) for s, p in zip(sig, prior)]
+    est = [1.0 + float(a[0]), float(a[1]), float(a[2])]
+    summary["model_calibration"] = {
+        name: {"value": v, "sigma": float(sg) if np.isfinite(sg) else None, "prior_sigma": float(p), "observed": o}
+        for name, v, sg, p, o in zip(CALIBRATION_NAMES, est, sig, prior, observed)}
+    held = [n for n, o in zip(CALIBRATION_NAMES, observed) if not o]
+    if held:
+        summary.setdefault("notes", []).append(
+            "model calibration: " + ", ".join(held) + " not observed by this mission (the prior holds)")
 
 
 def _note_missing_sigmas(summary: dict, pos_cov: np.ndarray, cur_cov: np.ndarray) -> None:

@@ -86,6 +86,7 @@ class Layout:
     state_of: dict = field(default_factory=dict)
     usage: dict = field(default_factory=dict)
     common_of_kf: np.ndarray | None = None   # T block per keyframe (None: no depth-uniform current T)
+    calibration_key: int | None = None        # A(0), the model calibration (None: the model as identified)
     _slerp: object = field(default=None, repr=False)
 
     @property

@@ -19,7 +19,10 @@ Checks:
   navigator uses the model's stated σ and its per-keyframe RPM range during the
   run; the smoothed solution of ``finish()`` is assembled with the check.
 
-Factor: ``model_velocity`` (Gaussian, not robust).
+Factor: ``model_velocity`` (Gaussian, not robust). With ``GraphConfig.model_calibration``
+the factor also carries the calibration state A(0) (a surge scale and sway/heave
+offsets, :func:`factors.model_velocity.calibration_matrix`, one per mission with a
+prior of ``model_calibration_sigma``), estimated with everything else.
 """
 
 from __future__ import annotations
@@ -73,8 +76,26 @@ def sigma(config, dt_kf: float) -> np.ndarray:
 
 def emit(book, layout, ks: np.ndarray, v_model: np.ndarray, sig_model: np.ndarray) -> None:
     """Model-velocity priors on keyframes ``ks`` with body velocities ``v_model`` (len(ks),3)."""
+    a_key = layout.calibration_key
     for k, v in zip(np.asarray(ks, dtype=int).tolist(), v_model):
         s = int(layout.layer_state_kf[k])
         layout.use(s)
-        book.add(model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model),
-                 "model_velocity", layout.t_kf[k], k)
+        if a_key is None:
+            f = model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model)
+        else:
+            f = model_velocity.calibrated_model_velocity_factor(layout.water_key(k), C(s), a_key, layout.R_kf[k],
+                                                                v, sig_model)
+        book.add(f, "model_velocity", layout.t_kf[k], k)
+
+
+def emit_calibration_prior(book, layout, values=None, key_step=None) -> None:
+    """The calibration state A(0) (when ``layout.calibration_key``): its prior and first guess (zero)."""
+    if layout.calibration_key is None:
+        return
+    book.add(model_velocity.calibration_prior_factor(layout.calibration_key,
+                                                     layout.config.model_calibration_sigma),
+             "model_calibration_prior", layout.t_kf[0], 0)
+    if values is not None:
+        values.insert(layout.calibration_key, np.zeros(3))
+    if key_step is not None:
+        key_step[layout.calibration_key] = 0

@@ -1,0 +1,60 @@
+"""The model calibrated in the graph (GraphConfig.model_calibration): A(0) = surge scale and
+sway/heave offsets, estimated with the track and the currents, reported with its σ."""
+
+import numpy as np
+import pytest
+
+from auvgraph.io.mission import Mission
+from auvgraph.methods import SmoothOptions
+from auvgraph.model.modelfile import gavia_baseline
+from auvgraph.graph.smoother import solve
+from auvgraph.sim.scenarios import simulate_scenario, true_vehicle
+
+HEAVE_OFFSET = 0.05   # m/s: a trim change since identification (steady w offset −γ6/γ3)
+
+
+def _calibration(vehicle, drop=()):
+    m = simulate_scenario("tamar-m3", vehicle=vehicle)
+    if drop:
+        m = Mission(m.manifest, {k: v for k, v in m.streams.items() if k not in drop}, m.root)
+    r = solve(m, gavia_baseline(), SmoothOptions())
+    assert r.summary["status"] == "ok"
+    return r.summary["model_calibration"], r.summary
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return _calibration(true_vehicle())[0]
+
+
+def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
+    """Thrust −10 %: with quadratic drag the steady surge falls by √0.9 ≈ 0.949 (the
+    identified model is the same in both runs, so the ratio of the two estimates is
+    what the change did)."""
+    v = true_vehicle()
+    weak, _ = _calibration(v.replace(thrust_coefficient=0.9 * v.thrust_coefficient))
+    ratio = weak["surge_scale"]["value"] / nominal["surge_scale"]["value"]
+    sigma = np.hypot(weak["surge_scale"]["sigma"], nominal["surge_scale"]["sigma"]) / nominal["surge_scale"]["value"]
+    assert abs(ratio - np.sqrt(0.9)) < 3 * sigma + 0.01
+    assert ratio < 0.98   # the change is seen, not left to the prior
+    assert weak["surge_scale"]["observed"]
+
+
+def test_a_trim_change_shows_as_a_heave_offset(nominal):
+    v = true_vehicle()
+    gamma = np.array(v.gamma)
+    gamma[5] += -gamma[2] * HEAVE_OFFSET
+    trimmed, _ = _calibration(v.replace(gamma=tuple(gamma)))
+    diff = trimmed["heave_offset_mps"]["value"] - nominal["heave_offset_mps"]["value"]
+    sigma = np.hypot(trimmed["heave_offset_mps"]["sigma"], nominal["heave_offset_mps"]["sigma"])
+    assert abs(diff - HEAVE_OFFSET) < 3 * sigma + 0.005
+    assert trimmed["heave_offset_mps"]["observed"]
+
+
+def test_without_water_track_the_sway_offset_is_left_to_its_prior():
+    """No water track, no ADCP, a straight descent: nothing separates a sway offset from
+    the cross-track current, and the summary says so."""
+    cal, summary = _calibration(true_vehicle(), drop=("water_track", "adcp"))
+    assert not cal["sway_offset_mps"]["observed"]
+    assert cal["sway_offset_mps"]["sigma"] == pytest.approx(cal["sway_offset_mps"]["prior_sigma"], rel=0.1)
+    assert any("sway_offset_mps not observed" in n for n in summary["notes"])

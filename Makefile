@@ -47,7 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python -m benchmarks
 
 studies: $(STAMP)
-	$(BIN)/python -m benchmarks calibration thesis_ordering vehicle_sweep
+	$(BIN)/python -m benchmarks calibration thesis_ordering vehicle_sweep deep_descents false_lock model_mismatch
 
 lint: $(STAMP)
 	$(BIN)/ruff check auvgraph factors tests benchmarks

@@ -6,7 +6,8 @@ something on a noisy shared machine. Usage: ``python -m benchmarks [NAME ...]``;
 without names the performance benchmarks (:data:`BENCHMARKS`, ``make bench``). The
 statistical studies (:data:`STUDIES`: the calibration of the graph's sigmas over
 seeded missions, the thesis pipeline's ordering over seeds, the deep descents beside
-their oracle, the DVL false-lock gate over randomised descents) take a few minutes more
+their oracle, the DVL false-lock gate over randomised descents, the model calibrated in
+the graph on vehicles that changed) take a few minutes more
 and run by name (``make studies``); so does :data:`LONG` (``survey``: 1, 2, 4 h
 survey days smoothed in batch, about 6 minutes; ``online``: the streaming navigator
 on bluewater-1h, this tree and the baseline revision side by side, about 8 minutes).
@@ -24,7 +25,7 @@ import traceback
 from pathlib import Path
 
 BENCHMARKS = ("startup", "loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
-STUDIES = ("calibration", "thesis_ordering", "vehicle_sweep", "deep_descents", "false_lock")
+STUDIES = ("calibration", "thesis_ordering", "vehicle_sweep", "deep_descents", "false_lock", "model_mismatch")
 #: Long benchmarks run by name only (minutes): the multi-hour survey growth (benchmarks/survey.py),
 #: the onboard navigator row by row before and after (benchmarks/online.py).
 LONG = ("survey", "online")

@@ -124,8 +124,6 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     q0, qc0 = time.perf_counter(), time.process_time()
     qr_only = batch_solver.solve_batch(problem.graph, problem.initial, **_QR_ONLY)
     qr_only_s, qr_only_cpu_s = time.perf_counter() - q0, time.process_time() - qc0
-    t[-1] += qr_only_s
-    c[-1] += qr_only_cpu_s
     values = sol.values
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
@@ -147,9 +145,12 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     names = ("load_s", "false_lock_prepass_s", "build_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
              "write_s")
     phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
-    phases["total_s"] = t[-1] - t[0]
     phases["cpu"] = {n: c[i + 1] - c[i] for i, n in enumerate(names)}
-    phases["cpu"]["total_s"] = c[-1] - c[0]
+    # the QR-only solve ran between the solve's and the sigmas' marks: not part of the path
+    phases["sigmas_s"] -= qr_only_s
+    phases["cpu"]["sigmas_s"] -= qr_only_cpu_s
+    phases["total_s"] = t[-1] - t[0] - qr_only_s
+    phases["cpu"]["total_s"] = c[-1] - c[0] - qr_only_cpu_s
     phases["cpu"]["solve_qr_only_s"] = qr_only_cpu_s
     position = np.array([values.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])
     position_qr = np.array([qr_only.values.atPose3(X(k)).translation() for k in range(problem.n_keyframes)])

@@ -14,8 +14,8 @@ from factors.current_layers import (
     layer_smoothness_factor,
     linear_sum_factor,
 )
-from factors.linear import linear_factor
 from factors.keys import C, T, V, W
+from factors.linear import linear_factor
 
 
 def test_layer_of_depth_boundaries_and_clipping():

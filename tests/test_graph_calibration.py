@@ -4,10 +4,10 @@ sway/heave offsets, estimated with the track and the currents, reported with its
 import numpy as np
 import pytest
 
+from auvgraph.graph.smoother import solve
 from auvgraph.io.mission import Mission
 from auvgraph.methods import SmoothOptions
 from auvgraph.model.modelfile import gavia_baseline
-from auvgraph.graph.smoother import solve
 from auvgraph.sim.scenarios import simulate_scenario, true_vehicle
 
 HEAVE_OFFSET = 0.05   # m/s: a trim change since identification (steady w offset −γ6/γ3)

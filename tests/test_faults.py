@@ -149,16 +149,12 @@ def test_dvl_false_lock_is_rejected_and_the_true_lock_kept(clean, workdir, clean
 
 
 @pytest.mark.parametrize("scenario, t0, t1, run", [
-    ("tamar-m3", 50.0, 70.0, (50.0, 69.0)),   # 0.30 m/s: the velocity evidence alone is decisive
-    ("tamar-m1", 40.0, 50.0, None),           # 0.08 m/s, 5 m DVL range: ln LR ≈ 3 < ln 1000, kept
+    ("tamar-m3", 50.0, 70.0, (50.0, 69.0)),   # 0.30 m/s: some false pings below d² 30.7, the water test takes them
+    ("tamar-m1", 40.0, 50.0, (40.0, 49.0)),   # 0.08 m/s: no single ping decides, the run test does
 ])
 def test_false_lock_gate_in_weaker_currents_keeps_every_true_ping(scenario, t0, t1, run):
-    """Every true ping stays (the true lock starts at 59 s on tamar-m3, inside the
-    fault window there, and at 56 s on tamar-m1), and on tamar-m3 every false one
-    goes. On tamar-m1 the false lock reads within 0.08 m/s of the ground velocity at
-    an altitude the vehicle never descends past: the evidence favours it being false
-    by about 20 : 1 only, short of the gate's 1000 : 1, so it is kept
-    (docs/reliability.md, known limits)."""
+    """Every false ping goes, every true one stays (the true lock starts at 59 s on
+    tamar-m3, inside the fault window there, and at 56 s on tamar-m1)."""
     from auvgraph.graph.config import GraphConfig
     from auvgraph.graph.smoother import dvl_false_lock_gate
 
@@ -167,11 +163,8 @@ def test_false_lock_gate_in_weaker_currents_keeps_every_true_ping(scenario, t0, 
     exclude, reports = dvl_false_lock_gate(mission, gavia_baseline(), config)
     d = mission.dvl
     false = (d.t >= t0) & (d.t < t1)
-    valid = d["valid"] > 0.5
-    assert not np.any(exclude & valid & ~false)
-    if run is not None:
-        np.testing.assert_array_equal(exclude, false & valid)
-        assert [(r["t0"], r["t1"]) for r in reports] == [run]
+    np.testing.assert_array_equal(exclude, false & (d["valid"] > 0.5))
+    assert [(r["t0"], r["t1"]) for r in reports] == [run]
 
 
 def test_gps_outliers_each_reported(clean, workdir):

@@ -29,7 +29,10 @@ the evidence of a run, not of one ping):
    vehicle reaches and below every other lock's implied seabed, up to a slope
    ``dvl_gate_seabed_slope`` times the horizontal distance. A segment whose implied
    seabed lies above that bound by Δ > 0 (the median over its pings, less three
-   altitude sigmas) has ln LR = ½ (Δ / ``dvl_gate_seabed_sigma_m``)².
+   altitude sigmas) has ln LR = ½ (Δ / ``dvl_gate_seabed_sigma_m``)². Likewise a
+   segment whose implied seabed slopes along its own track more steeply than the
+   bound (:func:`slope_llr`: an echo at a fixed range that follows the vehicle
+   down). The largest of these is the altitude evidence.
 3. **Persistence** (:func:`persistence_llr`): a seabed, once in range, keeps
    answering while the vehicle stays within the DVL's range of it. Each ping
    flagged invalid within ``dvl_gate_persistence_s`` of the segment while its
@@ -52,6 +55,7 @@ evidence a later descent would bring are not available onboard).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -137,10 +141,17 @@ def segments(t: np.ndarray, bottom: np.ndarray, velocity: np.ndarray, checks,
         return run
     dt = np.diff(t)
     dist = np.linalg.norm(velocity[1:, :2], axis=1) * dt
-    db = np.abs(np.diff(bottom))
+    db = np.diff(bottom)
     sig = np.full(n, checks.dvl_gate_altitude_sigma_m) if bottom_sigma is None else np.asarray(bottom_sigma)
     tol_b = checks.dvl_gate_seabed_slope * dist + 1.0 + 3.0 * np.hypot(sig[1:], sig[:-1])
-    jump_b = np.isfinite(db) & (db > tol_b)
+    # a jump, not a trend: the step also stands out from its neighbours' steps (an echo
+    # at a fixed range moves its implied seabed down with the vehicle at every ping)
+    padded = np.pad(db, 2, constant_values=np.nan)
+    around = np.stack([padded[0:-4], padded[1:-3], padded[3:-1], padded[4:]])
+    with warnings.catch_warnings():   # an all-NaN neighbourhood (a run of two pings) has no trend
+        warnings.simplefilter("ignore", RuntimeWarning)
+        trend = np.nanmedian(around, axis=0)
+    jump_b = np.isfinite(db) & (np.abs(db) > tol_b) & (np.abs(db - np.nan_to_num(trend)) > tol_b)
     dv = np.linalg.norm(np.diff(velocity[:, :2], axis=0), axis=1)
     jump_v = dv > 0.1 + 0.5 * dt
     cut = np.diff(run) > 0
@@ -235,6 +246,29 @@ def altitude_llr(bottom: np.ndarray, position: np.ndarray, ref_position: np.ndar
     return 0.5 * (violation / checks.dvl_gate_seabed_sigma_m) ** 2, violation
 
 
+def slope_llr(bottom: np.ndarray, position: np.ndarray, checks) -> tuple[float, float]:
+    """(ln p(F)/p(T), fitted slope) of a segment whose implied seabed is steeper than
+    ``dvl_gate_seabed_slope`` along its track (a layer that moves with the vehicle).
+
+    Least-squares slope β̂ of the implied seabed against the distance along the
+    segment, its σ from ``dvl_gate_seabed_sigma_m`` (the bed's roughness under the
+    beams); ln LR = ½ ((|β̂| − slope) / σ_β)² beyond the bound. At least 5 pings over 10 m."""
+    ok = np.isfinite(bottom)
+    if int(ok.sum()) < 5:
+        return 0.0, float("nan")
+    pos = position[ok]
+    x = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos, axis=0), axis=1))])
+    if x[-1] < 10.0:
+        return 0.0, float("nan")
+    xc = x - x.mean()
+    beta = float(xc @ (bottom[ok] - bottom[ok].mean()) / (xc @ xc))
+    excess = abs(beta) - checks.dvl_gate_seabed_slope
+    if excess <= 0.0:
+        return 0.0, beta
+    sigma_beta = checks.dvl_gate_seabed_sigma_m / float(np.sqrt(xc @ xc))
+    return 0.5 * (excess / sigma_beta) ** 2, beta
+
+
 def persistence_llr(t: np.ndarray, bottom: np.ndarray, position: np.ndarray, bounds: SeabedBounds,
                     checks, sigma: float | None = None) -> tuple[float, int]:
     """(ln p(F)/p(T), count) from the invalid pings near the segment while its seabed would be in range."""
@@ -274,9 +308,11 @@ def judge(p: Pings, bounds: SeabedBounds, checks, broad_sigma: float) -> Verdict
         sigma = sigma_of[s] = float(np.nanmedian(bsig[sel]))
         own, viol = altitude_llr(p.bottom[sel], p.position[sel], bounds.position, bounds.depth, checks, sigma)
         pers, n_inv = persistence_llr(p.t[sel], p.bottom[sel], p.position[sel], bounds, checks, sigma)
+        steep, beta = slope_llr(p.bottom[sel], p.position[sel], checks)
         fixed[s] = dict(detail, t0=float(p.t[sel][0]), t1=float(p.t[sel][-1]), pings=int(sel.sum()),
                         velocity=float(np.clip(v, -cap, cap)), vehicle_depth=float(min(own, cap)),
-                        vehicle_depth_violation_m=viol, persistence=float(min(pers, cap)),
+                        vehicle_depth_violation_m=viol, seabed_slope=float(min(steep, cap)),
+                        seabed_slope_fitted=beta, persistence=float(min(pers, cap)),
                         invalid_in_range=n_inv)
     # Every other lock not rejected bounds the seabed too (nothing echoes from below
     # the bed), but two locks that disagree cannot say which of them is false, so
@@ -291,7 +327,7 @@ def judge(p: Pings, bounds: SeabedBounds, checks, broad_sigma: float) -> Verdict
             lock, viol = altitude_llr(p.bottom[sel], p.position[sel], p.position[other], p.bottom[other], checks,
                                       sigma_of[s])
             e = dict(fixed[s], other_locks=float(min(lock, threshold)), other_locks_violation_m=viol)
-            e["altitude"] = max(e["vehicle_depth"], e["other_locks"])
+            e["altitude"] = max(e["vehicle_depth"], e["other_locks"], e["seabed_slope"])
             e["total"] = e["velocity"] + e["altitude"] + e["persistence"]
             e["rejected"] = bool(e["total"] > threshold)
             evidence[s] = e
@@ -307,7 +343,10 @@ def reason(e: dict, against: str, likelihood_ratio: float) -> str:
     """The report line of one rejected segment: which evidence, how strong (ln LR each)."""
     parts = [f"velocity {e['velocity']:+.1f} ({e['velocity_source']}"
              + (f", bottom − water {e['bottom_minus_water']} m/s" if "bottom_minus_water" in e else "") + ")"]
-    if e["altitude"] > 0:
+    if e["altitude"] > 0 and e["seabed_slope"] >= max(e["vehicle_depth"], e["other_locks"]):
+        parts.append(f"altitude {e['altitude']:+.1f} (the implied seabed slopes {e['seabed_slope_fitted']:.2f} "
+                     "along the track, steeper than any bed allowed: it follows the vehicle)")
+    elif e["altitude"] > 0:
         parts.append(f"altitude {e['altitude']:+.1f} (implied seabed "
                      f"{np.nanmax([e['vehicle_depth_violation_m'], e['other_locks_violation_m']]):.1f} m above "
                      "where the vehicle or another lock put it)")

@@ -95,7 +95,7 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     v_ned = np.einsum("kij,kj->ki", R, vb_all[rows])
     bottom = dvl_stream.bottom_depth(mission, d.t[rows], d["altitude"][rows])
     # the depth sensor's part of the implied seabed's σ
-    bottom_sigma = config.depth_sigma(np.interp(d.t[rows], mission.depth.t, mission.depth["depth"]))
+    bottom_sigma = config.depth_sigma(np.nan_to_num(dvl_stream.depth_at(mission, d.t[rows])))
     seg = false_lock.segments(d.t[rows], bottom, v_ned, checks, np.hypot(checks.dvl_gate_altitude_sigma_m,
                                                                           bottom_sigma))
     tested = dvl_stream.segment_onsets(d.t[rows], seg, checks.dvl_gate_window_s)
@@ -131,22 +131,22 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     Pc_k = np.full((len(keys), 3, 3), np.nan)
     if has_c.any():
         Pc_k[has_c] = batch_solver.vector_covariances(tree, [C(int(s)) for s in states[has_c]])
+    # the spread of the layers' currents about this one (the depth-uniform part T cancels)
+    layer_c = np.array([values.atVector(C(int(s)))[:2] for s in prior.layer_states]).reshape(-1, 2)
+    spread = np.zeros(n)
+    if len(layer_c):
+        spread[tested] = np.sqrt(np.mean(np.sum((layer_c[None, :, :] - c_k[where][:, None, :2]) ** 2, axis=2),
+                                         axis=1))
     split = prior.common_of_keyframe is not None
     if split:   # with the depth-uniform current T the current at the vehicle is C + T = C + V − W
         for i in np.flatnonzero(has_c):
-            k, s_k = int(keys[i]), int(states[i])
+            k = int(keys[i])
             c_k[i] += values.atVector(V(k)) - values.atVector(W(k))
-            Pc_k[i] = _combination_covariance(tree, [V(k), W(k), C(s_k)], [1.0, -1.0, 1.0])
     # no current state (no model, no water track, no ADCP): the current is unknown (the broad σ)
     broad = checks.dvl_gate_current_broad * (prior.model_check.envelope if prior.model_check is not None
                                              else verdict.speed_envelope(mission))
     Pc_k[~has_c] = np.eye(3) * broad ** 2
     c_hat[tested], P_c[tested] = c_k[where], Pc_k[where]
-    layer_c = np.array([values.atVector(C(int(s)))[:2] for s in prior.layer_states]).reshape(-1, 2)
-    spread = np.zeros(n)
-    if len(layer_c):
-        spread[tested] = np.sqrt(np.mean(np.sum((layer_c[None, :, :] - c_hat[tested][:, None, :2]) ** 2, axis=2),
-                                         axis=1))
     position, _ = _states(values, prior.n_keyframes)
     sig = dvl_stream.sigma(config, vb_all[rows], shift)
     R_kf = prior.R_nb[k_of]
@@ -156,16 +156,21 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
         model_cov = np.einsum("kij,j,klj->kil", R_kf, rms ** 2, R_kf)
     # the prediction's own uncertainty about the water-relative velocity V̂ − Ĉ (joint
     # marginal; the rule uses one shared value per segment: taken at its middle ping)
+    # (and, with T, of the current C + V − W: joint marginals are costly, so one per segment)
     seg = seg[span]
     for label in np.unique(seg[tested]):
         members = np.flatnonzero((seg == label) & tested)
         i = members[members.size // 2]
-        s_i = int(prior.layer_state_of_keyframe[k_of[i]])
+        k_i, s_i = int(k_of[i]), int(prior.layer_state_of_keyframe[k_of[i]])
         if s_i >= 0 and values.exists(C(s_i)):
-            vel = W(int(k_of[i])) if split else V(int(k_of[i]))   # the water-relative velocity is vel − C
+            vel = W(k_i) if split else V(k_i)   # the water-relative velocity is vel − C
             rel = _combination_covariance(tree, [vel, C(s_i)], [1.0, -1.0])
             if np.all(np.isfinite(rel)):
                 model_cov[members] = rel
+            if split:
+                cur = _combination_covariance(tree, [V(k_i), W(k_i), C(s_i)], [1.0, -1.0, 1.0])
+                if np.all(np.isfinite(cur)):
+                    P_c[members] = cur
     water, water_cov = dvl_stream.water_at(mission, t, R, config)
     pings = false_lock.Pings(
         t=t, velocity=v_ned, velocity_cov=np.einsum("kij,kj,klj->kil", R, sig ** 2, R), bottom=bottom,

@@ -75,13 +75,18 @@ def segment_onsets(t: np.ndarray, segment: np.ndarray, window_s: float) -> np.nd
     return t <= start + window_s
 
 
+def depth_at(mission, t: np.ndarray) -> np.ndarray:
+    """(N,) the depth sensor interpolated at ``t`` (NaN without a depth stream)."""
+    t = np.asarray(t, dtype=float)
+    if not mission.has("depth") or len(mission.depth) == 0:
+        return np.full(t.shape, np.nan)
+    return np.interp(t, mission.depth.t, mission.depth["depth"])
+
+
 def bottom_depth(mission, t: np.ndarray, altitude: np.ndarray) -> np.ndarray:
     """(N,) implied seabed depth (m): the depth sensor at ``t`` plus the DVL altitude (NaN where none)."""
     alt = np.asarray(altitude, dtype=float)
-    if not mission.has("depth") or len(mission.depth) == 0:
-        return np.full(alt.shape, np.nan)
-    dep = mission.depth
-    return np.interp(t, dep.t, dep["depth"]) + np.where(alt > 0, alt, np.nan)
+    return depth_at(mission, t) + np.where(alt > 0, alt, np.nan)
 
 
 def water_at(mission, t: np.ndarray, R: np.ndarray, config, max_dt: float = 0.6) -> tuple[np.ndarray, np.ndarray]:

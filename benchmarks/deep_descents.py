@@ -22,9 +22,11 @@ gives on its ``<class>-id`` run (:func:`auvgraph.experiments.identified_class_mo
 It prints one row per scenario: the final position error in % of the distance
 travelled for each run, graph ÷ oracle, the graph's verdict, and whether the issue's
 targets hold (graph ≤ 1.0 %, graph ≤ 3 × oracle). ``ABLATIONS`` (``python -m
-benchmarks.deep_descents --ablations``) re-run the graph with one cause changed at a
-time (the IMU gate, no spikes at all, the DVL gate off, the model sigma, the layer
-smoothness, the IMU bias noise) to show where the error comes from.
+benchmarks.deep_descents --ablations [NAME ...]``) re-run the graph and the oracle with
+one cause changed at a time (the IMU gate, no spikes at all, the DVL gate off, the
+model sigma, the layer smoothness, the IMU bias walk, the surface run, the DVL range,
+the layer prior) to show where the error comes from; docs/reliability.md, "Deep
+descents", has the figures.
 
 Usage: ``python -m benchmarks deep_descents`` (in ``make studies``), or
 ``python -m benchmarks.deep_descents [--ablations] [NAME ...]``.
@@ -49,14 +51,19 @@ TARGET_RATIO = 3.0         # and within 3× of the oracle
 #: name -> (GraphConfig field overrides, FaultChecks overrides, simulate_scenario overrides)
 ABLATIONS: dict[str, tuple[dict, dict, dict]] = {
     "no spikes": ({}, {}, {"imu": {"outlier_fraction": 0.0}}),
+    "gate MAD, median fill": ({"imu_gate_scale_quantile": 0.5, "imu_gate_fill": "median"}, {}, {}),
     "gate thesis": ({"imu_gate": "thesis"}, {}, {}),
     "gate none": ({"imu_gate": "none"}, {}, {}),
     "dvl gate off": ({}, {"dvl_gate_chi2": None}, {}),
     "model sigma x0.5": ({"__model_rms_scale": 0.5}, {}, {}),
     "model sigma x2": ({"__model_rms_scale": 2.0}, {}, {}),
     "smoothness x4": ({"current_smoothness_per_sqrt_m": 0.2}, {}, {}),
-    "bias rw x0.1": ({"accel_bias_rw": 1.0e-5}, {}, {}),
+    "bias rw x0.1 (config only)": ({"accel_bias_rw": 1.0e-5}, {}, {}),
     "no ADCP": ({}, {}, {"adcp": None}),
+    "IMU bias rw x0.1": ({}, {}, {"imu": {"accel_bias_rw": 1.0e-5}}),
+    "surface run 240 s": ({}, {}, {"surface_run": 240.0}),
+    "DVL range 200 m": ({}, {}, {"dvl": {"max_range": 200.0}}),
+    "current prior sigma 20": ({"current_prior_sigma": 20.0}, {}, {}),
 }
 
 

@@ -149,9 +149,7 @@ def run_graph(mission, model, oracle: bool = False, config_overrides=None, check
     metrics = solution_metrics(mission, result)
     return {"pct": metrics["final_error_pct_distance"], "final_m": metrics["final_error_m"],
             "current_rms": metrics["current_rms_mps"], "status": result.summary["status"],
-            "nees": metrics.get("final_nees"), "runtime_s": time.perf_counter() - start,
-            "imu_rejected_fraction": result.summary.get("imu_rejected_fraction"),
-            "dvl_rejected": sum(1 for r in result.summary.get("reasons", []) if "false" in str(r).lower())}
+            "nees": metrics.get("final_nees"), "runtime_s": time.perf_counter() - start}
 
 
 def run_thesis(mission, model) -> float:
@@ -168,7 +166,7 @@ def scenario_row(name: str, model) -> dict:
     row = {"scenario": name, "graph_pct": graph["pct"], "oracle_pct": oracle["pct"], "thesis_pct": run_thesis(mission, model),
            "ratio": graph["pct"] / oracle["pct"] if oracle["pct"] > 0 else float("inf"),
            "status": graph["status"], "graph_nees": graph["nees"], "graph_current_rms": graph["current_rms"],
-           "imu_rejected_fraction": graph["imu_rejected_fraction"], "graph_runtime_s": graph["runtime_s"]}
+           "graph_runtime_s": graph["runtime_s"]}
     row["holds"] = bool(row["graph_pct"] <= TARGET_PCT and row["ratio"] <= TARGET_RATIO)
     return row
 

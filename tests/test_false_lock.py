@@ -3,7 +3,9 @@
 Two kinds of case. The rule alone, on synthetic pings whose numbers are chosen to
 sit far from the threshold (ln 1000 = 6.9): a true lock in a deep current that
 opposes the one the smoother predicted is kept, the same pings reading the water
-are rejected, and without water track or a usable prediction the altitude decides.
+are rejected, and without water track or a usable prediction the altitude (the
+seabed the vehicle's depths imply, the slope of the implied seabed) and the
+persistence of the lock decide.
 End to end, on short random descents of the simulated Gavia
 (:mod:`auvgraph.sim.random_currents`): an injected lock on a water layer is
 rejected whole and nothing of the true lock; without water track, in a weak
@@ -91,6 +93,23 @@ def test_a_lock_lost_while_its_seabed_is_in_range_is_a_false_one():
     assert e["invalid_in_range"] == 10
     assert e["persistence"] == pytest.approx(10 * np.log(1.0 / CHECKS.dvl_gate_dropout_probability))
     assert verdict.rejected.all()
+
+
+def test_a_seabed_that_follows_the_vehicle_down_is_a_water_layer():
+    """An echo at a fixed 12 m range while the vehicle descends at 0.9 m/s and runs at
+    2 m/s: its implied seabed slopes 0.45 along the track, far steeper than the 0.1
+    allowed (σ of the slope 1 m / √Σx² ≈ 0.02 over 15 pings); with no water track and
+    a weak current nothing else tells. The same pings over a flat bed are kept."""
+    weak = np.array([0.01, 0.0, 0.0])
+    following = _pings(15, np.zeros(3), weak, water=False)
+    following.bottom = 20.0 + 12.0 + 0.9 * (following.t - following.t[0])
+    flat = _pings(15, np.zeros(3), weak, water=False, bottom=60.0)
+    bounds = _bounds(max_depth=20.0)
+    steep = false_lock.judge(following, bounds, CHECKS, 1.0)
+    level = false_lock.judge(flat, bounds, CHECKS, 1.0)
+    assert steep.evidence[0]["seabed_slope_fitted"] == pytest.approx(0.45, abs=1e-6)
+    assert steep.rejected.all() and steep.evidence[0]["altitude"] > THRESHOLD
+    assert not level.rejected.any() and level.evidence[0]["seabed_slope"] == 0.0
 
 
 def test_a_lock_that_moves_to_another_target_is_two_segments():

@@ -92,22 +92,24 @@ class FaultChecks:
     evidence scale, lies on a plateau of the false-lock study (``python -m
     benchmarks false_lock``, 60 randomised descents; the gate's inputs captured
     once and the rule re-run with other values): from 300 to 1000 every mission
-    kept every true ping and 98 % of the false locks were caught whole; at 100 one
-    mission lost true pings, at 30 three; above 3000 the catch fell to 95 %.
+    kept every true ping and every false lock was caught whole; at 100 one mission
+    lost true pings (0.6 % of all), at 30 two (1.1 %), at 10 six (3.4 %); at 3000
+    the catch fell to 96.7 %, at 10 000 to 95 %.
     The other defaults, chosen on the same study: ``dvl_gate_layer_sigma_mps``
     0.02 m/s, how far a scattering layer's velocity may differ from the water at
-    the vehicle (0.05 caught 88 % instead of 97 %, no true ping lost either way);
+    the vehicle (0.05 caught 96.7 %, no true ping lost either way);
     ``dvl_gate_current_floor_mps`` 0.05 and ``dvl_gate_current_spread`` 0.25, the
-    inflation σ_q of the predicted current (0.5: 97 % caught, 0 and 0.25: 98 %;
-    the floor between 0.01 and 0.05 changed nothing); ``dvl_gate_current_surprise``
-    0.05 and ``dvl_gate_current_broad`` 0.5 (× the mission's speed envelope), the
-    weight and σ of "a current the smoother did not foresee" (0.02 changed
-    nothing); ``dvl_gate_seabed_slope`` 0.1 (a 6° bed; 0.05 catches 98 %, 0.2 only
-    90 %: set it to the steepest slope of the survey area),
-    ``dvl_gate_seabed_sigma_m`` 1 m and ``dvl_gate_altitude_sigma_m`` 0.1 m (0.3
-    merges a false lock into the true one it runs into: 95 %) for the altitude
-    test; ``dvl_gate_persistence_s`` 30 s and ``dvl_gate_dropout_probability`` 0.2
-    (a true lock rarely loses more than one ping in five while in range) for
+    inflation σ_q of the predicted current (0 and 0.5 gave the same figures: the
+    broad alternative carries the true locks in unforeseen currents);
+    ``dvl_gate_current_surprise`` 0.05 and ``dvl_gate_current_broad`` 0.5 (× the
+    mission's speed envelope), the weight and σ of "a current the smoother did not
+    foresee"; ``dvl_gate_seabed_slope`` 0.1 (a 6° bed; 0.05 also catches all, 0.2
+    and 0.3 only 91.7 %: set it to the steepest slope of the survey area),
+    ``dvl_gate_seabed_sigma_m`` 1 m (the bed's roughness under the beams) and
+    ``dvl_gate_altitude_sigma_m`` 0.1 m for the altitude tests (the seabed the
+    vehicle and the other locks imply, the slope of the implied seabed along the
+    segment); ``dvl_gate_persistence_s`` 30 s and ``dvl_gate_dropout_probability``
+    0.2 (a true lock rarely loses more than one ping in five while in range) for
     persistence; ``dvl_gate_max_range_m`` the DVL's range (None: the manifest's
     ``sensors.dvl.max_range``, else the 90th
     percentile of the valid altitudes).

@@ -23,8 +23,18 @@ def _calibration(vehicle, drop=()):
 
 
 @pytest.fixture(scope="module")
-def nominal():
-    return _calibration(true_vehicle())[0]
+def nominal_run():
+    return _calibration(true_vehicle())
+
+
+@pytest.fixture(scope="module")
+def nominal(nominal_run):
+    return nominal_run[0]
+
+
+@pytest.fixture(scope="module")
+def nominal_summary(nominal_run):
+    return nominal_run[1]
 
 
 def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
@@ -58,3 +68,14 @@ def test_without_water_track_the_sway_offset_is_left_to_its_prior():
     assert not cal["sway_offset_mps"]["observed"]
     assert cal["sway_offset_mps"]["sigma"] == pytest.approx(cal["sway_offset_mps"]["prior_sigma"], rel=0.1)
     assert any("sway_offset_mps not observed" in n for n in summary["notes"])
+
+
+def test_a_static_current_leaves_the_depth_uniform_part_flat(nominal_summary):
+    """tamar-m3's current does not change in time: the summary's depth-uniform part T
+    stays near zero and its rate inside the prior's 1 σ, 1e-4 m/s² (measured 5e-5: the
+    model error at the ends; npsauv-growing's tide grows 6e-4 m/s²)."""
+    common = nominal_summary["common_current"]
+    assert common["blocks"] >= 5
+    assert common["max_speed_mps"] < 0.05
+    for rate in common["rate_mps2"].values():
+        assert np.hypot(*rate) < 1e-4

@@ -31,7 +31,7 @@ from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
 from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
-from factors.keys import C, V, W, X
+from factors.keys import C, T, V, W, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
 MEASUREMENT_TYPES = ("gps", "depth", "dvl", "water_track", "adcp", "model_velocity")
@@ -236,6 +236,7 @@ def _solve_batch(mission, problem: GraphProblem) -> Result:
                     "final_graph_error": sol.final_error})
     _note_missing_sigmas(summary, pos_cov, cur_cov)
     _report_calibration(summary, problem, values, tree)
+    _report_common_current(summary, problem, values)
     currents = current_table(problem, reported_currents(problem, values), reported, cur_cov)
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
                    "residuals": residuals, "rejected": rejected, "problem": problem}
@@ -350,6 +351,28 @@ def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Valu
     if held:
         summary.setdefault("notes", []).append(
             "model calibration: " + ", ".join(held) + " not observed by this mission (the prior holds)")
+
+
+def _report_common_current(summary: dict, problem: GraphProblem, values: gtsam.Values) -> None:
+    """summary["common_current"]: the depth-uniform part T of the current over the mission.
+
+    Its largest horizontal speed and its rate at the start, middle and end (NED m/s
+    and m/s²): a tide turning or a wind drift building shows here, apart from the
+    depth profile of currents.csv."""
+    b_kf = problem.common_of_keyframe
+    if b_kf is None or len(b_kf) == 0:
+        return
+    blocks = np.unique(b_kf)
+    est = np.array([values.atVector(T(int(b))) for b in blocks if values.exists(T(int(b)))]).reshape(-1, 6)
+    if len(est) == 0:
+        return
+    speed = np.hypot(est[:, 0], est[:, 1])
+    pick = est[[0, len(est) // 2, -1]]
+    summary["common_current"] = {
+        "block_s": float(problem.config.common_current_block_s), "blocks": int(len(est)),
+        "max_speed_mps": float(speed.max()),
+        "rate_mps2": {name: [float(r[3]), float(r[4])] for name, r in zip(("start", "middle", "end"), pick)},
+    }
 
 
 def _note_missing_sigmas(summary: dict, pos_cov: np.ndarray, cur_cov: np.ndarray) -> None:

@@ -207,6 +207,7 @@ class LayerStates:
         self.last_direct: dict[int, int] = {}   # state -> last keyframe whose factors use it
         self.range: dict[int, tuple[int, int]] = {}  # epoch -> (min, max) layer so far
         self.latest_of_layer: dict[int, int] = {}    # layer -> position of its newest state
+        self.opens_epoch: set[int] = set()            # positions of the first state of each epoch
 
     def add(self, k: int, epoch: int, own_layer: int, other_layers=()) -> list[int]:
         """Layers used at keyframe k (its own first, then the ADCP ones): positions of new states."""
@@ -215,6 +216,7 @@ class LayerStates:
             lo, hi = self.range.get(epoch, (j, j))
             if epoch not in self.range:
                 span = [j]
+                self.opens_epoch.add(len(self.states))
             else:
                 span = list(range(j, lo)) if j < lo else list(range(hi + 1, j + 1)) if j > hi else []
             self.range[epoch] = (min(lo, j), max(hi, j))
@@ -254,13 +256,20 @@ class LayerStates:
             self._walk(book, t_kf, i)
 
     def _prior(self, book, t_kf, i: int, c_mean) -> None:
-        """The weak prior on state ``i``: horizontal mean ``c_mean(step)``, no vertical current."""
+        """The prior on state ``i``: no vertical current; horizontally the weak mean ``c_mean(step)``,
+        σ ``current_prior_sigma`` on the first state of each epoch and ``current_prior_linked_sigma``
+        on the others (linked to it by the smoothness chain).
+
+        Per-state priors act together as a measurement of the mean current at σ/√(number of
+        states), biased to the surface current (docs/reliability.md, "Deep descents"); what
+        loosening the linked ones does is measured in :class:`GraphConfig`."""
         cfg = self.config
         step = self.step[i]
         c = c_mean(step)
+        horizontal = cfg.current_prior_sigma if i in self.opens_epoch else cfg.current_prior_linked_sigma
         book.add(current_layers.current_prior_factor(
             C(self.states[i]), np.array([c[0], c[1], 0.0]),
-            np.array([cfg.current_prior_sigma, cfg.current_prior_sigma, cfg.current_vertical_sigma])),
+            np.array([horizontal, horizontal, cfg.current_vertical_sigma])),
             "current_prior", t_kf[step], step)
 
     def _pos(self, s: int) -> int:

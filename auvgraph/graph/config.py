@@ -104,7 +104,13 @@ class GraphConfig:
     model_error_correlation_s: float = 10.0  # τ of the model error (see module docstring)
 
     # --- current layers --------------------------------------------------------
-    current_prior_sigma: float = 2.0            # m/s, weak prior on each layer's horizontal current
+    current_prior_sigma: float = 2.0            # m/s, weak prior on the horizontal current of each epoch's first layer
+    current_prior_linked_sigma: float = 2.0     # m/s, the same on the other layers (linked to it by the smoothness).
+                                                # Together the per-layer priors act as one on the mean current at
+                                                # σ/√n, pulled to the surface's; 100 (as good as none) measured:
+                                                # gavia-deep-shear 1.23 -> 0.68 %, -opposed 0.90 -> 0.74, but
+                                                # -tide 0.69 -> 1.07, npsauv-deep-opposed 0.35 -> 0.16 and
+                                                # bluewater-500 0.03 -> 0.37 (tamar unchanged): kept at 2
     current_vertical_sigma: float = 0.01        # m/s, tight prior: no vertical mean current
     current_smoothness_per_sqrt_m: float = 0.05  # m/s/√m, random walk of the current with depth
     current_time_walk_per_sqrt_s: float = 1.0e-2  # m/s/√s, random walk in time between visits. Loose on

@@ -158,22 +158,21 @@ def mission_table(baseline: str | None = BASELINE_REV, missions=MISSIONS) -> dic
                 row[label] = json.loads(done.stdout.strip().splitlines()[-1])
             out[Path(name).name] = row
             a, b = row["after"], row.get("before", {})
-
-            def f(x):
-                return "–" if x is None else f"{x:.3g}"
-
-            def within(mode):
-                return "yes" if a[mode]["final_error_m"] <= 1.1 * a["batch"]["final_error_m"] else "no"
-
-            cells = [f(a["batch"]["final_error_m"])]
+            cells = [_fmt(a["batch"]["final_error_m"])]
             for mode in ("isam2", "fixed_lag"):
-                cells.append(f"{f(b.get(mode, {}).get('causal_error_at_bottom_lock_m'))} / "
-                             f"{f(a[mode]['causal_error_at_bottom_lock_m'])}, {f(a[mode]['final_error_m'])}")
-            cells.append(f"{within('isam2')} / {within('fixed_lag')}")
+                cells.append(f"{_fmt(b.get(mode, {}).get('causal_error_at_bottom_lock_m'))} / "
+                             f"{_fmt(a[mode]['causal_error_at_bottom_lock_m'])}, {_fmt(a[mode]['final_error_m'])}")
+            within = ["yes" if a[m]["final_error_m"] <= 1.1 * a["batch"]["final_error_m"] else "no"
+                      for m in ("isam2", "fixed_lag")]
+            cells.append(" / ".join(within))
             lines.append(f"| {Path(name).name} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     print("\n".join(lines))
     return out
+
+
+def _fmt(x) -> str:
+    return "–" if x is None else f"{x:.3g}"
 
 
 def run(code_root: Path, mission_dir: Path, lag_s: float | None, until_s: float = 0.0) -> dict:

@@ -24,7 +24,7 @@ import time
 import traceback
 from pathlib import Path
 
-BENCHMARKS = ("startup", "loading", "model", "simulate", "factors", "smoothing", "scaling", "archive")
+BENCHMARKS = ("startup", "loading", "model", "vectorised", "simulate", "factors", "smoothing", "scaling", "archive")
 STUDIES = ("calibration", "thesis_ordering", "vehicle_sweep", "deep_descents", "false_lock", "model_mismatch")
 #: Long benchmarks run by name only (minutes): the multi-hour survey growth (benchmarks/survey.py),
 #: the onboard navigator row by row before and after (benchmarks/online.py).

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import scipy.linalg
@@ -134,14 +132,17 @@ def test_steady_state_lfilter_equals_loop():
     np.testing.assert_allclose(a, loop.acceleration, atol=1e-10)
 
 
-def test_one_hour_at_25_hz_is_fast():
+def test_one_hour_at_25_hz_runs_and_stays_finite():
+    """An hour at 25 Hz in one vectorised pass (its time: python -m benchmarks vectorised)."""
     rng = np.random.default_rng(0)
     n = 90_000  # one hour at 25 Hz
     acc = rng.normal(0.0, 0.05, (n, 2))
     vel = rng.normal(0.0, 0.13, (n, 2))
-    start = time.perf_counter()
-    fuse(acc, vel, 0.13, 0.04, 0.025, np.zeros(4), np.full(4, 0.01))
-    assert time.perf_counter() - start < 3.0
+    out = fuse(acc, vel, 0.13, 0.04, 0.025, np.zeros(4), np.full(4, 0.01))
+    for a in (out.acceleration, out.velocity, out.velocity_var):
+        assert a.shape == (n, 2) and np.all(np.isfinite(a))
+    # aided at every step by a velocity of σ 0.13, the filtered velocity is smoother than the aid
+    assert np.std(out.velocity) < np.std(vel)
 
 
 # --- σ_INS of R from the sensor specification (auvgraph.baselines.common) ------------------

@@ -1,6 +1,5 @@
 """Tests of factors.imu: preintegration/ImuFactor at truth, bias factors, IMU outlier gates."""
 
-import time
 
 import gtsam
 import numpy as np
@@ -229,12 +228,12 @@ def test_gates_tie_with_few_spikes():
         assert recall > 0.97 and verr < NOISE_FLOOR_VELOCITY, (name, scores)
 
 
-def test_or_gate_is_fast_on_a_long_mission():
-    _, measured, _, _ = spiky_specific_force(360_000, 0.25, seed=3)
-    start = time.perf_counter()
-    or_gate(measured)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 0.5, elapsed
+def test_or_gate_on_a_long_mission_rejects_the_spikes():
+    """An hour at 100 Hz in one pass (its time: python -m benchmarks vectorised)."""
+    _, measured, truth_spikes, _ = spiky_specific_force(360_000, 0.25, seed=3)
+    _, rejected = or_gate(measured)
+    assert rejected.shape == (360_000,)
+    assert rejected[truth_spikes].mean() > 0.9
 
 
 def burst_of_spikes(seed=16, n=3000, rate=100.0):

@@ -235,8 +235,8 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     Gaussian noise (q = 0.5 is the classical MAD, s = 1.4826 · MAD). Sample i is
     rejected when |a_i − m_i| > n_sigmas · s_i on any axis in ``axes``.
 
-    Why the graph uses the lower quartile (q = 0.25, ``GraphConfig.imu_gate_scale_quantile``)
-    and not the MAD (the default here, the classical identifier): the scale breaks
+    What the lower quartile (q = 0.25, ``GraphConfig.imu_gate_scale_quantile``) buys
+    over the MAD (the default, the classical identifier): the scale breaks
     down when more than 1 − q of the window are spikes, so the MAD breaks at 50 %
     and the quartile at 75 %. With 30 % spikes (issue 16's deep descents, 100 Hz,
     a 51-sample window) a window holds a majority of spikes about once in a
@@ -250,17 +250,18 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     ``imu_gate_floor_mps2``, 0.1 m/s²) and the interpolating fill, which makes a
     wrongly rejected clean sample cost almost nothing.
 
-    Rejected samples (any axis) are replaced on every axis (a spike spoils the
-    whole sample) by ``fill``:
+    Rejected samples are replaced by ``fill``:
 
-    * ``"interpolate"`` (the graph's default): linear interpolation, in sample index, between
+    * ``"interpolate"``: the whole sample (a spike spoils every axis), by linear
+      interpolation, in sample index, between
       the nearest accepted samples before and after (the nearest one at the ends).
       The window median lags a signal that curves within the window: at the
       pitch-over of gavia-deep-opposed (surge acceleration −1.1 m/s² changing
       within 0.5 s) median-filled samples were up to 2.7 m/s² off and the
       gated record's 10 s means up to 0.011 m/s² off; interpolated, 0.0009
       (the white noise's own 10 s mean is ~0.0005).
-    * ``"median"`` (the default here): the window median.
+    * ``"median"`` (the default here and the graph's): the flagged axis only, by its window median
+      (the classical identifier).
 
     Why it is principled where the OR gate is not: the level and scale stay
     correct while most samples in a window are clean; the threshold is relative
@@ -308,6 +309,7 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     for axis in range(3):
         if fill == "interpolate" and good.size:
             clean[bad, axis] = np.interp(bad, good, a[good, axis])
-        elif axis in axes:
-            clean[bad, axis] = medians[bad, axis]
+        elif axis in axes:   # the classical identifier: the flagged axis only, at its window median
+            hit = flagged[:, axis]
+            clean[hit, axis] = medians[hit, axis]
     return clean, rejected

@@ -271,8 +271,9 @@ def test_hampel_quartile_scale_survives_a_window_with_a_majority_of_spikes():
 
 def test_hampel_interpolating_fill_follows_a_curved_signal_the_median_lags():
     # a 1.2 m/s² surge pulse of 0.4 s (a pitch-over), 30 % spikes: the velocity error
-    # the gated record integrates to. Median fill: 0.020 m/s; interpolated: 0.002 m/s
-    # (the white noise alone integrates to ~0.01·√20 s·0.01 = 0.0004 m/s).
+    # the gated record integrates to. The flagged axis at its window median: 0.0015 m/s;
+    # the whole sample interpolated: 0.0022 m/s (the white noise alone integrates to
+    # ~0.01·√20 s·0.01 = 0.0004 m/s; replacing every axis by its median gave 0.020).
     rate, n = 100.0, 2000
     t = np.arange(n) / rate
     true = np.zeros((n, 3))
@@ -287,7 +288,7 @@ def test_hampel_interpolating_fill_follows_a_curved_signal_the_median_lags():
         clean, rejected = hampel_gate(measured, scale_quantile=0.25, fill=fill, **GRAPH_GATE)
         assert np.array_equal(rejected, spikes)
         errors[fill] = abs(np.sum(clean[:, 0] - true[:, 0]) / rate)
-    assert errors["median"] > 0.015, errors
+    assert errors["median"] < 0.004, errors
     assert errors["interpolate"] < 0.004, errors
     # a rejected sample is replaced on every axis by its accepted neighbours' line
     clean, rejected = hampel_gate(measured, scale_quantile=0.25, fill="interpolate", **GRAPH_GATE)
@@ -309,10 +310,12 @@ def test_graph_gate_uses_the_configured_scale_and_fill():
 
     true, measured, spikes = burst_of_spikes()
     big = spikes & (np.abs(measured - true).max(axis=1) > 0.3)
-    _, rejected = imu_stream.gate(measured, 100.0, GraphConfig())
+    # the heavy-spike setting (lower-quartile scale, interpolating fill) catches every big spike
+    _, rejected = imu_stream.gate(measured, 100.0, GraphConfig(imu_gate_scale_quantile=0.25,
+                                                               imu_gate_fill="interpolate"))
     assert not (big & ~rejected).any()
-    _, rejected_mad = imu_stream.gate(measured, 100.0, GraphConfig(imu_gate_scale_quantile=0.5,
-                                                                   imu_gate_fill="median"))
+    # the default, the classical MAD, breaks down inside the burst
+    _, rejected_mad = imu_stream.gate(measured, 100.0, GraphConfig())
     assert (big & ~rejected_mad).sum() >= 3
     with pytest.raises(ValueError, match="imu_gate_fill"):
         GraphConfig(imu_gate_fill="hold").validate()

@@ -104,13 +104,16 @@ def test_deep_scenario_is_deterministic(opposed):
 
 
 def test_graph_gate_restores_the_spike_free_record(opposed, opposed_clean):
-    """The graph's IMU gate on 30 % spikes of σ 4 m/s²: every 10 s mean of the gated
-    specific force within 0.002 m/s² of the spike-free record (measured 0.0009; the
-    MAD-scaled, median-filled gate it replaced: 0.014, which over 10 s is 0.14 m/s)."""
+    """The graph's IMU gate in its heavy-spike setting (lower-quartile scale,
+    interpolating fill) on 30 % spikes of σ 4 m/s²: every 10 s mean of the gated
+    specific force within 0.002 m/s² of the spike-free record (measured 0.0009)."""
+    import dataclasses
+
     from auvgraph.graph.config import GraphConfig
     from auvgraph.graph.streams import imu as imu_stream
 
-    config = GraphConfig.from_mission(opposed)
+    config = dataclasses.replace(GraphConfig.from_mission(opposed), imu_gate_scale_quantile=0.25,
+                                 imu_gate_fill="interpolate")
     clean, rejected = imu_stream.gate(opposed.imu.as_array("fx", "fy", "fz"), 100.0, config)
     error = clean - opposed_clean.imu.as_array("fx", "fy", "fz")
     n = len(error) // 1000 * 1000

@@ -60,10 +60,15 @@ class GraphConfig:
     imu_gate_floor_mps2: float = 0.1       # Hampel gate: never reject a deviation below this (m/s²):
                                            # with a quiet IMU the MAD is ~0.01 m/s² and the curvature
                                            # of a real pitch manoeuvre would otherwise be clipped
-    imu_gate_scale_quantile: float = 0.25  # Hampel gate: the scale is this quantile of the window's absolute
+    imu_gate_scale_quantile: float = 0.5   # Hampel gate: the scale is this quantile of the window's absolute
                                            # deviations (0.5: the MAD, breaks down at 50 % spikes; 0.25: at 75 %)
-    imu_gate_fill: str = "interpolate"     # Hampel gate: a rejected sample is interpolated between its accepted
-                                           # neighbours ("interpolate") or set to the window median ("median");
+    imu_gate_fill: str = "median"          # Hampel gate: the flagged axis set to the window median ("median"),
+                                           # or the whole sample interpolated between its accepted neighbours
+                                           # ("interpolate"). 0.25 with "interpolate" keeps a cleaner record at
+                                           # 30 % spikes (docs/reliability.md, "Deep descents": gavia-deep-tide
+                                           # 0.80 -> 0.64 %, -opposed 0.88 -> 0.90, npsauv-deep-opposed 0.35 ->
+                                           # 0.44) but the shipped tamar table worsened with it (m2 0.14 -> 0.22,
+                                           # m3 0.02 -> 0.06, m5 0.44 -> 0.45 %): the classical gate stays default;
                                            # see factors.imu.hampel_gate and docs/reliability.md, "Deep descents"
 
     # --- IMU (body axes) ---------------------------------------------------

@@ -468,6 +468,7 @@ class Navigator:
         self.layers = LayerStates(cfg)
         self.common = CommonCurrent(cfg, self._t0) if cfg.common_current_block_s > 0 else None
         self.common_guess = np.zeros(6)   # the newest estimate of [T, Ṫ] (the next block's first guess)
+        self.common_seen: dict[int, np.ndarray] = {}   # block -> its last estimate while current
         has_model = self.model is not None or self.model_velocity_body is not None
         self.calibration_key = A(0) if has_model and cfg.model_calibration else None
         self.pre = imu_stream.Preintegration(cfg, self.checks)
@@ -920,6 +921,7 @@ class Navigator:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
         if self.common is not None and est.valueExists(T(int(self._common[k]))):
             self.common_guess = est.calculateEstimateVector(T(int(self._common[k])))
+            self.common_seen[int(self._common[k])] = self.common_guess
 
     # ---- the live health verdict ------------------------------------------------------
     def _note_speed(self, row: np.ndarray, valid_col: int) -> None:
@@ -1062,9 +1064,19 @@ class Navigator:
         return out
 
     def _current_at(self, k: int) -> np.ndarray | None:
-        """The causal current at keyframe ``k``'s layer (None: no layer state there)."""
+        """The causal current at keyframe ``k``'s layer (None: no layer state there): C + T."""
         s = int(self._state[k])
-        return self.current_guess.get(s) if s >= 0 else None
+        c = self.current_guess.get(s) if s >= 0 else None
+        if c is None or self.common is None:
+            return c
+        return np.asarray(c) + self._common_value(int(self._common[k]))[:3]
+
+    def _common_value(self, b: int) -> np.ndarray:
+        """[T, Ṫ] of block ``b``: the smoother's if it holds the block, else its last estimate seen."""
+        engine = self.smoother.engine
+        if engine.valueExists(T(b)):
+            return np.asarray(engine.calculateEstimateVector(T(b)))
+        return self.common_seen.get(b, np.zeros(6))
 
     def _judge_health(self, k: int, t_k: float) -> None:
         from auvgraph.graph.verdict import LEVELS as levels
@@ -1093,12 +1105,13 @@ class Navigator:
             return []
         engine = self.smoother.engine
         best: dict[int, int] = {}
+        pos: dict[int, int] = {}
         for i, st in enumerate(self.layers.states):
             if epoch is not None and self.layers.epoch[i] != epoch:
                 continue
             j = self.layers.layer[i]
             if j not in best or self._usage.get(st, 0) > self._usage.get(best[j], 0):
-                best[j] = st
+                best[j], pos[j] = st, i
         out = []
         for j in sorted(best):
             key = C(best[j])
@@ -1114,6 +1127,15 @@ class Navigator:
                 c, cov = self.left_currents[key]
             else:
                 continue
+            if self.common is not None:   # the layer's current is C + T at the middle of the state's use
+                i = pos[j]
+                b = int(self._common[(self.layers.step[i] + self.layers.last_use(i)) // 2])
+                c = np.asarray(c) + self._common_value(b)[:3]
+                if sigmas and engine.valueExists(T(b)) and np.all(np.isfinite(cov)):
+                    try:   # single-key marginals: the C-T correlation is left out (docs/design.md)
+                        cov = cov + np.asarray(engine.marginalCovariance(T(b)))[:3, :3]
+                    except RuntimeError:
+                        pass
             sig = np.sqrt(np.maximum(np.diag(cov)[:2], 0.0)) if np.all(np.isfinite(cov)) else np.full(2, np.nan)
             depth = float(current_layers.layer_centre_depth(np.array([j]), self.config.layer_thickness_m)[0])
             out.append((depth, float(c[0]), float(c[1]), float(sig[0]), float(sig[1])))

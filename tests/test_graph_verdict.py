@@ -277,3 +277,17 @@ def test_a_type_of_few_factors_is_suspect_only_when_improbable():
     many = np.full(1000, np.sqrt(7.0))
     assert "cost_gps" in codes({"gps": (np.arange(1000.0), many)})
     assert verdict.chi2_quantile(6) == pytest.approx(22.458, rel=0.01)
+
+
+def test_a_prior_the_data_override_is_reported_not_suspect():
+    """The tidal-rate prior of the depth-uniform current at 42 per 6 dof (a current growing
+    faster than a tide, npsauv-growing) is reported at level ok; the IMU bias prior at the
+    same cost is suspect (a sensor's specification, not a statement of what is usual)."""
+    t1 = np.array([0.0])
+    reasons, table = verdict.factor_checks({"common_current_prior": (t1, np.sqrt([42.0])),
+                                            "bias_prior": (t1, np.sqrt([42.0]))}, None, None)
+    by_code = {r["code"]: r for r in reasons}
+    assert by_code["prior_overridden_common_current_prior"]["level"] == "ok"
+    assert by_code["cost_bias_prior"]["level"] == "suspect"
+    assert verdict.status_of([by_code["prior_overridden_common_current_prior"]]) == "ok"
+    assert table["factor_costs"]["common_current_prior"]["chi2_per_dof"] == pytest.approx(7.0)

@@ -24,7 +24,9 @@ Checks, and which solutions they apply to:
   (χ² per degree of freedom) of each factor type at the solution, the fraction of
   GPS / DVL / water-track factors whose whitened residual exceeds the χ² 95 %
   quantile of its dimension, and the graph's total cost at the start and at the
-  end (an initial error like 5e28 means the initial values were absurd).
+  end (an initial error like 5e28 means the initial values were absurd). The priors
+  of :data:`OVERRIDABLE_PRIORS` (the tidal rate, the model calibration) are
+  reported when the data override them, without changing the status.
 * ``solver_checks`` (the graph): the optimiser converged.
 
 The model check (:mod:`auvgraph.graph.model_check`) adds its own reasons.
@@ -50,7 +52,9 @@ CHI2_95 = {1: 3.841, 2: 5.991, 3: 7.815, 6: 12.592, 9: 16.919}
 #: two, respectively one, components free with σ = 1e6: they carry no weight).
 FACTOR_DOF = {"gps": 2, "depth": 1, "dvl": 3, "water_track": 3, "adcp": 3, "model_velocity": 3,
               "imu": 9, "bias_walk": 6, "bias_prior": 6, "current_prior": 3,
-              "current_smoothness": 3, "current_time_walk": 3}
+              "current_smoothness": 3, "current_time_walk": 3,
+              "common_current_prior": 6, "common_current_walk": 6, "velocity_split": 3, "current_report": 3,
+              "model_calibration_prior": 3}
 
 #: Standard normal quantile of the verdict's χ² tests: a false alarm of 1e-3 per test.
 Z_1E3 = 3.0902
@@ -65,6 +69,14 @@ def chi2_quantile(dof: float, z: float = Z_1E3) -> float:
 
 #: Factor types whose residuals are tested one by one (innovation-style gate).
 GATED_TYPES = ("gps", "dvl", "water_track")
+
+#: Priors that state what is usual, not what was measured: the rate of the depth-uniform
+#: current (a tidal stream's) and the model calibration (a vehicle that changed little since
+#: its identification). Data that override them say the mission is unusual, not that the
+#: solution is wrong: their cost is reported (level ok, with its figures) and does not make a
+#: solution suspect. The measurement factors, and priors from a sensor's specification (the
+#: IMU bias), are held to their cost as before.
+OVERRIDABLE_PRIORS = ("common_current_prior", "model_calibration_prior")
 
 
 @dataclass(frozen=True)
@@ -389,6 +401,13 @@ def factor_checks(residuals: dict, initial_error: float | None, final_error: flo
         # A type with few factors scatters widely about 1: it is suspect only when its cost is
         # also improbable for its degrees of freedom (one 6-dof bias prior at 3.7 per dof: p ≈ 1e-3).
         suspect_limit = max(config.chi2_dof_suspect, chi2_quantile(dof * norms.size) / (dof * norms.size))
+        if kind in OVERRIDABLE_PRIORS:
+            if not chi2 <= suspect_limit:
+                out.append(reason(f"prior_overridden_{kind}", "ok",
+                                  f"the data override the {kind} (normalised cost {chi2:.3g} per degree of "
+                                  "freedom): the mission is unusual there and the estimate follows the data",
+                                  chi2, suspect_limit))
+            continue
         for level, limit in (("failed", config.chi2_dof_failed), ("suspect", suspect_limit)):
             if not chi2 <= limit:
                 out.append(reason(f"cost_{kind}", level,

@@ -242,22 +242,6 @@ def test_the_live_verdict_of_a_clean_run_and_its_failed_rules(tamar):
     assert [x["code"] for x in nav.health(k)] == ["non_finite_state"]
 
 
-def test_the_navigators_attitude_slerp_is_the_batch_one():
-    """slerp_rotations (two rows per query) gives rotations_at's rotations, wrapped headings and
-    times outside the rows (held) included, to rounding."""
-    from auvgraph.graph.keyframes import rotations_at
-    from auvgraph.graph.navigator import slerp_rotations
-
-    rng = np.random.default_rng(5)
-    t_att = np.cumsum(rng.uniform(0.01, 0.05, 200))
-    roll, pitch = rng.normal(0.0, 0.3, 200), rng.normal(0.0, 0.3, 200)
-    yaw = np.angle(np.exp(1j * np.cumsum(rng.normal(0.0, 0.8, 200))))   # jumps across ±π
-    t = np.r_[rng.uniform(t_att[0] - 1.0, t_att[-1] + 1.0, 500), t_att[:20]]
-    got = slerp_rotations(t_att, roll, pitch, yaw, t)
-    np.testing.assert_allclose(got, rotations_at(t_att, roll, pitch, yaw, t), atol=1e-12)
-    np.testing.assert_allclose(got @ got.transpose(0, 2, 1), np.broadcast_to(np.eye(3), got.shape), atol=1e-12)
-
-
 def test_fixed_lag_writes_the_current_profile(descent, monkeypatch):
     """Fixed lag: currents.csv holds every layer the batch reports, those marginalised as they
     left the window; each within 3 σ of the truth, and the layers still in the window at the end

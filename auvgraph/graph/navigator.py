@@ -155,69 +155,6 @@ class _Buffer:
             self.offset += i
 
 
-def _quaternions_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(N,4) unit quaternions [w, x, y, z] of R_nb = R_z(yaw) R_y(pitch) R_x(roll)."""
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    return np.column_stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
-                            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])
-
-
-def slerp_rotations(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
-                    t: np.ndarray) -> np.ndarray:
-    """R_nb (N,3,3) at ``t`` by slerp between the two attitude rows around each time.
-
-    The same rotations as :func:`auvgraph.graph.keyframes.rotations_at` (the shortest
-    arc between consecutive rows, times outside the rows held at the end ones), from
-    the two rows each query needs only: a keyframe asks for a few times among ~100
-    rows, where building a SciPy interpolator over all of them cost ~0.4 ms.
-    """
-    t_att = np.asarray(t_att, dtype=float)
-    tq = np.clip(np.asarray(t, dtype=float).reshape(-1), t_att[0], t_att[-1])
-    if len(t_att) < 2:
-        i = np.zeros(len(tq), dtype=np.int64)
-        j, f = i, np.zeros(len(tq))
-    else:
-        i = np.clip(np.searchsorted(t_att, tq, side="right") - 1, 0, len(t_att) - 2)
-        j = i + 1
-        f = (tq - t_att[i]) / (t_att[j] - t_att[i])
-    ij = np.concatenate([i, j])
-    q = _quaternions_zyx(np.asarray(roll)[ij], np.asarray(pitch)[ij], np.asarray(yaw)[ij])
-    q0, q1 = q[:len(i)], q[len(i):]
-    dot = np.sum(q0 * q1, axis=1)
-    q1 = np.where(dot[:, None] < 0.0, -q1, q1)   # the shortest arc
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    small = theta < 1e-9
-    sin_t = np.where(small, 1.0, np.sin(theta))
-    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
-    w1 = np.where(small, f, np.sin(f * theta) / sin_t)
-    qq = w0[:, None] * q0 + w1[:, None] * q1
-    qq /= np.linalg.norm(qq, axis=1)[:, None]
-    w, x, y, z = qq.T
-    R = np.empty((len(qq), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-@dataclass
-class _StreamLayout(Layout):
-    """The handlers' Layout with the attitude slerp of :func:`slerp_rotations` (same rotations)."""
-
-    def rotations(self, t) -> np.ndarray:
-        ta, roll, pitch, yaw = self.attitude
-        return slerp_rotations(ta, roll, pitch, yaw, t)
-
-
 @dataclass
 class Estimate:
     """What the navigator knows now (NED metres, m/s; covariances NED)."""
@@ -504,7 +441,7 @@ class Navigator:
         att = self.buffers["attitude"]
         t_prev = self._t_kf[K - 2] if K > 1 else self._t_kf[0] - 1.0
         s = att.between(t_prev - 1.0, self._t_kf[K - 1] + 1.0, before=2, after=2)
-        return _StreamLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
+        return Layout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
                       nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
                       config=self.config, state_of=self.layers.state_of, usage=self._usage,

@@ -87,7 +87,6 @@ class Layout:
     usage: dict = field(default_factory=dict)
     common_of_kf: np.ndarray | None = None   # T block per keyframe (None: no depth-uniform current T)
     calibration_key: int | None = None        # A(0), the model calibration (None: the model as identified)
-    _slerp: object = field(default=None, repr=False)
 
     @property
     def K(self) -> int:
@@ -104,17 +103,9 @@ class Layout:
         return k_of, shift, np.maximum(k_of, self.step_at(t))
 
     def rotations(self, t) -> np.ndarray:
-        """INS attitude R_nb (N,3,3) at times ``t`` (slerp of the attitude rows)."""
+        """INS attitude R_nb (N,3,3) at times ``t`` (slerp of the attitude rows, :func:`rotations_at`)."""
         ta, roll, pitch, yaw = self.attitude
-        if len(ta) < 2:
-            return rotations_at(ta, roll, pitch, yaw, np.asarray(t, dtype=float))
-        if self._slerp is None:  # one interpolator per layout (the handlers of a keyframe share it)
-            from scipy.spatial.transform import Rotation, Slerp
-
-            self._slerp = Slerp(np.asarray(ta, dtype=float),
-                                Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll])))
-        tq = np.clip(np.asarray(t, dtype=float), ta[0], ta[-1])
-        return self._slerp(tq).as_matrix()
+        return rotations_at(ta, roll, pitch, yaw, np.asarray(t, dtype=float))
 
     def water_key(self, k: int) -> int:
         """The velocity key the water-relative factors of keyframe ``k`` act on.

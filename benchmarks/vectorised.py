@@ -10,41 +10,17 @@ Usage: ``python -m benchmarks vectorised`` (in ``make bench``).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
+from benchmarks.loading import _best_of
+
 BUDGET_S = {"or_gate_1h_100hz": 0.5, "kalman_fuse_1h_25hz": 3.0, "unaided_1h_100hz": 10.0}
-
-
-def _best(fn, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
-
-
-def _hour_mission():
-    from auvgraph.io.mission import Manifest, Mission
-    from auvgraph.io.tables import Table
-
-    t = np.arange(0.0, 3600.0, 0.01)
-    z = np.zeros_like(t)
-    streams = {
-        "imu": Table.from_arrays("imu", t=t, fx=z, fy=z, fz=z - 9.81, wx=z, wy=z, wz=z),
-        "attitude": Table.from_arrays("attitude", t=t[::4], roll=z[::4], pitch=z[::4], yaw=z[::4]),
-        "depth": Table.from_arrays("depth", t=t[::100], depth=np.minimum(t[::100] - 30.0, 200.0).clip(0)),
-        "gps": Table.from_arrays("gps", t=t[:3000:100], north=t[:3000:100], east=z[:3000:100],
-                                 sigma=z[:3000:100] + 2.0),
-    }
-    return Mission(Manifest("hour", {k: f"{k}.csv" for k in streams}), streams)
 
 
 def main() -> dict:
     from auvgraph.baselines import comparison
     from auvgraph.baselines.kalman import fuse
+    from auvgraph.graph.testing import resting_hour
     from auvgraph.methods import SmoothOptions
     from factors.imu import or_gate
 
@@ -54,11 +30,11 @@ def main() -> dict:
     f[spiked] += rng.normal(0.0, 4.0, (int(spiked.sum()), 3))
     n = 90_000
     acc, vel = rng.normal(0.0, 0.05, (n, 2)), rng.normal(0.0, 0.13, (n, 2))
-    mission = _hour_mission()
+    mission = resting_hour()
     out = {
-        "or_gate_1h_100hz": _best(lambda: or_gate(f)),
-        "kalman_fuse_1h_25hz": _best(lambda: fuse(acc, vel, 0.13, 0.04, 0.025, np.zeros(4), np.full(4, 0.01))),
-        "unaided_1h_100hz": _best(lambda: comparison.solve_unaided(mission, None, SmoothOptions()), repeats=1),
+        "or_gate_1h_100hz": _best_of(lambda: or_gate(f), 3),
+        "kalman_fuse_1h_25hz": _best_of(lambda: fuse(acc, vel, 0.13, 0.04, 0.025, np.zeros(4), np.full(4, 0.01)), 3),
+        "unaided_1h_100hz": _best_of(lambda: comparison.solve_unaided(mission, None, SmoothOptions()), 1),
     }
     for name, seconds in out.items():
         print(f"{name}: {seconds:.3f} s (budget {BUDGET_S[name]:g} s)")

@@ -274,21 +274,10 @@ def test_missing_streams_are_input_errors(m5):
 
 
 def test_one_hour_of_100_hz_data_takes_seconds():
-    # the preparation and filter are vectorised / tight loops: time a synthetic hour
+    # the preparation and filter are vectorised / tight loops (its time: python -m benchmarks vectorised)
+    from auvgraph.graph.testing import resting_hour
 
-    from auvgraph.io.tables import Manifest, Table
-
-    t = np.arange(0.0, 3600.0, 0.01)
-    z = np.zeros_like(t)
-    streams = {
-        "imu": Table.from_arrays("imu", t=t, fx=z, fy=z, fz=z - 9.81, wx=z, wy=z, wz=z),
-        "attitude": Table.from_arrays("attitude", t=t[::4], roll=z[::4], pitch=z[::4], yaw=z[::4]),
-        "depth": Table.from_arrays("depth", t=t[::100], depth=np.minimum(t[::100] - 30.0, 200.0).clip(0)),
-        "gps": Table.from_arrays("gps", t=t[:3000:100], north=t[:3000:100], east=z[:3000:100],
-                                 sigma=z[:3000:100] + 2.0),
-    }
-    mission = Mission(Manifest("hour", {k: f"{k}.csv" for k in streams}), streams)
-    res = comparison.solve_unaided(mission, None, OPTIONS)   # its time: python -m benchmarks vectorised
+    res = comparison.solve_unaided(resting_hour(), None, OPTIONS)
     assert len(res.trajectory) > 5 * 3500
     # a vehicle at rest after the surface run at 1 m/s: free inertial keeps 1 m/s north
     assert res.trajectory["vn"][-1] == pytest.approx(1.0, abs=0.05)

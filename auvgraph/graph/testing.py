@@ -136,3 +136,23 @@ def synthetic_descent(params: SyntheticDescent = SyntheticDescent(), seed: int =
     truth = {"t": t[i_att], "position": pos[i_att], "velocity": v[i_att],
              "current": lambda d: np.column_stack([c0[0] + sh[0] * np.asarray(d), c0[1] + sh[1] * np.asarray(d)])}
     return mission, model_velocity, truth
+
+
+def resting_hour(rate_hz: float = 100.0) -> Mission:
+    """An hour of a vehicle at rest below a surface run: IMU at ``rate_hz`` reading gravity only,
+    attitude level, depth ramping to 200 m after 30 s, 30 s of GPS fixes moving north at 1 m/s.
+
+    Big enough to show whether a method's preparation and filter are vectorised (the
+    baselines' test and ``benchmarks/vectorised.py``), simple enough that the answer is known:
+    free inertial keeps the surface run's 1 m/s."""
+    t = np.arange(0.0, 3600.0, 1.0 / rate_hz)
+    z = np.zeros_like(t)
+    per_s = max(int(round(rate_hz)), 1)
+    gps = slice(0, 30 * per_s, per_s)
+    streams = {
+        "imu": Table.from_arrays("imu", t=t, fx=z, fy=z, fz=z - 9.81, wx=z, wy=z, wz=z),
+        "attitude": Table.from_arrays("attitude", t=t[::4], roll=z[::4], pitch=z[::4], yaw=z[::4]),
+        "depth": Table.from_arrays("depth", t=t[::per_s], depth=np.minimum(t[::per_s] - 30.0, 200.0).clip(0)),
+        "gps": Table.from_arrays("gps", t=t[gps], north=t[gps], east=z[gps], sigma=z[gps] + 2.0),
+    }
+    return Mission(Manifest("hour", {k: f"{k}.csv" for k in streams}), streams)

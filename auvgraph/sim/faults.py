@@ -46,24 +46,30 @@ def _in(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
 
 
 def dvl_false_lock(mission: Mission, t0: float, t1: float, rng: np.random.Generator,
-                   layer_altitude: float = 12.0) -> Mission:
+                   layer_altitude: float = 12.0, current=None) -> Mission:
     """Between ``t0`` and ``t1`` the DVL "bottom-locks" on a water layer: valid = 1 with
     a velocity close to the water-relative one, R_nbᵀ (v_ground − c(d)) + noise, and an
-    altitude of about ``layer_altitude`` m. Needs dvl, truth and current_truth."""
-    _require(mission, "dvl", "truth", "current_truth")
-    dvl, tr, ct = _copy(mission.dvl), mission.truth, mission.current_truth
+    altitude of about ``layer_altitude`` m. Needs dvl and truth; ``current(t, depth)`` →
+    (N, 3) NED gives c (default: current_truth's profile at its first time, which a slow
+    tide barely moves)."""
+    _require(mission, "dvl", "truth", *(() if current is not None else ("current_truth",)))
+    dvl, tr = _copy(mission.dvl), mission.truth
     sel = _in(dvl.t, t0, t1)
     t = dvl.t[sel]
     interp = lambda name: np.interp(t, tr.t, tr[name])  # noqa: E731
     euler = np.column_stack([interp("roll"), interp("pitch"), interp("yaw")])
     v = np.column_stack([interp("vn"), interp("ve"), interp("vd")])
     depth = interp("down")
-    if "t" in ct:   # long form: the profile at the first time (a slow tide barely moves it)
-        first = ct["t"] == ct["t"][0]
-        prof = {k: ct[k][first] for k in ("depth", "cn", "ce", "cd")}
+    if current is not None:
+        c = np.asarray(current(t, depth), dtype=float).reshape(-1, 3)
     else:
-        prof = {k: ct[k] for k in ("depth", "cn", "ce", "cd")}
-    c = np.column_stack([np.interp(depth, prof["depth"], prof[k]) for k in ("cn", "ce", "cd")])
+        ct = mission.current_truth
+        if "t" in ct:   # long form: the profile at the first time
+            first = ct["t"] == ct["t"][0]
+            prof = {k: ct[k][first] for k in ("depth", "cn", "ce", "cd")}
+        else:
+            prof = {k: ct[k] for k in ("depth", "cn", "ce", "cd")}
+        c = np.column_stack([np.interp(depth, prof["depth"], prof[k]) for k in ("cn", "ce", "cd")])
     rel = np.einsum("kji,kj->ki", rotation_nb(euler), v - c)
     sigma = float(mission.manifest.extra.get("sensors", {}).get("dvl", {}).get("sigma", 0.004))
     rel = np.round(rel + rng.standard_normal(rel.shape) * sigma, 4)

@@ -188,21 +188,6 @@ def inject_false_lock(mission, t0: float, t1: float, rng: np.random.Generator, l
     own time (the random fields change in time): valid = 1, velocity R_nbᵀ (v − c(d, t))
     plus DVL noise, altitude ``layer_altitude`` ± 0.3 m, between ``t0`` and ``t1``."""
     from auvgraph.sim import faults
-    from auvgraph.sim.vehicle import rotation_nb
 
-    dvl, tr = faults._copy(mission.dvl), mission.truth
-    sel = (dvl.t >= t0) & (dvl.t < t1)
-    t = dvl.t[sel]
-    interp = lambda name: np.interp(t, tr.t, tr[name])  # noqa: E731
-    euler = np.column_stack([interp("roll"), interp("pitch"), interp("yaw")])
-    v = np.column_stack([interp("vn"), interp("ve"), interp("vd")])
-    c = current_at(mission, t, interp("down"))
-    rel = np.einsum("kji,kj->ki", rotation_nb(euler), v - c)
-    sigma = float(mission.manifest.extra.get("sensors", {}).get("dvl", {}).get("sigma", 0.004))
-    rel = np.round(rel + rng.standard_normal(rel.shape) * sigma, 4)
-    for k, name in enumerate(("vx", "vy", "vz")):
-        dvl.columns[name][sel] = rel[:, k]
-    dvl.columns["altitude"][sel] = np.round(layer_altitude + 0.3 * rng.standard_normal(t.size), 3)
-    dvl.columns["valid"][sel] = 1.0
-    return faults._with(mission, {"fault": "dvl_false_lock", "t0": t0, "t1": t1, "rows": int(sel.sum()),
-                                  "layer_altitude": layer_altitude}, dvl=dvl)
+    return faults.dvl_false_lock(mission, t0, t1, rng, layer_altitude,
+                                 current=lambda t, depth: current_at(mission, t, depth))

@@ -57,3 +57,21 @@ def rotation_nb_from_euler(euler: np.ndarray) -> np.ndarray:
     """R_nb for an (N, 3) array of [roll, pitch, yaw] rows (or one (3,) row) → (N, 3, 3)."""
     euler = np.atleast_2d(np.asarray(euler, dtype=float))
     return rotation_nb(euler[:, 0], euler[:, 1], euler[:, 2])
+
+
+def quaternion_matrix(q) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of (N, 4) quaternions [w, x, y, z] (Hamilton), normalised first."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvgraph.frames import quaternion_matrix
+
 
 def keyframe_times(t_start: float, t_end: float, rate_hz: float,
                    anchor_times: np.ndarray | None = None, min_gap: float | None = None) -> np.ndarray:
@@ -106,20 +108,7 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     sin_t = np.where(small, 1.0, np.sin(theta))
     w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
     w1 = np.where(small, f, np.sin(f * theta) / sin_t)
-    q = w0[:, None] * q0 + w1[:, None] * q1
-    q /= np.linalg.norm(q, axis=1)[:, None]
-    w, x, y, z = q.T
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    return quaternion_matrix(w0[:, None] * q0 + w1[:, None] * q1)
 
 
 def _quaternion_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from auvgraph.frames import quaternion_matrix
+
 #: Matrices taking vectors in a declared world frame to NED.
 WORLD_TO_NED = {
     "ENU": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
@@ -35,19 +37,7 @@ BODY_TO_FRD = {
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices of (N, 4) quaternions in ROS order (x, y, z, w), normalised first."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - z * w)
-    R[:, 0, 2] = 2 * (x * z + y * w)
-    R[:, 1, 0] = 2 * (x * y + z * w)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - x * w)
-    R[:, 2, 0] = 2 * (x * z - y * w)
-    R[:, 2, 1] = 2 * (y * z + x * w)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    return quaternion_matrix(q[:, [3, 0, 1, 2]])
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:

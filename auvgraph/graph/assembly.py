@@ -397,7 +397,8 @@ class CommonCurrent:
 
 
 def reported_states(layer_index: np.ndarray, usage: np.ndarray) -> np.ndarray:
-    """Per visited layer (increasing depth), the position of its state used by the most factors."""
+    """Per visited layer (increasing depth), the position of its state used by the most factors
+    (the state ``currents.csv`` reports for the layer; positions in (epoch, layer) order)."""
     out = []
     for j in np.unique(layer_index):
         cand = np.flatnonzero(layer_index == j)

@@ -25,7 +25,7 @@ from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import false_lock, verdict
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph
+from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph, reported_states
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
 from auvgraph.graph.streams import dvl as dvl_stream
@@ -400,13 +400,7 @@ def trajectory_table(t, position, velocity, cov, sigma=None, name="trajectory") 
 
 def reported_layer_states(problem: GraphProblem) -> np.ndarray:
     """Per visited layer (increasing depth), the index of its state used by the most factors."""
-    if len(problem.layer_states) == 0:
-        return np.zeros(0, dtype=int)
-    out = []
-    for j in np.unique(problem.layer_index):
-        cand = np.flatnonzero(problem.layer_index == j)
-        out.append(cand[np.argmax(problem.layer_usage[cand])])
-    return np.asarray(out, dtype=int)
+    return reported_states(problem.layer_index, problem.layer_usage)
 
 
 def reported_current_keys(problem: GraphProblem, reported: np.ndarray) -> list[int]:

@@ -706,12 +706,8 @@ class Navigator:
             P_c = np.asarray(engine.marginalCovariance(C(s))) if s >= 0 else np.eye(3) * self._broad_current_sigma() ** 2
         except (RuntimeError, ValueError, IndexError):
             P_c = np.eye(3) * self._broad_current_sigma() ** 2
-        if s >= 0 and self.common is not None:   # the current there is C + T (assembly.CommonCurrent)
-            c = c + self.common_guess[:3]
-            try:
-                P_c = P_c + np.asarray(engine.marginalCovariance(T(int(self._common[kk]))))[:3, :3]
-            except (RuntimeError, ValueError, IndexError):
-                pass
+        if s >= 0:
+            c, P_c = self._plus_common(c, P_c, int(self._common[kk]))
         if self.model is not None or self.model_velocity_body is not None:
             rms = np.asarray(self.config.model_velocity_rms, dtype=float)
             rel = R @ np.diag(rms ** 2) @ R.T
@@ -1004,16 +1000,28 @@ class Navigator:
         """The causal current at keyframe ``k``'s layer (None: no layer state there): C + T."""
         s = int(self._state[k])
         c = self.current_guess.get(s) if s >= 0 else None
-        if c is None or self.common is None:
-            return c
-        return np.asarray(c) + self._common_value(int(self._common[k]))[:3]
+        if c is None:
+            return None
+        return self._plus_common(c, None, int(self._common[k]))[0]
 
-    def _common_value(self, b: int) -> np.ndarray:
-        """[T, Ṫ] of block ``b``: the smoother's if it holds the block, else its last estimate seen."""
+    def _plus_common(self, c, cov, b: int):
+        """A layer current C (and its covariance, or None) made the current there, C + T(b).
+
+        T(b) is the smoother's if it holds block ``b``, else its last estimate seen; the
+        covariance adds T's marginal (iSAM2 gives single-key marginals, so the C–T
+        correlation is left out, docs/design.md). Without T, ``c`` and ``cov`` unchanged."""
+        c = np.asarray(c, dtype=float)
+        if self.common is None:
+            return c, cov
         engine = self.smoother.engine
-        if engine.valueExists(T(b)):
-            return np.asarray(engine.calculateEstimateVector(T(b)))
-        return self.common_seen.get(b, np.zeros(6))
+        held = engine.valueExists(T(b))
+        t = np.asarray(engine.calculateEstimateVector(T(b))) if held else self.common_seen.get(b, np.zeros(6))
+        if cov is not None and held and np.all(np.isfinite(cov)):
+            try:
+                cov = cov + np.asarray(engine.marginalCovariance(T(b)))[:3, :3]
+            except (RuntimeError, ValueError, IndexError):
+                pass
+        return c + t[:3], cov
 
     def _judge_health(self, k: int, t_k: float) -> None:
         from auvgraph.graph.verdict import LEVELS as levels
@@ -1067,12 +1075,8 @@ class Navigator:
             if self.common is not None:   # the layer's current is C + T at the middle of the state's use
                 i = pos[j]
                 b = int(self._common[(self.layers.step[i] + self.layers.last_use(i)) // 2])
-                c = np.asarray(c) + self._common_value(b)[:3]
-                if sigmas and engine.valueExists(T(b)) and np.all(np.isfinite(cov)):
-                    try:   # single-key marginals: the C-T correlation is left out (docs/design.md)
-                        cov = cov + np.asarray(engine.marginalCovariance(T(b)))[:3, :3]
-                    except RuntimeError:
-                        pass
+                c, cov = self._plus_common(c, cov if sigmas else None, b)
+                cov = np.full((3, 3), np.nan) if cov is None else cov
             sig = np.sqrt(np.maximum(np.diag(cov)[:2], 0.0)) if np.all(np.isfinite(cov)) else np.full(2, np.nan)
             depth = float(current_layers.layer_centre_depth(np.array([j]), self.config.layer_thickness_m)[0])
             out.append((depth, float(c[0]), float(c[1]), float(sig[0]), float(sig[1])))
@@ -1094,18 +1098,13 @@ class Navigator:
         c, Pc = np.full(3, np.nan), nan3
         profile = []
         if s >= 0:
-            # with the depth-uniform current T the current is C(s) + T(b); its covariance is
-            # taken as P_C + P_T (iSAM2 gives single-key marginals; their correlation is left out)
-            t_key = T(int(self._common[k])) if self.common is not None else None
-            t_now = est.calculateEstimateVector(t_key)[:3] if t_key is not None and est.valueExists(t_key) \
-                else np.zeros(3)
-            c = est.calculateEstimateVector(C(s)) + t_now
             try:
                 Pc = np.asarray(est.marginalCovariance(C(s)))
-                if t_key is not None and est.valueExists(t_key):
-                    Pc = Pc + np.asarray(est.marginalCovariance(t_key))[:3, :3]
             except RuntimeError:
                 pass
+            b = int(self._common[k])
+            c, Pc = self._plus_common(est.calculateEstimateVector(C(s)), Pc, b)
+            t_now = c - est.calculateEstimateVector(C(s))   # T(b), the same at every depth
             e = int(self._epoch[k])
             for (ee, j), st in sorted(self.layers.state_of.items()):
                 if ee == e and est.valueExists(C(st)):

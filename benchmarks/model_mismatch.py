@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from auvgraph.evaluate import solution_metrics
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.smoother import solve
 from auvgraph.io.mission import Mission
 from auvgraph.methods import SmoothOptions
 from auvgraph.model.modelfile import gavia_baseline
-from auvgraph.sim.scenarios import simulate_scenario, true_vehicle
+from auvgraph.sim.scenarios import changed_vehicle, simulate_scenario, true_vehicle
 
 #: (scenario, streams left out): with water track and ADCP the water-relative velocity is
 #: measured and the model matters little; without them the model carries the descent
@@ -40,15 +38,6 @@ CHANGES = {
     "drag+15%": {"drag_scale": 1.15},
     "heave+5cm/s": {"heave_offset": 0.05},
 }
-
-
-def changed_vehicle(change: dict):
-    v = true_vehicle()
-    alpha, gamma = np.array(v.alpha), np.array(v.gamma)
-    alpha[3:6] *= change.get("drag_scale", 1.0)            # α4 u³, α5 u|u|, α6 u
-    gamma[5] += -gamma[2] * change.get("heave_offset", 0.0)  # steady w = −γ6/γ3
-    return v.replace(alpha=tuple(alpha), gamma=tuple(gamma),
-                     thrust_coefficient=v.thrust_coefficient * change.get("thrust_scale", 1.0))
 
 
 def _solve(mission, calibrate: bool):
@@ -71,7 +60,7 @@ def main() -> dict:
     for name, drop in MISSIONS:
         label_m = name + (" (model only)" if drop else "")
         for label, change in CHANGES.items():
-            mission = simulate_scenario(name, vehicle=changed_vehicle(change))
+            mission = simulate_scenario(name, vehicle=changed_vehicle(true_vehicle(), **change))
             if drop:
                 mission = Mission(mission.manifest, {k: v for k, v in mission.streams.items() if k not in drop},
                                   mission.root)

@@ -8,7 +8,7 @@ from auvgraph.graph.smoother import solve
 from auvgraph.io.mission import Mission
 from auvgraph.methods import SmoothOptions
 from auvgraph.model.modelfile import gavia_baseline
-from auvgraph.sim.scenarios import simulate_scenario, true_vehicle
+from auvgraph.sim.scenarios import changed_vehicle, simulate_scenario, true_vehicle
 
 HEAVE_OFFSET = 0.05   # m/s: a trim change since identification (steady w offset −γ6/γ3)
 
@@ -41,8 +41,7 @@ def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
     """Thrust −10 %: with quadratic drag the steady surge falls by √0.9 ≈ 0.949 (the
     identified model is the same in both runs, so the ratio of the two estimates is
     what the change did)."""
-    v = true_vehicle()
-    weak, _ = _calibration(v.replace(thrust_coefficient=0.9 * v.thrust_coefficient))
+    weak, _ = _calibration(changed_vehicle(true_vehicle(), thrust_scale=0.9))
     ratio = weak["surge_scale"]["value"] / nominal["surge_scale"]["value"]
     sigma = np.hypot(weak["surge_scale"]["sigma"], nominal["surge_scale"]["sigma"]) / nominal["surge_scale"]["value"]
     assert abs(ratio - np.sqrt(0.9)) < 3 * sigma + 0.01
@@ -51,10 +50,7 @@ def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
 
 
 def test_a_trim_change_shows_as_a_heave_offset(nominal):
-    v = true_vehicle()
-    gamma = np.array(v.gamma)
-    gamma[5] += -gamma[2] * HEAVE_OFFSET
-    trimmed, _ = _calibration(v.replace(gamma=tuple(gamma)))
+    trimmed, _ = _calibration(changed_vehicle(true_vehicle(), heave_offset=HEAVE_OFFSET))
     diff = trimmed["heave_offset_mps"]["value"] - nominal["heave_offset_mps"]["value"]
     sigma = np.hypot(trimmed["heave_offset_mps"]["sigma"], nominal["heave_offset_mps"]["sigma"])
     assert abs(diff - HEAVE_OFFSET) < 3 * sigma + 0.005

@@ -86,6 +86,19 @@ def true_vehicle(vehicle_seed: int = DEFAULT_VEHICLE_SEED, thrust_coefficient: f
                       name=name, description="simulated true vehicle (auvgraph.sim.scenarios.true_vehicle)")
 
 
+def changed_vehicle(base: HydroModel, thrust_scale: float = 1.0, drag_scale: float = 1.0,
+                    heave_offset: float = 0.0) -> HydroModel:
+    """``base`` after a change since its identification, as in the field: thrust × ``thrust_scale``
+    (a worn or fouled propeller), the surge drag α4–α6 × ``drag_scale`` (a payload, a new
+    sensor), a steady heave velocity offset of ``heave_offset`` m/s (a trim change:
+    γ6 += −γ3 · offset, since the steady w is −γ6/γ3)."""
+    alpha, gamma = np.array(base.alpha), np.array(base.gamma)
+    alpha[3:6] *= drag_scale
+    gamma[5] += -gamma[2] * heave_offset
+    return base.replace(alpha=tuple(alpha), gamma=tuple(gamma),
+                        thrust_coefficient=base.thrust_coefficient * thrust_scale)
+
+
 OHAU_SWAY_TERMS = (0.0002, -0.002, 0.006)   # β8, β9, β10 (scaled, see the module docstring)
 
 

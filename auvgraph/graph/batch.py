@@ -371,15 +371,8 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
     if info != 0:
         return None
     # rows of the frontal part that are needed, and the separator keys that are
-    f_rows, offsets, pos, start = [], {}, 0, 0
-    for key in frontal:
-        d = dims[key]
-        if key in needed:
-            f_rows.append(np.arange(start, start + d))
-            offsets[key] = slice(pos, pos + d)
-            pos += d
-        start += d
-    f_idx = np.concatenate(f_rows) if f_rows else np.zeros(0, dtype=int)
+    offsets: dict = {}
+    f_idx, pos = _needed_rows(frontal, dims, needed, offsets, 0)
     if not separator:
         root = R_inv[f_idx]
     else:
@@ -387,15 +380,7 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
             return None
         p_root, p_off = parent_block
         L_S = p_root[np.concatenate([np.arange(p_off[k].start, p_off[k].stop) for k in separator])]
-        kept_s, s_start = [], 0
-        for key in separator:
-            d = dims[key]
-            if key in needed:
-                kept_s.append(np.arange(s_start, s_start + d))
-                offsets[key] = slice(pos, pos + d)
-                pos += d
-            s_start += d
-        s_idx = np.concatenate(kept_s) if kept_s else np.zeros(0, dtype=int)
+        s_idx, pos = _needed_rows(separator, dims, needed, offsets, pos)
         c = L_S.shape[1]
         root = np.zeros((pos, c + nF))
         nf = f_idx.size
@@ -407,6 +392,20 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
         r = dgeqrf(np.array(root.T, order="F"), overwrite_a=1)[0]
         root = np.triu(r[:pos]).T
     return root, offsets
+
+
+def _needed_rows(keys, dims, needed, offsets: dict, pos: int) -> tuple[np.ndarray, int]:
+    """Row indices (within ``keys``' block) of the keys in ``needed``; each such key's slice in
+    the output block goes into ``offsets`` from ``pos`` on. Returns (indices, next pos)."""
+    rows, start = [], 0
+    for key in keys:
+        d = dims[key]
+        if key in needed:
+            rows.append(np.arange(start, start + d))
+            offsets[key] = slice(pos, pos + d)
+            pos += d
+        start += d
+    return (np.concatenate(rows) if rows else np.zeros(0, dtype=int)), pos
 
 
 def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_keyframes: int) -> np.ndarray:

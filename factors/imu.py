@@ -87,20 +87,45 @@ def preintegrate(params: gtsam.PreintegrationParams, bias: gtsam.imuBias.Constan
 
     ``specific_force`` (N, 3) m/s², ``angular_rate`` (N, 3) rad/s and ``dt`` (N,) s:
     sample i is held over dt[i]. One C++ ``integrateMeasurement`` call per sample
-    (about 11 µs each: 2.2 s for 200 000 samples, GTSAM-NOTES.md; 7–8 µs here).
+    (about 11 µs each: 2.2 s for 200 000 samples, GTSAM-NOTES.md; 1.1 µs here).
+    """
+    n = len(np.asarray(specific_force).reshape(-1, 3))
+    return preintegrate_intervals(params, bias, specific_force, angular_rate,
+                                  np.broadcast_to(np.asarray(dt, dtype=float), (n,)), [0, n])[0]
+
+
+def preintegrate_intervals(params, bias: gtsam.imuBias.ConstantBias, specific_force: np.ndarray,
+                           angular_rate: np.ndarray, dt: np.ndarray, start) -> list:
+    """Preintegrate consecutive intervals of IMU samples: interval i holds samples
+    ``start[i]:start[i+1]`` (as :func:`preintegrate`); ``params`` one
+    PreintegrationParams or one per interval. The arrays are checked and turned into
+    the rows GTSAM takes once for all intervals.
+
+    GTSAM's Python API integrates one sample per call: the C++
+    ``PreintegratedImuMeasurements::integrateMeasurements`` (many samples, in matrix
+    columns) is not wrapped in gtsam 4.3, nor is any other batched form. So the calls
+    are driven by map() over prepared rows, without a Python loop body (10-15 % less
+    than a for loop, same result).
     """
     f = np.ascontiguousarray(specific_force, dtype=float).reshape(-1, 3)
     w = np.ascontiguousarray(angular_rate, dtype=float).reshape(-1, 3)
-    dts = np.broadcast_to(np.asarray(dt, dtype=float), (len(f),))
-    if len(w) != len(f):
-        raise ValueError("specific_force and angular_rate must have the same number of samples")
+    dts = np.asarray(dt, dtype=float).reshape(-1)
+    if len(w) != len(f) or len(dts) != len(f):
+        raise ValueError("specific_force, angular_rate and dt must have the same number of samples")
     if np.any(dts <= 0):
         raise ValueError("IMU sample intervals dt must be positive")
-    pim = gtsam.PreintegratedImuMeasurements(params, bias)
-    # GTSAM's Python API integrates one sample per call (no batched form); map() drives
-    # the calls without a Python loop body (10-15 % less than a for loop, same result)
-    deque(map(pim.integrateMeasurement, f, w, dts.tolist()), maxlen=0)
-    return pim
+    start = [int(i) for i in start]
+    if start[0] != 0 or start[-1] != len(f) or any(b < a for a, b in zip(start, start[1:])):
+        raise ValueError("start must rise from 0 to the number of samples")
+    per_interval = isinstance(params, (list, tuple))
+    f_rows, w_rows, dt_list = list(f), list(w), dts.tolist()
+    pims = []
+    for i in range(len(start) - 1):
+        a, b = start[i], start[i + 1]
+        pim = gtsam.PreintegratedImuMeasurements(params[i] if per_interval else params, bias)
+        deque(map(pim.integrateMeasurement, f_rows[a:b], w_rows[a:b], dt_list[a:b]), maxlen=0)
+        pims.append(pim)
+    return pims
 
 
 def imu_factor(k0: int, k1: int, pim: gtsam.PreintegratedImuMeasurements) -> gtsam.ImuFactor:
@@ -221,6 +246,23 @@ def _first_within(cols: np.ndarray, held: np.ndarray, threshold: float, start: i
     return stop
 
 
+def _running_median(col: np.ndarray, windows: np.ndarray, half: int) -> np.ndarray:
+    """Median of each centred window (``windows``: the padded column's sliding windows).
+
+    A median is one element of its window, so SciPy's running median filter (whose
+    ``mirror``/``nearest`` edges are NumPy's ``reflect``/``edge`` padding) gives the
+    same numbers as a partition of every window, about 50× faster at 100 Hz; a
+    column with non-finite samples, whose order a partition defines, takes the partition.
+    """
+    n = len(col)
+    if np.all(np.isfinite(col)):
+        from scipy.ndimage import median_filter  # imported here: the solving path starts faster
+
+        return median_filter(col, size=2 * half + 1, mode="mirror" if n > half else "nearest")
+    chunk = max(1, 4_000_000 // (2 * half + 1))
+    return np.concatenate([np.partition(windows[s:s + chunk], half, axis=1)[:, half] for s in range(0, n, chunk)])
+
+
 def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 3.0,
                 axes=(0, 1, 2), min_scale: float = 1e-6, scale_quantile: float = 0.5,
                 fill: str = "median") -> tuple[np.ndarray, np.ndarray]:
@@ -271,8 +313,11 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     within half a window). ``min_scale`` (m/s²) keeps a noise-free signal from
     flagging rounding differences.
 
-    Vectorised with ``sliding_window_view`` (edges padded by reflection); memory
-    is N·window floats per axis, processed in chunks.
+    Vectorised: the running median by SciPy's median filter (edges reflected), the
+    scale with ``sliding_window_view`` only where the deviation exceeds the floor
+    n_sigmas · ``min_scale`` (below it no scale can flag the sample; bluewater-1h: 8 %
+    of the samples), in chunks of N·window floats; the result is that of a scale
+    computed at every sample.
     """
     if not 0.0 < scale_quantile < 1.0:
         raise ValueError(f"scale_quantile must be in (0, 1), not {scale_quantile!r}")
@@ -291,16 +336,22 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     to_sigma = 1.0 / NormalDist().inv_cdf(0.5 + 0.5 * scale_quantile)
     chunk = max(1, 4_000_000 // window)
     medians = np.empty((n, 3))
+    floor = n_sigmas * min_scale
     for axis in axes:
-        x = np.pad(a[:, axis], half, mode="reflect" if n > half else "edge")
+        col = a[:, axis]
+        x = np.pad(col, half, mode="reflect" if n > half else "edge")
         windows = sliding_window_view(x, window)
-        for start in range(0, n, chunk):
-            w = windows[start:start + chunk]
-            med = np.partition(w, half, axis=1)[:, half]
-            scale = to_sigma * np.partition(np.abs(w - med[:, None]), rank, axis=1)[:, rank]
-            centre = a[start:start + len(w), axis]
-            flagged[start:start + len(w), axis] = np.abs(centre - med) > n_sigmas * np.maximum(scale, min_scale)
-            medians[start:start + len(w), axis] = med
+        med = _running_median(col, windows, half)
+        medians[:, axis] = med
+        deviation = np.abs(col - med)
+        # the threshold is n_sigmas · max(s_i, min_scale) ≥ floor: a deviation within the floor
+        # is accepted whatever s_i, so the scale is needed (and computed, exactly) only beyond it
+        beyond = np.flatnonzero(~(deviation <= floor))
+        for start in range(0, beyond.size, chunk):
+            idx = beyond[start:start + chunk]
+            w = windows[idx]
+            scale = to_sigma * np.partition(np.abs(w - med[idx, None]), rank, axis=1)[:, rank]
+            flagged[idx, axis] = deviation[idx] > n_sigmas * np.maximum(scale, min_scale)
     rejected = flagged.any(axis=1)
     if not rejected.any():
         return clean, rejected

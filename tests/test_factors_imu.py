@@ -13,6 +13,7 @@ from factors.imu import (
     imu_factor,
     or_gate,
     preintegrate,
+    preintegrate_intervals,
     preintegration_params,
 )
 from factors.keys import B, V, X
@@ -110,7 +111,79 @@ def test_preintegrate_rejects_bad_dt():
         preintegrate(params, gtsam.imuBias.ConstantBias(), np.zeros((2, 3)), np.zeros((2, 3)), np.array([0.01, 0.0]))
 
 
+def test_preintegrate_intervals_equal_one_preintegration_per_interval():
+    """Consecutive intervals preintegrated in one call, each with its own parameters, are the
+    per-interval preintegrations exactly (same C++ calls on the same numbers)."""
+    rng = np.random.default_rng(4)
+    n = 230
+    f = rng.normal(size=(n, 3)) + [0.0, 0.0, -9.81]
+    w = 0.02 * rng.normal(size=(n, 3))
+    dt = rng.uniform(0.005, 0.015, n)
+    start = [0, 50, 50, 120, 230]      # an empty interval too
+    normal = preintegration_params(NOISE)
+    loose = preintegration_params(ImuNoise(accel_noise_density=0.1, gyro_noise_density=1e-3))
+    params = [normal, loose, normal, loose]
+    bias = gtsam.imuBias.ConstantBias(np.array([0.01, 0.0, -0.02]), np.zeros(3))
+    pims = preintegrate_intervals(params, bias, f, w, dt, start)
+    assert len(pims) == 4
+    for i, pim in enumerate(pims):
+        a, b = start[i], start[i + 1]
+        one = preintegrate(params[i], bias, f[a:b], w[a:b], dt[a:b])
+        assert np.array_equal(pim.preintegrated(), one.preintegrated())
+        assert np.array_equal(pim.preintMeasCov(), one.preintMeasCov())
+        assert pim.deltaTij() == pytest.approx(dt[a:b].sum(), abs=1e-12)
+    # the loose parameters do enter: the second interval's covariance is that of its own params
+    assert not np.allclose(pims[1].preintMeasCov(), preintegrate(normal, bias, f[50:120], w[50:120],
+                                                                 dt[50:120]).preintMeasCov())
+    with pytest.raises(ValueError):
+        preintegrate_intervals(normal, bias, f, w, dt, [0, 100, 90, 230])
+    with pytest.raises(ValueError):
+        preintegrate_intervals(normal, bias, f, w, dt, [0, 100])
+
+
 # --- outlier gates --------------------------------------------------------------
+
+def _hampel_reference(a, window, n_sigmas, min_scale, scale_quantile):
+    """The Hampel identifier's flags from a median and a scale computed at every sample."""
+    from statistics import NormalDist
+
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    half = window // 2
+    rank = int(round(scale_quantile * (window - 1)))
+    to_sigma = 1.0 / NormalDist().inv_cdf(0.5 + 0.5 * scale_quantile)
+    flagged = np.zeros(a.shape, bool)
+    medians = np.zeros(a.shape)
+    for axis in range(3):
+        w = sliding_window_view(np.pad(a[:, axis], half, mode="reflect" if len(a) > half else "edge"), window)
+        med = np.sort(w, axis=1)[:, half]
+        scale = to_sigma * np.sort(np.abs(w - med[:, None]), axis=1)[:, rank]
+        flagged[:, axis] = np.abs(a[:, axis] - med) > n_sigmas * np.maximum(scale, min_scale)
+        medians[:, axis] = med
+    return flagged, medians
+
+
+@pytest.mark.parametrize("n", [3, 20, 21, 2000])
+def test_hampel_gate_equals_a_scale_computed_at_every_sample(n):
+    """The gate computes the scale only where the deviation exceeds the floor; the flags (and
+    the median fill) are those of the scale at every sample, with ties and spikes."""
+    rng = np.random.default_rng(n)
+    a = np.round(0.02 * rng.standard_normal((n, 3)), 3)      # rounded: equal values in a window
+    a[:, 2] -= 9.81
+    spikes = rng.random((n, 3)) < 0.1                          # per axis, of every size around the floor
+    a[spikes] += rng.choice([-1.0, 1.0], int(spikes.sum())) * rng.uniform(0.05, 1.0, int(spikes.sum()))
+    for kwargs in ({"window": 21, "n_sigmas": 4.0, "min_scale": 0.025},
+                   {"window": 21, "n_sigmas": 3.0, "min_scale": 1e-6, "scale_quantile": 0.25},
+                   {"window": 5, "n_sigmas": 4.0, "min_scale": 0.0}):
+        clean, rejected = hampel_gate(a, **kwargs)
+        flagged, medians = _hampel_reference(a, kwargs["window"], kwargs["n_sigmas"], kwargs["min_scale"],
+                                             kwargs.get("scale_quantile", 0.5))
+        assert np.array_equal(rejected, flagged.any(axis=1))
+        assert np.array_equal(clean, np.where(flagged, medians, a))   # each flagged axis at its median
+        if n >= 2000:
+            assert flagged.sum() >= 0.5 * spikes.sum()
+
+
 
 def test_or_gate_single_spike_is_dropped_and_previous_value_held():
     a = np.zeros((10, 3))

@@ -137,20 +137,21 @@ def emit(book, layout, pre: Preintegration, t_imu: np.ndarray, f_clean: np.ndarr
         seg_t0 = t_kf[0] + np.cumsum(split.dt) - split.dt
         f_seg[gap_seg], w_seg[gap_seg] = gap_bridge(layout.attitude, seg_t0[gap_seg], split.dt[gap_seg],
                                                     pre.gravity)
-    zero_bias = gtsam.imuBias.ConstantBias()
-    bias_of = layout.bias_of_kf
-    for i in range(len(t_kf) - 1):
+    # zero-length segments (a keyframe on a sample time) carry nothing; an interval is a gap
+    # interval if any of its segments is
+    counts = np.r_[0, np.cumsum(gap_seg)]
+    in_gap = (counts[split.start[1:]] - counts[split.start[:-1]] > 0).tolist()
+    kept = np.flatnonzero(split.dt > 1e-9)
+    made = imu.preintegrate_intervals([pre.gap_params if g else pre.params for g in in_gap],
+                                      gtsam.imuBias.ConstantBias(), f_seg[kept], w_seg[kept], split.dt[kept],
+                                      np.searchsorted(kept, split.start))
+    bias_of = layout.bias_of_kf[k0:k1 + 1].tolist()   # of these keyframes only (online: one interval)
+    t_next = layout.t_kf[k0 + 1:k1 + 1].tolist()
+    for i, pim in enumerate(made):
         k = k0 + i
-        seg = slice(split.start[i], split.start[i + 1])
-        dts = split.dt[seg]
-        keep = dts > 1e-9
-        in_gap = bool(gap_seg[seg].any())
-        pim = imu.preintegrate(pre.gap_params if in_gap else pre.params, zero_bias, f_seg[seg][keep],
-                               w_seg[seg][keep], dts[keep])
         pims.append(pim)
-        book.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(int(bias_of[k])), pim), "imu",
-                 layout.t_kf[k + 1], k + 1)
-        b0, b1 = int(bias_of[k]), int(bias_of[k + 1])
+        book.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(bias_of[i]), pim), "imu", t_next[i], k + 1)
+        b0, b1 = bias_of[i], bias_of[i + 1]
         if b1 != b0:
             dt_b = pre.bias_block_s if pre.bias_block_s > 0 else layout.t_kf[k + 1] - layout.t_kf[k]
-            book.add(imu.bias_random_walk_factor(b0, b1, dt_b, pre.noise), "bias_walk", layout.t_kf[k + 1], k + 1)
+            book.add(imu.bias_random_walk_factor(b0, b1, dt_b, pre.noise), "bias_walk", t_next[i], k + 1)

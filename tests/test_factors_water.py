@@ -2,9 +2,17 @@
 
 import gtsam
 import numpy as np
+import pytest
 
 from factors.keys import C, V
-from factors.water import adcp_bin_depth, adcp_bin_factor, water_track_factor
+from factors.robust import gaussian_ned
+from factors.water import (
+    adcp_bin_depth,
+    adcp_bin_factor,
+    adcp_bin_factors,
+    water_track_factor,
+    water_track_factors,
+)
 
 R_NB = gtsam.Rot3.Ypr(-2.0, -0.4, 0.05).matrix()
 VELOCITY = np.array([-0.8, -1.2, 0.8])      # NED, over ground
@@ -60,3 +68,37 @@ def test_adcp_bin_depth_follows_pitch_and_roll():
     np.testing.assert_allclose(adcp_bin_depth(20.0, R, 3.0), 20.0 + 3.0 * np.cos(np.deg2rad(25.0)))
     stack = np.stack([level, R])
     np.testing.assert_allclose(adcp_bin_depth(np.array([1.0, 2.0]), stack, 1.0), [2.0, 2.0 + np.cos(np.deg2rad(25.0))])
+
+
+def test_batched_factors_equal_the_single_ones_and_isotropic_sigma_is_rotation_free():
+    """The batch builders make the single-factor relation for every row; an isotropic body σ
+    is σ² I in NED (the same whitened error as R diag(σ²) Rᵀ), an anisotropic one is rotated."""
+    rng = np.random.default_rng(2)
+    n = 12
+    R = np.stack([gtsam.Rot3.Ypr(*rng.uniform(-1.0, 1.0, 3)).matrix() for _ in range(n)])
+    x = rng.normal(size=(n, 3))
+    sigma = np.repeat(rng.uniform(0.05, 0.3, (n, 1)), 3, axis=1)
+    sigma[::3] = [0.1, 0.1, 0.05]                               # anisotropic rows
+    vals = gtsam.Values()
+    for j in range(n + 1):
+        vals.insert(C(j), rng.normal(size=3))
+    vals.insert(V(0), VELOCITY)
+    v_keys, c_keys = [V(0)] * n, [C(j + 1) for j in range(n)]
+    for kernel in (None, "huber"):
+        batched = {"adcp": adcp_bin_factors(v_keys, c_keys, R, x, sigma, robust_kernel=kernel),
+                   "water_track": water_track_factors(v_keys, c_keys, R, x, sigma, robust_kernel=kernel)}
+        for i in range(n):
+            single = {"adcp": adcp_bin_factor(V(0), C(i + 1), R[i], x[i], sigma[i], robust_kernel=kernel),
+                      "water_track": water_track_factor(V(0), C(i + 1), R[i], x[i], sigma[i], robust_kernel=kernel)}
+            for kind in single:
+                f, g = batched[kind][i], single[kind]
+                assert list(f.keys()) == list(g.keys())
+                np.testing.assert_allclose(f.unwhitenedError(vals), g.unwhitenedError(vals), rtol=0, atol=1e-14)
+                np.testing.assert_allclose(f.error(vals), g.error(vals), rtol=1e-13)
+                e = g.unwhitenedError(vals)
+                rotated = gaussian_ned(R[i], sigma[i]).whiten(e)     # the body-axes σ rotated to NED
+                expected = 0.5 * float(rotated @ rotated)
+                if kernel is None:
+                    np.testing.assert_allclose(g.error(vals), expected, rtol=1e-12)
+    with pytest.raises(ValueError):
+        adcp_bin_factor(V(0), C(1), R_NB, np.zeros(3), np.zeros(3))

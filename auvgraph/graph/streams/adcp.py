@@ -6,7 +6,7 @@ pings are thinned to one per ``adcp_ping_interval_s`` per head (and per
 ``adcp_ping_interval_locked_s`` within 1 s of a valid bottom-track ping), the
 first ping of each slot kept, which is causal. The layers a ping sees create
 layer states (they extend the profile). Factor: ``adcp``
-(:func:`factors.water.adcp_bin_factor`) per (ping, layer) group on the keyframe's
+(:func:`factors.water.adcp_bin_factor`, made in a batch) per (ping, layer) group on the keyframe's
 velocity key (:meth:`Layout.water_key`: V_k, or W_k = V_k − T) and the layer's state.
 """
 
@@ -87,14 +87,17 @@ def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndar
 
 
 def emit(book, layout, grp: dict | None) -> None:
-    if grp is None:
+    """ADCP factors of the (ping, layer) groups ``grp`` (:func:`groups`), made in one batch."""
+    if grp is None or len(grp["k"]) == 0:
         return
     config = layout.config
-    step = np.maximum(grp["k"], layout.step_at(grp["t"]))
-    for i in range(len(grp["k"])):
-        k = int(grp["k"][i])
-        s = layout.state_of[(int(layout.epoch_kf[k]), int(grp["layer"][i]))]
+    step = np.maximum(grp["k"], layout.step_at(grp["t"])).tolist()
+    ks = grp["k"].tolist()
+    epoch = layout.epoch_kf
+    states = [layout.state_of[(int(epoch[k]), j)] for k, j in zip(ks, grp["layer"].tolist())]
+    for s in states:
         layout.use(s)
-        book.add(water.adcp_bin_factor(layout.water_key(k), C(s), grp["R"][i], grp["u"][i], grp["sigma"][i],
-                                       robust_kernel=config.robust_kernel),
-                 "adcp", grp["t"][i], int(step[i]))
+    made = water.adcp_bin_factors([layout.water_key(k) for k in ks], [C(s) for s in states], grp["R"], grp["u"],
+                                  grp["sigma"], robust_kernel=config.robust_kernel)
+    for factor, t, st in zip(made, grp["t"].tolist(), step):
+        book.add(factor, "adcp", t, st)

@@ -29,10 +29,11 @@ def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
     R_ping = layout.rotations(t)
     k_of, shift, step = layout.place(t)
     sig = np.hypot(config.water_track_sigma, config.alignment_accel_mps2 * np.abs(shift))
-    for i in range(len(t)):
-        k = int(k_of[i])
-        s = int(layout.layer_state_kf[k])
+    ks = k_of.tolist()
+    states = [int(layout.layer_state_kf[k]) for k in ks]
+    for s in states:
         layout.use(s)
-        book.add(water.water_track_factor(layout.water_key(k), C(s), R_ping[i], vb[i], np.full(3, sig[i]),
-                                          robust_kernel=config.robust_kernel),
-                 "water_track", t[i], int(step[i]))
+    made = water.water_track_factors([layout.water_key(k) for k in ks], [C(s) for s in states], R_ping, vb,
+                                     np.repeat(sig[:, None], 3, axis=1), robust_kernel=config.robust_kernel)
+    for factor, ti, st in zip(made, np.asarray(t, dtype=float).tolist(), step.tolist()):
+        book.add(factor, "water_track", ti, st)

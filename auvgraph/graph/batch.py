@@ -212,7 +212,7 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
 def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     dims = _KeyDims(tree.optimize())
     cliques: dict[int, object] = {}
-    keys_of: dict[int, tuple[list[int], list[int]]] = {}   # clique -> (frontal keys, separator keys)
+    keys_of: dict[int, tuple[list, list]] = {}   # clique -> ([(frontal key, dim)], [(separator key, dim)])
     parent_of: dict[int, int | None] = {}
     located: set[int] = set()
     for key in sorted(wanted):
@@ -224,7 +224,7 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
         while cid not in cliques:
             cliques[cid] = clique
             keys_of[cid] = _split_keys(clique.conditional(), dims)
-            located.update(keys_of[cid][0])
+            located.update(k for k, _ in keys_of[cid][0])
             parent = None if clique.isRoot() else clique.parent()
             if parent is None:
                 parent_of[cid] = None
@@ -237,10 +237,10 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     for cid, parent in parent_of.items():
         (roots if parent is None else children[parent]).append(cid)
     # the rows each clique hands on: its wanted frontal keys and its children's separators
-    needed: dict[int, set[int]] = {cid: {k for k in keys_of[cid][0] if k in wanted} for cid in cliques}
+    needed: dict[int, set[int]] = {cid: {k for k, _ in keys_of[cid][0] if k in wanted} for cid in cliques}
     for cid, parent in parent_of.items():
         if parent is not None:
-            needed[parent].update(keys_of[cid][1])
+            needed[parent].update(k for k, _ in keys_of[cid][1])
 
     out: dict[int, np.ndarray] = {}
     joint: dict[int, tuple[np.ndarray, dict[int, slice]]] = {}
@@ -250,11 +250,11 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
         cid = stack.pop()
         parent = parent_of[cid]
         cond = cliques[cid].conditional()
-        block = _clique_joint(cond, dims, None if parent is None else joint.get(parent), keys_of[cid],
+        block = _clique_joint(cond, None if parent is None else joint.get(parent), keys_of[cid],
                               needed[cid], compress=bool(children[cid]))
         if block is not None:
             root, offsets = block
-            for key in keys_of[cid][0]:
+            for key, _ in keys_of[cid][0]:
                 if key in wanted:
                     rows = root[offsets[key]]
                     out[key] = rows @ rows.T
@@ -312,34 +312,44 @@ def single_threaded_blas():
             set_threads(int(n))
 
 
-class _KeyDims:
-    """Tangent dimension of each key, read from a VectorValues of the tree (e.g. its solution)."""
+class _KeyDims(dict):
+    """Tangent dimension of each key (read on first use from a VectorValues of the tree, e.g.
+    its solution); a dict, so that the lookups of the pass cost a dict's."""
 
     def __init__(self, delta: gtsam.VectorValues) -> None:
+        super().__init__()
         self._delta = delta
-        self._dims: dict[int, int] = {}
 
     def exists(self, key: int) -> bool:
-        return bool(self._delta.exists(key))
+        return key in self or bool(self._delta.exists(key))
 
-    def __getitem__(self, key: int) -> int:
-        d = self._dims.get(key)
-        if d is None:
-            d = self._dims[key] = int(np.asarray(self._delta.at(key)).size)
+    def __missing__(self, key: int) -> int:
+        d = self[key] = int(np.asarray(self._delta.at(key)).size)
         return d
 
 
-def _split_keys(cond, dims) -> tuple[list[int], list[int]]:
-    """The conditional's frontal keys and separator keys (its keys come frontal first)."""
-    n = cond.R().shape[0]
+def _split_keys(cond, dims: _KeyDims) -> tuple[list, list]:
+    """The conditional's (frontal key, dim) and (separator key, dim) pairs (its keys come frontal first)."""
+    n = cond.rows()
     frontal, separator, total = [], [], 0
     for key in cond.keys():
-        (frontal if total < n else separator).append(int(key))
-        total += dims[int(key)]
+        d = dims[key]
+        (frontal if total < n else separator).append((key, d))
+        total += d
     return frontal, separator
 
 
-def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
+_LOWER: dict[int, np.ndarray] = {}   # n -> (n, n) bool mask of the lower triangle
+
+
+def _lower_mask(n: int) -> np.ndarray:
+    mask = _LOWER.get(n)
+    if mask is None:
+        mask = _LOWER[n] = np.tri(n, dtype=bool)
+    return mask
+
+
+def _clique_joint(cond, parent_block, keys, needed, compress=True):
     """Square root L (Σ = L Lᵀ) of the joint covariance of the ``needed`` frontal and separator
     variables of a clique, and each needed key's rows in it (see marginal_covariances).
 
@@ -350,11 +360,15 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
     semi-definite by construction: the covariance form of the same recursion,
     Σ_FF = R⁻¹R⁻ᵀ + R⁻¹S Σ_SS SᵀR⁻ᵀ, lost every digit on long chains (bluewater-1h:
     negative position variances at 236 keyframes, others off by 10⁵).
+
+    Per clique this is a few LAPACK/BLAS calls on blocks of ~50 rows, so what a clique
+    costs is mostly the number of NumPy calls: the row selections are index lists
+    (a slice where the rows are contiguous) and nothing is copied that need not be.
     """
-    R = np.asarray(cond.R(), dtype=float)
-    S = np.asarray(cond.S(), dtype=float)
+    R = cond.R()
+    S = cond.S()
     model = cond.get_model()
-    if model is not None:
+    if model is not None and not isinstance(model, gtsam.noiseModel.Unit):
         sig = np.asarray(model.sigmas(), dtype=float)
         if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
             return None  # a constrained row: no finite covariance from this clique
@@ -362,8 +376,8 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
         S = S / sig[:, None]
     frontal, separator = keys
     nF = R.shape[0]
-    diag = np.abs(np.diag(R))
-    if diag.size and (diag.min() <= 1e-12 * max(diag.max(), 1.0)):
+    diag = np.abs(R.diagonal())
+    if nF and diag.min() <= 1e-12 * max(diag.max(), 1.0):
         return None
     from scipy.linalg.lapack import dgeqrf, dtrtri  # imported here: the solving path starts faster
 
@@ -372,40 +386,69 @@ def _clique_joint(cond, dims, parent_block, keys, needed, compress=True):
         return None
     # rows of the frontal part that are needed, and the separator keys that are
     offsets: dict = {}
-    f_idx, pos = _needed_rows(frontal, dims, needed, offsets, 0)
+    f_idx, pos = _needed_rows(frontal, needed, offsets, 0, nF)
+    R_inv_f = R_inv if isinstance(f_idx, slice) and f_idx == slice(0, nF) else R_inv[f_idx]
     if not separator:
-        root = R_inv[f_idx]
+        root = R_inv_f
     else:
         if parent_block is None:
             return None
         p_root, p_off = parent_block
-        L_S = p_root[np.concatenate([np.arange(p_off[k].start, p_off[k].stop) for k in separator])]
-        s_idx, pos = _needed_rows(separator, dims, needed, offsets, pos)
+        L_S = p_root[_parent_rows(separator, p_off)]
+        s_idx, pos = _needed_rows(separator, needed, offsets, pos, L_S.shape[0])
         c = L_S.shape[1]
-        root = np.zeros((pos, c + nF))
-        nf = f_idx.size
-        root[:nf, :c] = -(R_inv[f_idx] @ S) @ L_S
-        root[:nf, c:] = R_inv[f_idx]
+        nf = R_inv_f.shape[0]
+        root = np.empty((pos, c + nF))
+        np.matmul(-(R_inv_f @ S), L_S, out=root[:nf, :c])
+        root[:nf, c:] = R_inv_f
         root[nf:, :c] = L_S[s_idx]
+        root[nf:, c:] = 0.0
     if compress and root.shape[1] > pos > 0:
         # the same covariance with as many columns as rows: L Lᵀ = rᵀ r for Lᵀ = Q r
-        r = dgeqrf(np.array(root.T, order="F"), overwrite_a=1)[0]
-        root = np.triu(r[:pos]).T
+        # (root.T of the C-ordered block is Fortran-ordered: LAPACK factors it in place)
+        r = dgeqrf(np.asfortranarray(root.T), overwrite_a=1)[0]
+        root = np.where(_lower_mask(pos), r[:pos].T, 0.0)
     return root, offsets
 
 
-def _needed_rows(keys, dims, needed, offsets: dict, pos: int) -> tuple[np.ndarray, int]:
-    """Row indices (within ``keys``' block) of the keys in ``needed``; each such key's slice in
-    the output block goes into ``offsets`` from ``pos`` on. Returns (indices, next pos)."""
-    rows, start = [], 0
-    for key in keys:
-        d = dims[key]
+def _needed_rows(keys, needed, offsets: dict, pos: int, total: int):
+    """Row indices (within ``keys``' block of ``total`` rows) of the keys in ``needed`` (a slice
+    when they are contiguous, else a list); each such key's slice in the output block goes
+    into ``offsets`` from ``pos`` on. Returns (indices, next pos)."""
+    rows: list[int] = []
+    first = last = -1
+    contiguous = True
+    start = 0
+    for key, d in keys:
         if key in needed:
-            rows.append(np.arange(start, start + d))
+            if last >= 0 and start != last:
+                contiguous = False
+            if first < 0:
+                first = start
+            rows.extend(range(start, start + d))
+            last = start + d
             offsets[key] = slice(pos, pos + d)
             pos += d
         start += d
-    return (np.concatenate(rows) if rows else np.zeros(0, dtype=int)), pos
+    if first < 0:
+        return slice(0, 0), pos
+    if contiguous:
+        return slice(first, last), pos
+    return rows, pos
+
+
+def _parent_rows(separator, p_off: dict):
+    """Rows of the separator keys in the parent's block (a slice when contiguous and in order)."""
+    rows: list[int] = []
+    contiguous = True
+    stop = None
+    for key, _ in separator:
+        sl = p_off[key]
+        if stop is not None and sl.start != stop:
+            contiguous = False
+        rows.extend(range(sl.start, sl.stop))
+        stop = sl.stop
+    return slice(rows[0], stop) if contiguous else rows
 
 
 def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_keyframes: int) -> np.ndarray:

@@ -128,7 +128,8 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
-    cur_cov = batch_solver.current_covariances(tree, problem.layer_states[reported])
+    # the currents the pipeline reports (C + T with the depth-uniform current), as smoother._solve_batch
+    cur_cov = batch_solver.vector_covariances(tree, smoother.reported_current_keys(problem, reported))
     mark()
     residuals, _ = residual_report(problem, values)
     mark()

@@ -339,3 +339,60 @@ def test_attitude_gain_is_the_steady_state_of_the_attitude_filter(problem_and_tr
         p = (1.0 - gain) * prior
     assert np.allclose(online_module.attitude_gain(problem), gain, rtol=1e-9)
     assert np.all((gain > 0.0) & (gain < 1.0))
+
+
+def test_marginal_covariances_in_one_pass_equal_isam2s_one_key_at_a_time(problem_and_truth):
+    """The layer covariances a handover records (one elimination with the layers last) are
+    iSAM2's marginal covariance of each layer, at its linearisation point."""
+    import gtsam
+
+    _, problem, _ = problem_and_truth
+    params = online_module.isam2_params(relinearize=False)
+    engine = gtsam.ISAM2(params)
+    engine.update(problem.graph, problem.initial)
+    layers = [key for key in problem.initial.keys() if chr(gtsam.Symbol(key).chr()) == "c"]
+    assert len(layers) >= 5
+    covs = online_module.marginal_covariances(problem.graph, engine.getLinearizationPoint(), layers)
+    for key in layers:
+        one = np.asarray(engine.marginalCovariance(key))
+        np.testing.assert_allclose(covs[key], one, rtol=1e-7, atol=1e-12 * np.abs(one).max())
+    # a graph that does not determine them gives NaN, not an exception
+    bad = online_module.marginal_covariances(gtsam.NonlinearFactorGraph(), problem.initial, layers[:2])
+    assert all(np.all(np.isnan(c)) and c.shape == (3, 3) for c in bad.values())
+
+
+def test_handover_forgets_the_stamps_of_what_it_marginalised_and_still_drops_their_factors(problem_and_truth):
+    """Bounded memory: after a handover the step keeps stamps and predictions for the window
+    only, and a factor on a marginalised variable is still left out (counted)."""
+    import gtsam
+
+    _, problem, _ = problem_and_truth
+    lag, period = 5.0, 5.0
+    fl = solve_online(problem, lag_s=lag, sigma_every=0, handover_period_s=period)
+    assert len(fl.handover_keyframes) >= 3
+    # replay the run's machinery by hand to look at the step's own state
+    params = online_module.isam2_params(None, 1, online_module.WILDFIRE_THRESHOLD_FULL)
+    smoother = online_module._Smoother(params, lag, "handover", period)
+    step = online_module.OnlineStep(smoother, sigma_every=0)
+    order, bounds = online_module._step_slices(problem)
+    new_keys_at: dict = {}
+    for key, k_new in problem.key_step.items():
+        new_keys_at.setdefault(int(k_new), []).append(int(key))
+    K = problem.n_keyframes
+    for k in range(K):
+        values = gtsam.Values()
+        for key in new_keys_at.get(k, []):
+            values.insert(key, online_module._value(problem.initial, key))
+        items = [(problem.graph.at(int(i)), problem.factor_type[int(i)], float(problem.factor_time[int(i)]))
+                 for i in order[bounds[k]:bounds[k + 1]]]
+        step.step(k, float(problem.t_kf[k]), values, items)
+    t_last = float(problem.t_kf[-1])
+    t_keep = float(problem.t_kf[step.handover_at[-1]]) - lag
+    assert min(step.last_touch.values()) >= t_keep
+    assert all(step.last_touch.get(key, -np.inf) >= t_keep for key in step.guesses.keys())
+    assert not smoother.engine.valueExists(X(0)) and X(0) not in step.last_touch
+    # a late factor on the first pose (long marginalised) is left out, not fed to the engine
+    dropped = step.dropped
+    late = gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1.0))
+    step.step(K - 1, t_last, gtsam.Values(), [(late, "gps", t_last)])
+    assert step.dropped == dropped + 1

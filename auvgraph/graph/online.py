@@ -336,11 +336,13 @@ class _Smoother:
                 else gtsam.ISAM2(self.params))
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict,
-               track: bool = True, weights: list | None = None) -> None:
+               track: bool = True, weights: list | None = None, root: set | None = None) -> None:
         """One engine update; ``track`` False: no re-weighting (a restart of the engine).
 
         ``weights``: the robust weight of each factor of ``graph`` at the prediction
-        (:func:`_screen`); those that entered down-weighted are re-weighted later."""
+        (:func:`_screen`); those that entered down-weighted are re-weighted later.
+        ``root``: keys to order last (the restart's: see :meth:`_recent`), instead of
+        the update's own and the recent layers."""
         if self.kind == "gtsam":
             self.engine.update(graph, values, stamps)
             self.last_result = self.engine.getISAM2Result()
@@ -349,7 +351,7 @@ class _Smoother:
             remove, clones = self._reweighed() if track and self.reweigh_passes else ([], [])
             for clone in clones:
                 graph.add(clone[0])
-            params = self._ordering(graph, stamps)
+            params = self._ordering(graph, stamps) if root is None else _constrained_last(root)
             if remove:
                 params.removeFactorIndices = remove
             self.last_result = self.engine.update(graph, values, params)
@@ -406,6 +408,20 @@ class _Smoother:
         params.constrainedKeys = groups
         return params
 
+    def _recent(self, kept: set, last_touch: dict, t_k: float) -> set:
+        """The kept variables touched in the last ``root_layers_s`` seconds (and the layers in use).
+
+        A restart is one batch update, ordered by COLAMD alone: the newest keyframe's
+        variables, the layers in use, T and the calibration, which the next updates
+        touch, would lie deep in the new tree, and the two updates after each handover
+        re-eliminated most of the window (bluewater-1h, 30 s lag: 12-17 ms CPU under
+        load, the largest keyframe costs after the handovers themselves). Ordered last
+        they are the new tree's root, as in an ordinary update (:meth:`_ordering`)."""
+        t_root = t_k - max(self.root_layers_s, 0.0)
+        recent = {key for key in kept if last_touch.get(key, -np.inf) >= t_root}
+        recent.update(key for key, t in self.layer_touch.items() if key in kept and t >= t_root)
+        return recent
+
     def due(self, t_k: float) -> bool:
         """Handover: has the engine's window grown to lag + period?"""
         if self.kind != "handover":
@@ -442,31 +458,39 @@ class _Smoother:
                 old.add(f)
         dropped = sorted(held - kept)
         graph = gtsam.NonlinearFactorGraph(refeed)
+        marginal = None
         if dropped and old.size():
             old_keys = set(old.keyVector())
             # eliminate the dropped variables in a COLAMD order (keys sorted by symbol would be a
             # disastrous order: 0.1 s for 20 s of a descent, minutes for 2 min)
-            _, marginal = old.linearize(_subset(estimate, old_keys)).eliminatePartialMultifrontal(
-                [k for k in dropped if k in old_keys], gtsam.EliminateQR)
+            marginal = old.linearize(_subset(estimate, old_keys)).eliminatePartialMultifrontal(
+                [k for k in dropped if k in old_keys], gtsam.EliminateQR)[1]
             for i in range(marginal.size()):
                 g = marginal.at(i)
                 if g is not None and not g.empty():
                     graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
-        for key in dropped:
-            if chr(gtsam.Symbol(key).chr()) == "c":
-                try:
-                    cov = np.asarray(self.engine.marginalCovariance(key))
-                except UPDATE_ERRORS:
-                    cov = np.full((3, 3), np.nan)
-                self.left_currents[key] = (np.asarray(estimate.atVector(key)), cov)
+        layers = [key for key in dropped if chr(gtsam.Symbol(key).chr()) == "c"]
+        if layers:
+            # their marginal covariances in the window, all in one elimination (one call per layer
+            # cost ~3-7 ms each, ~0.5 s for the 124 layers of a deep descent's handover)
+            graph_all = gtsam.NonlinearFactorGraph(refeed)
+            graph_all.push_back(old)
+            covs = marginal_covariances(graph_all, self.engine.getLinearizationPoint(), layers)
+            for key in layers:
+                self.left_currents[key] = (np.asarray(estimate.atVector(key)), covs[key])
+        # the old engine and the dropped part's elimination go before the new engine is built
+        # (the peak of resident memory is the handover's)
+        del old, refeed, marginal
+        self.engine = None
         self.engine = gtsam.ISAM2(self.params)
         self.accepted = gtsam.NonlinearFactorGraph()
-        self.update(graph, _subset(estimate, kept), {}, track=False)
+        self.update(graph, _subset(estimate, kept), {}, track=False, root=self._recent(kept, last_touch, t_k) & set(graph.keyVector()))
         # the factors still being re-weighted keep their passes under their new indices
         index = self.last_result.getNewFactorsIndices()
         self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
         self.t_start = t_keep
         self.handovers += 1
+        release_freed_memory()
 
     def rebuild(self, n_failed: int, values: gtsam.Values, stamps: dict) -> None:
         """A fresh smoother holding what this one held before the update that added ``n_failed`` factors."""
@@ -493,6 +517,60 @@ class _Smoother:
         else:
             self.accepted = gtsam.NonlinearFactorGraph()
             self.update(graph, start, {}, track=False)
+
+
+_LIBC: list = []
+
+
+def release_freed_memory() -> None:
+    """Give the heap's free pages back to the system (glibc's ``malloc_trim``; elsewhere nothing).
+
+    A handover frees the old window (its Bayes tree, the dropped part's elimination),
+    but glibc keeps the freed pages mapped, so the resident size would stay at the
+    largest handover's peak (bluewater-1h, 30 s lag: +50 MB at the deep descent's)."""
+    if not _LIBC:
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL("libc.so.6")
+            _LIBC.append(libc.malloc_trim)
+        except (OSError, AttributeError):
+            _LIBC.append(None)
+    if _LIBC[0] is not None:
+        _LIBC[0](0)
+
+
+def marginal_covariances(graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values, keys: list) -> dict:
+    """{key: marginal covariance} of several vector ``keys`` of ``graph`` at ``theta``, in one pass.
+
+    The graph linearised at ``theta`` (what iSAM2's ``marginalCovariance`` uses: its
+    linearisation point) is eliminated by QR in a COLAMD order with ``keys`` last, so
+    they end in the root of the Bayes tree, whose joint covariance gives every block
+    (equal to one ``marginalCovariance`` call per key to ~1e-11 relative, on the
+    handover of bluewater-1h). A key the graph does not determine gets NaN."""
+    keys = list(keys)
+    try:
+        linear = graph.linearize(theta)
+        ordering = gtsam.Ordering.ColamdConstrainedLastGaussianFactorGraph(linear, keys)
+        joint = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).jointMarginalCovariance(keys)
+        return {key: np.asarray(joint.at(key, key)) for key in keys}
+    except UPDATE_ERRORS:
+        out = {}
+        for key in keys:
+            dim = theta.atVector(key).size if theta.exists(key) else 3
+            out[key] = np.full((dim, dim), np.nan)
+        return out
+
+
+def _constrained_last(keys: set) -> gtsam.ISAM2UpdateParams:
+    """Update parameters that order ``keys`` last (the root of the Bayes tree), the rest by COLAMD."""
+    params = gtsam.ISAM2UpdateParams()
+    if keys:
+        groups = gtsam.KeyGroupMap()
+        for key in keys:
+            groups.insert2(key, 1)
+        params.constrainedKeys = groups
+    return params
 
 
 def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:
@@ -581,7 +659,14 @@ class OnlineStep:
         lag = sm.lag_s
         if lag is not None:
             touch, oldest = self.last_touch, t_k - lag
-            kept = [it for it in items if not any(touch.get(key, np.inf) < oldest for key in it[0].keys())]
+
+            def gone(key: int) -> bool:
+                # last touched before the lag; a key no longer stamped (the handover forgot it, below)
+                # that neither this step nor the engine holds has left the window for good
+                t = touch.get(key)
+                return t < oldest if t is not None else not (values.exists(key) or sm.engine.valueExists(key))
+
+            kept = [it for it in items if not any(gone(key) for key in it[0].keys())]
             self.dropped += len(items) - len(kept)
             items = kept
         self.guesses.insert(values)
@@ -597,6 +682,14 @@ class OnlineStep:
             if sm.due(t_k):
                 sm.handover(t_k, self.last_touch)
                 self.handover_at.append(k)
+                # bounded memory: the stamps and predictions of the variables it marginalised go
+                # (a factor on one of them is still left out, by gone() above)
+                t_keep = t_k - lag
+                for key in [key for key, t in self.last_touch.items() if t < t_keep]:
+                    del self.last_touch[key]
+                for key in [key for key in self.guesses.keys()
+                            if not (sm.engine.valueExists(key) or values.exists(key))]:
+                    self.guesses.erase(key)
                 if on_handover is not None:
                     on_handover()
         try:

@@ -417,6 +417,8 @@ class Navigator:
         self.epoch_state: dict = {}
         self.current_guess: dict[int, np.ndarray] = {}
         self.adcp_taken: set = set()
+        self._adcp_slot_t: dict[int, float] = {}   # thinning slot -> keyframe time it was first used
+        self._adcp_forget_t = -np.inf
         self.dvl_run: dict = {"t_start": None, "t_last": -np.inf, "pings": []}
         self.oldest_kept = 0
         self.left_currents: dict[int, tuple] = {}   # fixed lag: layer states marginalised, (estimate, covariance)
@@ -510,6 +512,7 @@ class Navigator:
                 dvl_t = self._dvl_valid_t(t_k)
                 grp = adcp_stream.groups(lay, a.t[sl], a.data[sl, 2], a.data[sl, 3:6], a.data[sl, 6], dvl_t,
                                          self.adcp_taken)
+                self._forget_adcp_slots(t_prev, t_k)
         uses_current = v_m is not None or "water_track" in self.buffers or "adcp" in self.buffers
         if uses_current:
             new = []
@@ -558,6 +561,26 @@ class Navigator:
                 b.trim_before(t_k - self.lag_s - HISTORY_MARGIN_S)
             self.book = FactorBook()
             del self.pims[:-1]
+
+    def _forget_adcp_slots(self, t_prev: float, t_k: float) -> None:
+        """Bounded memory and cost: the ADCP thinning slots that no later ping can fall in.
+
+        A slot is one ping interval of time (:func:`auvgraph.graph.streams.adcp.groups`),
+        and the pings come in time order, so a slot first used more than the longest
+        interval before this keyframe's rows is over; the set is searched at every
+        keyframe with ADCP rows (bluewater-1h held 494 after 1600 s, and kept growing)."""
+        taken, first_used = self.adcp_taken, self._adcp_slot_t
+        if len(taken) != len(first_used):
+            for slot in taken.difference(first_used):
+                first_used[slot] = t_k
+        if t_k - self._adcp_forget_t < 60.0:
+            return
+        self._adcp_forget_t = t_k
+        cfg = self.config
+        horizon = t_prev - 2.0 * max(cfg.adcp_ping_interval_s, cfg.adcp_ping_interval_locked_s) - 1.0
+        for slot in [slot for slot, t in first_used.items() if t < horizon]:
+            del first_used[slot]
+            taken.discard(slot)
 
     # ---- stream pieces ----------------------------------------------------------------
     def _imu_interval(self, lay: Layout, k: int) -> None:

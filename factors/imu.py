@@ -246,16 +246,21 @@ def _first_within(cols: np.ndarray, held: np.ndarray, threshold: float, start: i
     return stop
 
 
+_MEDIAN_FILTER_MIN = 4096   # samples from which the running median filter is used
+
+
 def _running_median(col: np.ndarray, windows: np.ndarray, half: int) -> np.ndarray:
     """Median of each centred window (``windows``: the padded column's sliding windows).
 
     A median is one element of its window, so SciPy's running median filter (whose
     ``mirror``/``nearest`` edges are NumPy's ``reflect``/``edge`` padding) gives the
-    same numbers as a partition of every window, about 50× faster at 100 Hz; a
-    column with non-finite samples, whose order a partition defines, takes the partition.
+    same numbers as a partition of every window, about 50× faster at 100 Hz. Short
+    records (the navigator's window of a keyframe) and a column with non-finite
+    samples, whose order a partition defines, take the partition; so does the
+    online path, which then never imports ``scipy.ndimage`` (about 1 s) mid-mission.
     """
     n = len(col)
-    if np.all(np.isfinite(col)):
+    if n >= _MEDIAN_FILTER_MIN and np.all(np.isfinite(col)):
         from scipy.ndimage import median_filter  # imported here: the solving path starts faster
 
         return median_filter(col, size=2 * half + 1, mode="mirror" if n > half else "nearest")
@@ -347,9 +352,11 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
         # the threshold is n_sigmas · max(s_i, min_scale) ≥ floor: a deviation within the floor
         # is accepted whatever s_i, so the scale is needed (and computed, exactly) only beyond it
         beyond = np.flatnonzero(~(deviation <= floor))
+        if beyond.size > n // 2:     # most of the samples: whole chunks, no gathered copy of their windows
+            beyond = np.arange(n)
         for start in range(0, beyond.size, chunk):
             idx = beyond[start:start + chunk]
-            w = windows[idx]
+            w = windows[idx] if beyond.size < n else windows[start:start + chunk]
             scale = to_sigma * np.partition(np.abs(w - med[idx, None]), rank, axis=1)[:, rank]
             flagged[idx, axis] = deviation[idx] > n_sigmas * np.maximum(scale, min_scale)
     rejected = flagged.any(axis=1)

@@ -163,7 +163,7 @@ def _hampel_reference(a, window, n_sigmas, min_scale, scale_quantile):
     return flagged, medians
 
 
-@pytest.mark.parametrize("n", [3, 20, 21, 2000])
+@pytest.mark.parametrize("n", [3, 20, 21, 2000, 5000])    # 5000: the running median filter's path
 def test_hampel_gate_equals_a_scale_computed_at_every_sample(n):
     """The gate computes the scale only where the deviation exceeds the floor; the flags (and
     the median fill) are those of the scale at every sample, with ties and spikes."""

@@ -336,13 +336,11 @@ class _Smoother:
                 else gtsam.ISAM2(self.params))
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict,
-               track: bool = True, weights: list | None = None, root: set | None = None) -> None:
+               track: bool = True, weights: list | None = None) -> None:
         """One engine update; ``track`` False: no re-weighting (a restart of the engine).
 
         ``weights``: the robust weight of each factor of ``graph`` at the prediction
-        (:func:`_screen`); those that entered down-weighted are re-weighted later.
-        ``root``: keys to order last (the restart's: see :meth:`_recent`), instead of
-        the update's own and the recent layers."""
+        (:func:`_screen`); those that entered down-weighted are re-weighted later."""
         if self.kind == "gtsam":
             self.engine.update(graph, values, stamps)
             self.last_result = self.engine.getISAM2Result()
@@ -351,7 +349,7 @@ class _Smoother:
             remove, clones = self._reweighed() if track and self.reweigh_passes else ([], [])
             for clone in clones:
                 graph.add(clone[0])
-            params = self._ordering(graph, stamps) if root is None else _constrained_last(root)
+            params = self._ordering(graph, stamps)
             if remove:
                 params.removeFactorIndices = remove
             self.last_result = self.engine.update(graph, values, params)
@@ -407,20 +405,6 @@ class _Smoother:
                 groups.insert2(key, 1)
         params.constrainedKeys = groups
         return params
-
-    def _recent(self, kept: set, last_touch: dict, t_k: float) -> set:
-        """The kept variables touched in the last ``root_layers_s`` seconds (and the layers in use).
-
-        A restart is one batch update, ordered by COLAMD alone: the newest keyframe's
-        variables, the layers in use, T and the calibration, which the next updates
-        touch, would lie deep in the new tree, and the two updates after each handover
-        re-eliminated most of the window (bluewater-1h, 30 s lag: 12-17 ms CPU under
-        load, the largest keyframe costs after the handovers themselves). Ordered last
-        they are the new tree's root, as in an ordinary update (:meth:`_ordering`)."""
-        t_root = t_k - max(self.root_layers_s, 0.0)
-        recent = {key for key in kept if last_touch.get(key, -np.inf) >= t_root}
-        recent.update(key for key, t in self.layer_touch.items() if key in kept and t >= t_root)
-        return recent
 
     def due(self, t_k: float) -> bool:
         """Handover: has the engine's window grown to lag + period?"""
@@ -484,7 +468,7 @@ class _Smoother:
         self.engine = None
         self.engine = gtsam.ISAM2(self.params)
         self.accepted = gtsam.NonlinearFactorGraph()
-        self.update(graph, _subset(estimate, kept), {}, track=False, root=self._recent(kept, last_touch, t_k) & set(graph.keyVector()))
+        self.update(graph, _subset(estimate, kept), {}, track=False)
         # the factors still being re-weighted keep their passes under their new indices
         index = self.last_result.getNewFactorsIndices()
         self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
@@ -560,17 +544,6 @@ def marginal_covariances(graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values,
             dim = theta.atVector(key).size if theta.exists(key) else 3
             out[key] = np.full((dim, dim), np.nan)
         return out
-
-
-def _constrained_last(keys: set) -> gtsam.ISAM2UpdateParams:
-    """Update parameters that order ``keys`` last (the root of the Bayes tree), the rest by COLAMD."""
-    params = gtsam.ISAM2UpdateParams()
-    if keys:
-        groups = gtsam.KeyGroupMap()
-        for key in keys:
-            groups.insert2(key, 1)
-        params.constrainedKeys = groups
-    return params
 
 
 def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:

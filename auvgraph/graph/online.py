@@ -422,7 +422,10 @@ class _Smoother:
         boundary variables are the exact marginal prior at that linearisation point
         (LinearContainerFactor). The new engine gets that prior, every factor among
         the kept variables, and the current estimate: the estimate is unchanged,
-        the window (and memory) shrinks back to ``lag``.
+        the window (and memory) shrinks back to ``lag``. The current-layer states it
+        drops go to ``left_currents`` with their marginal covariance in the window,
+        all from one elimination (:func:`marginal_covariances`); then the old engine
+        is freed and the heap's free pages handed back (:func:`release_freed_memory`).
         """
         t_keep = t_k - self.lag_s
         estimate = self.engine.calculateBestEstimate()  # the wildfire leaves old states stale

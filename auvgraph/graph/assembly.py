@@ -169,6 +169,8 @@ class GraphProblem:
     common_of_keyframe: np.ndarray | None = None  # (K,) block of the depth-uniform current T (None: no T)
     report_keys: dict = field(default_factory=dict)  # layer state -> key of its reported current Q (with T)
     calibration_key: int | None = None    # A(0), the model calibration state (None: the model as identified)
+    dvl_factor_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # graph index of each DVL factor
+    dvl_factor_row: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))    # its dvl.csv row
 
     @property
     def n_keyframes(self) -> int:
@@ -457,7 +459,13 @@ def build_graph(mission, model, config: GraphConfig, *,
     computed from ``model`` and ``controls.csv``.
     ``checks`` are the fault checks' thresholds; ``dvl_exclude`` (bool per
     ``dvl.csv`` row) marks bottom-track pings already rejected (the false-lock
-    pre-pass of :mod:`auvgraph.graph.smoother`), reported by ``dvl_exclude_reports``.
+    pre-pass of :mod:`auvgraph.graph.smoother`), reported by ``dvl_exclude_reports``:
+    they get no factor and are not seen by the model check, the initial velocity or
+    the ADCP thinning, but their keyframes stay (keyframes are placed at every usable
+    ping, so the graph built with and without ``dvl_exclude`` has the same keyframes
+    and the pre-pass solution, computed on the graph without the exclusion, maps key
+    by key). Each DVL factor's graph index and ``dvl.csv`` row are kept in
+    ``GraphProblem.dvl_factor_index`` / ``dvl_factor_row``.
     Raises InsufficientDataError when the data cannot support a solution.
     """
     _require(mission, "imu", "the graph needs the IMU to connect keyframes")
@@ -488,9 +496,11 @@ def build_graph(mission, model, config: GraphConfig, *,
                      for t0, t1 in _runs(g.t, deep, 5.0)]
         gps_rows = np.flatnonzero(in_span & ~deep)
     dvl_rows = np.zeros(0, int)
+    anchor_rows = np.zeros(0, int)   # keyframes at every usable ping, an excluded one too
     if _has_rows(mission, "dvl"):
         d = mission.dvl
         usable = (d.t >= t_start) & (d.t <= t_end) & dvl_stream.usable(d["valid"], d.as_array("vx", "vy", "vz"))
+        anchor_rows = np.flatnonzero(usable)
         if dvl_exclude is not None:
             usable &= ~np.asarray(dvl_exclude, bool)
             rejected.extend(dvl_exclude_reports or [])
@@ -504,7 +514,7 @@ def build_graph(mission, model, config: GraphConfig, *,
             f"mission {mission.name!r} has no GPS fix during the IMU span; velocity alone "
             "(DVL) leaves the horizontal position unanchored")
 
-    anchor_t = np.concatenate([mission.gps.t[gps_rows], mission.dvl.t[dvl_rows] if dvl_rows.size else []])
+    anchor_t = np.concatenate([mission.gps.t[gps_rows], mission.dvl.t[anchor_rows] if anchor_rows.size else []])
     t_kf = keyframe_times(t_start, t_end, config.keyframe_rate_hz, anchor_t)
     K = len(t_kf)
     R_kf = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], t_kf)
@@ -642,13 +652,14 @@ def build_graph(mission, model, config: GraphConfig, *,
     depth_stream.emit(book, layout, depth_t[rows], depth[rows], depth_rate(depth_t, depth)[rows])
     if gps_rows.size:
         gps_stream.emit(book, layout, g.t[gps_rows], g["north"][gps_rows], g["east"][gps_rows], g["sigma"][gps_rows])
+    dvl_index = np.zeros(0, np.int64)
     if _has_rows(mission, "dvl"):
         d = mission.dvl
         invalid = (d.t >= t_start) & (d.t <= t_end) & (d["valid"] <= 0.5)
         if invalid.any() and dvl_rows.size:
             notes.append(f"DVL bottom track: {int(invalid.sum())} pings flagged invalid (no lock) not used")
         if dvl_rows.size:
-            dvl_stream.emit(book, layout, d.t[dvl_rows], d.as_array("vx", "vy", "vz")[dvl_rows])
+            dvl_index = dvl_stream.emit(book, layout, d.t[dvl_rows], d.as_array("vx", "vy", "vz")[dvl_rows])
 
     # ---- model velocity ---------------------------------------------------------
     if has_model:
@@ -686,7 +697,8 @@ def build_graph(mission, model, config: GraphConfig, *,
         factor_step=np.asarray(book.steps, dtype=np.int64), key_step=key_step, rejected=rejected,
         imu_outliers_t=imu_t[imu_rej], notes=notes, config=config, has_model=has_model,
         imu_pims=pims, c_surface=c_surface, model_check=check,
-        common_of_keyframe=layout.common_of_kf, report_keys=report_keys, calibration_key=layout.calibration_key)
+        common_of_keyframe=layout.common_of_kf, report_keys=report_keys, calibration_key=layout.calibration_key,
+        dvl_factor_index=dvl_index, dvl_factor_row=np.asarray(dvl_rows, dtype=np.int64)[:len(dvl_index)])
 
 
 def emit_start_priors(book: FactorBook, layout: Layout) -> None:

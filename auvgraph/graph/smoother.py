@@ -16,6 +16,7 @@ keyframe time.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -30,7 +31,8 @@ from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
 from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
-from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Mission, Table
+from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
+from factors import anchors, current_layers
 from factors.keys import C, T, V, W, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
@@ -46,9 +48,14 @@ def solve(mission, model, options, checks: FaultChecks = FaultChecks()) -> Resul
     order (causal checks, ``causal.csv`` the onboard estimate); its smoothed solution
     is this batch solve on every row (full iSAM2) or the fixed-lag window estimates.
 
-    Valid DVL bottom-track pings first pass the false-lock test
-    (:func:`dvl_false_lock_gate`); the rejected ones stay out of the graph and are
-    reported. Raises InsufficientDataError when the data cannot determine a solution.
+    Batch: the graph is built once with every usable DVL ping
+    (:func:`build_and_gate`); the false-lock pre-pass is a sub-graph of it (its
+    factors less the DVL ones, :func:`false_lock_prepass`); the rejected pings stay
+    out of the solve and are reported. The solve starts from the built initial
+    values, not from the pre-pass solution (:func:`start_values`, measured in
+    docs/design.md: it saved no iteration on bluewater-1h or a survey day and moved
+    the results by up to the solver's stopping tolerance, 1.5 cm on tamar-m4).
+    Raises InsufficientDataError when the data cannot determine a solution.
     """
     config = GraphConfig.from_mission(mission, options, model)
     if options is not None and getattr(options, "online", False):
@@ -57,39 +64,210 @@ def solve(mission, model, options, checks: FaultChecks = FaultChecks()) -> Resul
 
         return run_mission(mission, model, options, checks=checks, lag_s=getattr(options, "fixed_lag_s", None),
                            config=config)[1]
-    exclude, reports = dvl_false_lock_gate(mission, model, config, checks)
-    problem = build_graph(mission, model, config, checks=checks, dvl_exclude=exclude,
-                          dvl_exclude_reports=reports)
+    problem, _ = build_and_gate(mission, model, config, checks)
     return solve_problem(mission, problem, options)
+
+
+@dataclass
+class PrePass:
+    """The DVL false-lock pre-pass on the one graph (:func:`false_lock_prepass`).
+
+    ``exclude``: bool per ``dvl.csv`` row, rejected (None: nothing was tested);
+    ``reports``: the ``rejected`` records; ``values``: the pre-pass solution (the
+    keys of its windows' sub-graphs; None when it was not solved); ``factors``: the
+    size of those sub-graphs together; ``windows``: their (first, last) keyframes;
+    ``iterations``: Gauss–Newton's, summed over the windows; ``rebuilt``: the graph
+    was built again without the rejected pings (:func:`build_and_gate`)."""
+
+    exclude: np.ndarray | None = None
+    reports: list = dataclasses.field(default_factory=list)
+    values: gtsam.Values | None = None
+    factors: int = 0
+    windows: list = dataclasses.field(default_factory=list)
+    iterations: int = 0
+    rebuilt: bool = False
+
+
+def build_and_gate(mission, model, config: GraphConfig, checks: FaultChecks = FaultChecks()
+                   ) -> tuple[GraphProblem, PrePass]:
+    """One graph, built once, and its false-lock pre-pass (issue 18).
+
+    The graph is built with every usable DVL ping; :func:`false_lock_prepass` solves
+    its sub-graph without the DVL factors and judges the pings. Where nothing is
+    rejected (nearly every mission) that graph is the one solved: it is the graph
+    the two builds gave before. Where the gate rejects pings, the graph is built
+    once more with ``dvl_exclude``: the rejected pings were seen by what the build
+    derives from the pings in use (the model check, which measures the model error
+    against the bottom track; the ADCP thinning on the lock times; the initial
+    velocity), and a false lock there is not harmless (a run half false, half true
+    in one depth band reads as model error and inflates the model's σ). The
+    keyframes stay at every usable ping (a rejected ping's keyframe is a keyframe
+    without a DVL factor), so the pre-pass solution maps onto the rebuilt graph key
+    by key. Returns (the problem to solve, the pre-pass)."""
+    problem = build_graph(mission, model, config, checks=checks)
+    gate = false_lock_prepass(mission, problem, checks)
+    if gate.exclude is not None and gate.exclude.any():
+        problem = build_graph(mission, model, config, checks=checks, dvl_exclude=gate.exclude,
+                              dvl_exclude_reports=gate.reports)
+        gate.rebuilt = True
+    return problem, gate
 
 
 def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks = FaultChecks()
                         ) -> tuple[np.ndarray | None, list[dict]]:
-    """Reject DVL pings that are valid = 1 but read the water, not the ground (a false lock).
-
-    Pre-pass: the same graph without the DVL factors is solved (batch) up to the last
-    ping judged; it gives, at each ping, the predicted ground velocity V̂ and the
-    current Ĉ of its layer with their marginal covariances, the vehicle's positions
-    and depths. Every valid ping goes, with those, its water-track ping (if any) and
-    its altitude, to the rule of :mod:`auvgraph.graph.false_lock` (velocity,
-    altitude and persistence evidence per segment of pings, rejected above
-    ``checks.dvl_gate_likelihood_ratio``). The pings judged are the first
-    ``checks.dvl_gate_window_s`` of each segment: a false lock starts where the beams
-    first report valid or jump to another target; a segment that begins as a true
-    lock is then carried by the DVL factors' robust kernel, and a long survey under
-    bottom lock costs little.
-
-    Returns (bool per dvl.csv row: rejected; None when nothing was tested) and the
-    ``rejected`` records, one per rejected segment with its evidence. The online
-    navigator applies the same rule causally (its own prediction, the data so far).
-    """
+    """(bool per ``dvl.csv`` row: rejected, or None; the ``rejected`` records): the graph
+    built with every usable ping and :func:`false_lock_prepass` on it (the studies'
+    and tests' entry point; :func:`solve` keeps the graph and the pre-pass solution)."""
     if checks.dvl_gate_chi2 is None or not mission.has("dvl") or len(mission.dvl) == 0:
         return None, []
+    gate = false_lock_prepass(mission, build_graph(mission, model, config, checks=checks), checks)
+    return gate.exclude, gate.reports
+
+
+#: Surface GPS fixes closer than this (s) belong to one surface run (a pre-pass window starts at a run).
+GPS_RUN_GAP_S = 60.0
+#: Factor types that are a prior on one long-lived variable (a bias, a layer state, the calibration):
+#: a pre-pass window that uses such a variable from before its start keeps its prior.
+_BOUNDARY_PRIORS = ("current_prior", "model_calibration_prior", "bias_prior", "common_current_prior")
+
+
+def prepass_windows(problem: GraphProblem, t_first: np.ndarray, t_last: np.ndarray) -> list[tuple[int, int]]:
+    """(k0, k1) keyframe windows of the pre-pass, one per tested segment (its first and
+    last tested ping times), overlapping ones merged.
+
+    A window runs from the start of the last surface GPS run before the segment
+    (fixes less than :data:`GPS_RUN_GAP_S` apart; the mission's start for the first
+    run) to the keyframe 1 s after the segment's last tested ping. A single descent
+    therefore has one window from the first keyframe, the span the pre-pass always
+    had; a survey day has one per dive, so the pre-pass grows with the number of
+    dives, not with the square of the day (each window's solve is one dive's)."""
+    t_kf = problem.t_kf
+    gps_t = np.sort(problem.factor_time[np.asarray(problem.factor_type) == "gps"])
+    starts = gps_t[np.concatenate([[0], np.flatnonzero(np.diff(gps_t) > GPS_RUN_GAP_S) + 1])] if gps_t.size \
+        else np.zeros(0)
+    out: list[list[int]] = []
+    for a, b in sorted(zip(np.asarray(t_first, float).tolist(), np.asarray(t_last, float).tolist())):
+        j = int(np.searchsorted(starts, a, side="right")) - 1
+        k0 = 0 if j <= 0 else max(int(np.searchsorted(t_kf, starts[j], side="right")) - 1, 0)
+        k1 = int(np.searchsorted(t_kf, b + 1.0, side="right")) - 1
+        if k1 < k0 + 1:
+            continue
+        if out and k0 <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], k1)
+        else:
+            out.append([k0, k1])
+    return [(a, b) for a, b in out]
+
+
+def prepass_factors(problem: GraphProblem, k1: int, k0: int = 0) -> np.ndarray:
+    """Graph indices of the pre-pass sub-graph of keyframes ``k0``..``k1``: every factor of
+    ``problem`` but the DVL ones whose step (the keyframe from which all its variables
+    exist) lies in the window; from a window that starts later than the first
+    keyframe, also not those that touch a keyframe's pose or velocity before ``k0``."""
+    step = np.asarray(problem.factor_step)
+    keep = (step <= int(k1)) & (step >= int(k0))
+    keep[np.asarray(problem.dvl_factor_index, dtype=np.int64)] = False
+    idx = np.flatnonzero(keep)
+    if k0 > 0:
+        ks = problem.key_step
+        graph = problem.graph
+        per_keyframe = {ord("x"), ord("v"), ord("w")}
+        early = lambda key: ks.get(key, 0) < k0 and gtsam.Symbol(key).chr() in per_keyframe  # noqa: E731
+        idx = np.array([i for i in idx.tolist() if not any(early(key) for key in graph.at(i).keys())],
+                       dtype=np.int64)
+    return idx
+
+
+def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
+                    ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The pre-pass sub-graph of keyframes ``k0``..``k1`` (:func:`prepass_factors`) and its
+    initial values (the built ones).
+
+    A window from a later keyframe (``k0`` > 0) starts as a mission does: weak start
+    priors on X(k0), V(k0) (:func:`~auvgraph.graph.assembly.emit_start_priors`), and
+    each long-lived variable from before it (bias, layer state, T block, calibration)
+    keeps its own prior or, where it has none of its own (a bias or T block linked to
+    the previous one), the first one's (the sensor's specification; T starting
+    afresh). The window's initial positions are shifted to pass through its first
+    GPS fix (``mission``), as the built ones pass through the mission's first."""
+    graph = gtsam.NonlinearFactorGraph()
+    for i in prepass_factors(problem, k1, k0).tolist():
+        graph.add(problem.graph.at(i))
+    used = np.unique(np.asarray(graph.keyVector(), dtype=np.uint64))
+    values = problem.initial.extract(used.tolist())   # the window's keys only (a copy of the day's is O(day))
+    if k0 <= 0:
+        return graph, values
+    types = np.asarray(problem.factor_type)
+    priors = {}
+    for i in np.flatnonzero(np.isin(types, _BOUNDARY_PRIORS)).tolist():
+        f = problem.graph.at(i)
+        keys = f.keys()
+        if len(keys) == 1:
+            priors[int(keys[0])] = f
+    first_bias = next((f for k, f in priors.items() if gtsam.Symbol(k).chr() == ord("b")), None)
+    cfg = problem.config
+    for key in used.tolist():
+        if problem.key_step.get(int(key), 0) >= k0:
+            continue
+        kind = chr(gtsam.Symbol(int(key)).chr())
+        if int(key) in priors:
+            graph.add(priors[int(key)])
+        elif kind == "b" and first_bias is not None:
+            graph.add(gtsam.PriorFactorConstantBias(int(key), gtsam.imuBias.ConstantBias(), first_bias.noiseModel()))
+        elif kind == "t" and cfg is not None:
+            rate = cfg.common_current_rate_sigma
+            graph.add(current_layers.common_current_start_factor(int(key), cfg.common_current_start_sigma,
+                                                                 [rate, rate, 1e-2 * rate]))
+    if mission is not None and mission.has("gps"):
+        g = mission.gps
+        inside = np.flatnonzero((g.t >= problem.t_kf[k0]) & (g.t <= problem.t_kf[k1]))
+        fix = [i for i in inside.tolist() if np.isfinite(g["north"][i]) and np.isfinite(g["east"][i])]
+        if fix:
+            i = fix[0]
+            k, _ = nearest_keyframe(problem.t_kf, np.array([g.t[i]]))
+            off = np.array([g["north"][i], g["east"][i], 0.0]) - values.atPose3(X(int(k[0]))).translation()
+            off[2] = 0.0
+            for kk in range(k0, k1 + 1):
+                if values.exists(X(kk)):
+                    P = values.atPose3(X(kk))
+                    values.update(X(kk), gtsam.Pose3(P.rotation(), P.translation() + off))
+    # the weak start priors of emit_start_priors (1 km, 5 m/s), on the window's first keyframe
+    graph.add(anchors.position_prior_factor(X(k0), values.atPose3(X(k0)).translation(), np.full(3, 1e3)))
+    graph.add(gtsam.PriorFactorVector(V(k0), values.atVector(V(k0)), gtsam.noiseModel.Isotropic.Sigma(3, 5.0)))
+    return graph, values
+
+
+def false_lock_prepass(mission, problem: GraphProblem, checks: FaultChecks = FaultChecks()) -> PrePass:
+    """Reject DVL pings that are valid = 1 but read the water, not the ground (a false lock).
+
+    Pre-pass: the sub-graph of ``problem`` (built with every usable ping) without the
+    DVL factors is solved (batch) over each window of :func:`prepass_windows` (from
+    the surface GPS run before a tested segment to the keyframe after its last ping
+    judged; one window from the first keyframe on a single descent). It gives, at
+    each ping, the predicted ground velocity V̂ and the current Ĉ of its layer with
+    their marginal covariances, the vehicle's positions and depths. Every valid ping
+    of the windows goes, with those, its water-track ping (if any) and its altitude,
+    to the rule of :mod:`auvgraph.graph.false_lock` (velocity, altitude and
+    persistence evidence per segment of pings, rejected above
+    ``checks.dvl_gate_likelihood_ratio``); the seabed bounds are the vehicle's depths
+    in the windows. The pings judged are the first ``checks.dvl_gate_window_s`` of
+    each segment: a false lock starts where the beams first report valid or jump to
+    another target; a segment that begins as a true lock is then carried by the DVL
+    factors' robust kernel, and a long survey under bottom lock costs little.
+
+    Returns a :class:`PrePass`: (bool per dvl.csv row: rejected; None when nothing
+    was tested), the ``rejected`` records, one per rejected segment with its
+    evidence, and the pre-pass solution. The online navigator applies the same rule
+    causally (its own prediction, the data so far).
+    """
+    if checks.dvl_gate_chi2 is None or not mission.has("dvl") or len(mission.dvl) == 0:
+        return PrePass()
+    config = problem.config
     d = mission.dvl
     vb_all = d.as_array("vx", "vy", "vz")
     rows = np.flatnonzero(dvl_stream.usable(d["valid"], vb_all))
     if rows.size == 0:
-        return None, []
+        return PrePass()
     att = mission.attitude
     R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[rows])
     v_ned = np.einsum("kij,kj->ki", R, vb_all[rows])
@@ -99,69 +277,102 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
     seg = false_lock.segments(d.t[rows], bottom, v_ned, checks, np.hypot(checks.dvl_gate_altitude_sigma_m,
                                                                           bottom_sigma))
     tested = dvl_stream.segment_onsets(d.t[rows], seg, checks.dvl_gate_window_s)
-    t_end = float(d.t[rows[tested][-1]]) + 1.0
-    without = Mission(mission.manifest,
-                      {k: (v.select(v.t <= t_end) if "t" in v and k != "current_truth" else v)
-                       for k, v in mission.streams.items() if k != "dvl"}, mission.root)
-    try:
-        prior = build_graph(without, model, config, checks=dataclasses.replace(checks, dvl_gate_chi2=None))
-    except InsufficientDataError:
-        return None, []   # no prediction without the DVL (no GPS): nothing to test against
-    span = (d.t[rows] >= prior.t_kf[0]) & (d.t[rows] <= prior.t_kf[-1])
+    t_all = d.t[rows]
+    labels, first = np.unique(seg[tested], return_index=True)
+    last = np.array([t_all[tested][seg[tested] == s][-1] for s in labels])   # a few segments
+    windows = prepass_windows(problem, t_all[tested][first], last)
+    t_kf = problem.t_kf
+    span = np.zeros(len(rows), bool)
+    for k0, k1 in windows:
+        span |= (t_all >= t_kf[k0]) & (t_all <= t_kf[k1])
     if not (span & tested).any():
-        return None, []
+        return PrePass()
     rows, R, v_ned, bottom, tested = rows[span], R[span], v_ned[span], bottom[span], tested[span]
-    bottom_sigma = bottom_sigma[span]
-    # The prediction only has to be good to a fraction of its own sigma: a looser stop.
-    pre = _optimise(mission, prior, step_tol=0.1)
-    values = pre.values
-    tree = pre.tree if pre.tree is not None else batch_solver.bayes_tree(prior.graph, values)
+    bottom_sigma, seg = bottom_sigma[span], seg[span]
     t = d.t[rows]
-    k_of, shift = nearest_keyframe(prior.t_kf, t)
+    k_of, shift = nearest_keyframe(t_kf, t)
     n = len(rows)
     v_hat, c_hat = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     P_v, P_c = np.full((n, 3, 3), np.nan), np.full((n, 3, 3), np.nan)
-    keys, where = np.unique(k_of[tested], return_inverse=True)
-    states = prior.layer_state_of_keyframe[keys]
+    spread = np.zeros(n)
+    # no current state (no model, no water track, no ADCP): the current is unknown (the broad σ)
+    broad = checks.dvl_gate_current_broad * (problem.model_check.envelope if problem.model_check is not None
+                                             else verdict.speed_envelope(mission))
+    sig = dvl_stream.sigma(config, vb_all[rows], shift)
+    R_kf = problem.R_nb[k_of]
+    model_cov = np.full((n, 3, 3), np.nan)
+    if problem.has_model:
+        rms = np.asarray(config.model_velocity_rms, dtype=float)
+        model_cov = np.einsum("kij,j,klj->kil", R_kf, rms ** 2, R_kf)
+    position = np.full((len(t_kf), 3), np.nan)
+    bounds = []
+    solution = gtsam.Values()
+    n_factors = iterations = 0
+    for k0, k1 in windows:
+        graph, initial = prepass_problem(problem, k1, k0, mission)
+        # The prediction only has to be good to a fraction of its own sigma: a looser stop.
+        pre = _optimise(mission, graph, initial, step_tol=0.1)
+        n_factors, iterations = n_factors + int(graph.size()), iterations + int(pre.iterations)
+        values = pre.values
+        tree = pre.tree if pre.tree is not None else batch_solver.bayes_tree(graph, values)
+        here = (k_of >= k0) & (k_of <= k1)
+        _predict(problem, values, tree, k_of, here & tested, seg, broad, v_hat, P_v, c_hat, P_c, spread,
+                 model_cov)
+        position[k0:k1 + 1] = _states(values, k1 + 1, k0)[0]
+        bounds.append(dvl_stream.seabed_bounds(mission, position[k0:k1 + 1], t_kf[k0:k1 + 1], checks))
+        del tree, graph
+        # keys of an earlier window keep its estimate (it had the data before)
+        fresh = np.setdiff1d(np.asarray(values.keys(), dtype=np.uint64), np.asarray(solution.keys(), dtype=np.uint64))
+        solution.insert(values.extract(fresh.tolist()))
+    water, water_cov = dvl_stream.water_at(mission, t, R, config)
+    pings = false_lock.Pings(
+        t=t, velocity=v_ned, velocity_cov=np.einsum("kij,kj,klj->kil", R, sig ** 2, R), bottom=bottom,
+        position=position[k_of, :2], water=water, water_cov=water_cov, v_hat=v_hat, v_cov=P_v, c_hat=c_hat,
+        c_cov=P_c, model_cov=model_cov, current_spread=spread, tested=tested, bottom_sigma=bottom_sigma)
+    judged = false_lock.judge(pings, _joined_bounds(bounds), checks, broad)
+    exclude = np.zeros(len(d), bool)
+    exclude[rows[judged.rejected]] = True
+    return PrePass(exclude=exclude, reports=false_lock.reports(judged, "the smoother's prediction without DVL",
+                                                               checks.dvl_gate_likelihood_ratio),
+                   values=solution, factors=n_factors, windows=list(windows), iterations=iterations)
+
+
+def _predict(problem: GraphProblem, values: gtsam.Values, tree, k_of: np.ndarray, sel: np.ndarray, seg: np.ndarray,
+             broad: float, v_hat, P_v, c_hat, P_c, spread, model_cov) -> None:
+    """The pre-pass prediction at the pings ``sel`` of one window (filled in place): V̂ and
+    Ĉ (C + V − W with T) with their marginals, the layers' spread about Ĉ, and per
+    segment the joint marginal of the water-relative velocity V̂ − Ĉ (``model_cov``)."""
+    if not sel.any():
+        return
+    keys, where = np.unique(k_of[sel], return_inverse=True)
+    states = problem.layer_state_of_keyframe[keys]
     has_c = np.array([s >= 0 and values.exists(C(int(s))) for s in states], bool)
-    P_v[tested] = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
-    v_hat[tested] = np.array([values.atVector(V(int(k))) for k in keys])[where]
+    P_v[sel] = batch_solver.vector_covariances(tree, [V(int(k)) for k in keys])[where]
+    v_hat[sel] = np.array([values.atVector(V(int(k))) for k in keys])[where]
     c_k = np.zeros((len(keys), 3))
     c_k[has_c] = [values.atVector(C(int(s))) for s in states[has_c]]
     Pc_k = np.full((len(keys), 3, 3), np.nan)
     if has_c.any():
         Pc_k[has_c] = batch_solver.vector_covariances(tree, [C(int(s)) for s in states[has_c]])
     # the spread of the layers' currents about this one (the depth-uniform part T cancels)
-    layer_c = np.array([values.atVector(C(int(s)))[:2] for s in prior.layer_states]).reshape(-1, 2)
-    spread = np.zeros(n)
+    layer_c = np.array([values.atVector(C(int(s)))[:2] for s in problem.layer_states
+                        if values.exists(C(int(s)))]).reshape(-1, 2)
     if len(layer_c):
-        spread[tested] = np.sqrt(np.mean(np.sum((layer_c[None, :, :] - c_k[where][:, None, :2]) ** 2, axis=2),
-                                         axis=1))
-    split = prior.common_of_keyframe is not None
+        spread[sel] = np.sqrt(np.mean(np.sum((layer_c[None, :, :] - c_k[where][:, None, :2]) ** 2, axis=2), axis=1))
+    split = problem.common_of_keyframe is not None
     if split:   # with the depth-uniform current T the current at the vehicle is C + T = C + V − W
         for i in np.flatnonzero(has_c):
             k = int(keys[i])
             c_k[i] += values.atVector(V(k)) - values.atVector(W(k))
-    # no current state (no model, no water track, no ADCP): the current is unknown (the broad σ)
-    broad = checks.dvl_gate_current_broad * (prior.model_check.envelope if prior.model_check is not None
-                                             else verdict.speed_envelope(mission))
     Pc_k[~has_c] = np.eye(3) * broad ** 2
-    c_hat[tested], P_c[tested] = c_k[where], Pc_k[where]
-    position, _ = _states(values, prior.n_keyframes)
-    sig = dvl_stream.sigma(config, vb_all[rows], shift)
-    R_kf = prior.R_nb[k_of]
-    model_cov = np.full((n, 3, 3), np.nan)
-    if prior.has_model:
-        rms = np.asarray(prior.config.model_velocity_rms, dtype=float)
-        model_cov = np.einsum("kij,j,klj->kil", R_kf, rms ** 2, R_kf)
+    c_hat[sel], P_c[sel] = c_k[where], Pc_k[where]
     # the prediction's own uncertainty about the water-relative velocity V̂ − Ĉ (joint
     # marginal; the rule uses one shared value per segment: taken at its middle ping)
     # (and, with T, of the current C + V − W: joint marginals are costly, so one per segment)
-    seg = seg[span]
-    for label in np.unique(seg[tested]):
-        members = np.flatnonzero((seg == label) & tested)
+    for label in np.unique(seg[sel]):
+        members = np.flatnonzero((seg == label) & sel)
         i = members[members.size // 2]
-        k_i, s_i = int(k_of[i]), int(prior.layer_state_of_keyframe[k_of[i]])
+        k_i, s_i = int(k_of[i]), int(problem.layer_state_of_keyframe[k_of[i]])
         if s_i >= 0 and values.exists(C(s_i)):
             vel = W(k_i) if split else V(k_i)   # the water-relative velocity is vel − C
             rel = _combination_covariance(tree, [vel, C(s_i)], [1.0, -1.0])
@@ -171,17 +382,16 @@ def dvl_false_lock_gate(mission, model, config: GraphConfig, checks: FaultChecks
                 cur = _combination_covariance(tree, [V(k_i), W(k_i), C(s_i)], [1.0, -1.0, 1.0])
                 if np.all(np.isfinite(cur)):
                     P_c[members] = cur
-    water, water_cov = dvl_stream.water_at(mission, t, R, config)
-    pings = false_lock.Pings(
-        t=t, velocity=v_ned, velocity_cov=np.einsum("kij,kj,klj->kil", R, sig ** 2, R), bottom=bottom,
-        position=position[k_of, :2], water=water, water_cov=water_cov, v_hat=v_hat, v_cov=P_v, c_hat=c_hat,
-        c_cov=P_c, model_cov=model_cov, current_spread=spread, tested=tested, bottom_sigma=bottom_sigma)
-    bounds = dvl_stream.seabed_bounds(mission, position, prior.t_kf, checks)
-    judged = false_lock.judge(pings, bounds, checks, broad)
-    exclude = np.zeros(len(d), bool)
-    exclude[rows[judged.rejected]] = True
-    return exclude, false_lock.reports(judged, "the smoother's prediction without DVL",
-                                       checks.dvl_gate_likelihood_ratio)
+
+
+def _joined_bounds(bounds: list) -> false_lock.SeabedBounds:
+    """One :class:`~auvgraph.graph.false_lock.SeabedBounds` of the windows' own."""
+    if len(bounds) == 1:
+        return bounds[0]
+    cat = lambda name: np.concatenate([getattr(b, name) for b in bounds])  # noqa: E731
+    return false_lock.SeabedBounds(position=cat("position"), depth=cat("depth"), invalid_t=cat("invalid_t"),
+                                   invalid_position=cat("invalid_position"), invalid_depth=cat("invalid_depth"),
+                                   max_range=bounds[0].max_range, min_range=bounds[0].min_range)
 
 
 def _combination_covariance(tree, keys, coefficients) -> np.ndarray:
@@ -194,10 +404,11 @@ def _combination_covariance(tree, keys, coefficients) -> np.ndarray:
     return A @ joint @ A.T
 
 
-def _optimise(mission, problem: GraphProblem, **solver_options) -> batch_solver.BatchSolution:
+def _optimise(mission, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
+              **solver_options) -> batch_solver.BatchSolution:
     """Batch solve (batch.solve_batch); an indeterminate system becomes InsufficientDataError."""
     try:
-        return batch_solver.solve_batch(problem.graph, problem.initial, **solver_options)
+        return batch_solver.solve_batch(graph, initial, **solver_options)
     except RuntimeError as exc:
         if "ndeterminant" not in str(exc) and "ndeterminate" not in str(exc):
             raise
@@ -214,15 +425,47 @@ def _variable_in(message: str) -> str:
     return f"variable {found.group(1)}" if found else "an unobserved state"
 
 
-def solve_problem(mission, problem: GraphProblem, options=None) -> Result:
-    """Solve an already built graph (batch, or online if ``options.online``) into a Result."""
+def solve_problem(mission, problem: GraphProblem, options=None, start: gtsam.Values | None = None) -> Result:
+    """Solve an already built graph (batch, or online if ``options.online``) into a Result.
+
+    ``start`` (batch): the initial values of the solve in place of ``problem.initial``
+    (:func:`start_values`: the false-lock pre-pass solution where it has one)."""
     if options is not None and getattr(options, "online", False):
         return _solve_online(mission, problem, options)
-    return _solve_batch(mission, problem)
+    return _solve_batch(mission, problem, start)
 
 
-def _solve_batch(mission, problem: GraphProblem) -> Result:
-    sol = _optimise(mission, problem)
+def start_values(problem: GraphProblem, gate: PrePass | None) -> gtsam.Values:
+    """The initial values of the solve: the pre-pass solution for the keys it holds, the
+    built initial values (the bounded dead reckoning) for the rest, their positions
+    shifted to continue from the last pre-pass keyframe before them (the dead
+    reckoning passes through the first GPS fix; the pre-pass has used the DVL-free
+    data since). The same optimum, reached from elsewhere: the result differs from
+    the solve from ``problem.initial`` by up to the stopping tolerance (2 cm steps).
+    Measured (docs/design.md): Gauss–Newton iterations on tamar-m1..m6 5/6/5/6/6/6 →
+    5/4/6/4/5/6, bluewater-500 7 → 6, bluewater-1h 7 → 7 (the pre-pass covers its
+    first 400 s only), the 2 h survey day 9 → 9; so :func:`solve` does not use it."""
+    if gate is None or gate.values is None or gate.values.size() == 0:
+        return problem.initial
+    start = gtsam.Values(problem.initial)
+    # the pre-pass keys the graph has (a rebuild without some pings may have fewer)
+    known = gate.values.extract(np.intersect1d(np.asarray(gate.values.keys(), dtype=np.uint64),
+                                               np.asarray(start.keys(), dtype=np.uint64)).tolist())
+    start.update(known)
+    K = problem.n_keyframes
+    for _, k1 in gate.windows:   # the keyframes from after a window to the next one
+        stop = min([k0 for k0, _ in gate.windows if k0 > k1], default=K)
+        if k1 + 1 >= stop or not known.exists(X(k1)):
+            continue
+        off = known.atPose3(X(k1)).translation() - problem.initial.atPose3(X(k1)).translation()
+        for k in range(k1 + 1, stop):
+            pose = problem.initial.atPose3(X(k))
+            start.update(X(k), gtsam.Pose3(pose.rotation(), pose.translation() + off))
+    return start
+
+
+def _solve_batch(mission, problem: GraphProblem, start: gtsam.Values | None = None) -> Result:
+    sol = _optimise(mission, problem.graph, problem.initial if start is None else start)
     values = sol.values
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
@@ -383,9 +626,10 @@ def _note_missing_sigmas(summary: dict, pos_cov: np.ndarray, cur_cov: np.ndarray
                                 f"at {n_pos} keyframes and {n_cur} layer states: sigmas there are NaN")
 
 
-def _states(values: gtsam.Values, K: int) -> tuple[np.ndarray, np.ndarray]:
-    position = np.array([values.atPose3(X(k)).translation() for k in range(K)])
-    velocity = np.array([values.atVector(V(k)) for k in range(K)])
+def _states(values: gtsam.Values, K: int, k0: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(position, velocity) (K − k0, 3) of keyframes k0..K−1."""
+    position = np.array([values.atPose3(X(k)).translation() for k in range(k0, K)])
+    velocity = np.array([values.atVector(V(k)) for k in range(k0, K)])
     return position, velocity
 
 

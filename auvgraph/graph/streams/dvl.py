@@ -39,10 +39,16 @@ def sigma(config, vb: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return np.hypot(config.dvl_sigma_body(vb), config.alignment_accel_mps2 * np.abs(shift)[:, None])
 
 
-def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
-    """DVL factors of the accepted pings ``t`` with body velocities ``vb`` (N,3)."""
+def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> np.ndarray:
+    """DVL factors of the accepted pings ``t`` with body velocities ``vb`` (N,3).
+
+    Returns the book's index of each ping's factor (N,), in the order of ``t``: the
+    batch keeps it beside the ping's ``dvl.csv`` row (``GraphProblem.dvl_factor_index``
+    / ``dvl_factor_row``), so that the false-lock pre-pass can leave the DVL out of
+    the one graph and the rejected rows' factors can be told apart."""
+    first = len(book)
     if len(t) == 0:
-        return
+        return np.zeros(0, np.int64)
     config = layout.config
     R_ping = layout.rotations(t)
     k_of, shift, step = layout.place(t)
@@ -51,6 +57,7 @@ def emit(book, layout, t: np.ndarray, vb: np.ndarray) -> None:
         book.add(anchors.dvl_velocity_factor(V(int(k_of[i])), R_ping[i], vb[i], sig[i],
                                              robust_kernel=config.robust_kernel),
                  "dvl", t[i], int(step[i]))
+    return np.arange(first, len(book), dtype=np.int64)
 
 
 def lock_run_onsets(t: np.ndarray, window_s: float) -> np.ndarray:

@@ -154,3 +154,127 @@ def test_an_injected_false_lock_is_rejected_and_the_true_lock_kept(gavia, kind, 
     assert all("false lock" in r["reason"] and "ln LR" in r["reason"] for r in reports)
     if not water_track:
         assert all("altitude" in r["reason"] or "persistence" in r["reason"] for r in reports)
+
+
+# --------------------------------------------------------------------------- one graph, built once
+
+@pytest.fixture(scope="module")
+def opposed_false_lock(gavia):
+    """The opposed-current descent with its injected false lock: (mission, false pings, problem, pre-pass)."""
+    from auvgraph.graph.assembly import build_graph
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.smoother import false_lock_prepass
+    from auvgraph.methods import SmoothOptions
+    from auvgraph.sim.random_currents import inject_false_lock, random_descent
+
+    mission = random_descent("gavia", "opposed", 7000, water_track=True)
+    mission = inject_false_lock(mission, 41.0, 58.0, np.random.default_rng(7001), 16.0)
+    d = mission.dvl
+    false = (d.t >= 41.0) & (d.t < 58.0) & (d["valid"] > 0.5)
+    config = GraphConfig.from_mission(mission, SmoothOptions(), gavia)
+    problem = build_graph(mission, gavia, config)
+    return mission, false, problem, false_lock_prepass(mission, problem), config
+
+
+def test_the_prepass_graph_is_the_real_graph_without_its_dvl_factors(opposed_false_lock):
+    """The pre-pass solves a sub-graph of the one graph: the same factor objects, every
+    type but ``dvl``, of the keyframes up to its last; the DVL factors are recorded with
+    the dvl.csv row each came from."""
+    from auvgraph.graph.smoother import prepass_factors, prepass_problem
+
+    mission, false, problem, gate, _ = opposed_false_lock
+    d = mission.dvl
+    types = np.asarray(problem.factor_type)
+    usable = np.flatnonzero((d["valid"] > 0.5) & np.all(np.isfinite(d.as_array("vx", "vy", "vz")), axis=1))
+    np.testing.assert_array_equal(problem.dvl_factor_row, usable)            # every usable ping, false ones too
+    np.testing.assert_array_equal(np.flatnonzero(types == "dvl"), np.sort(problem.dvl_factor_index))
+    np.testing.assert_allclose(problem.factor_time[problem.dvl_factor_index], d.t[problem.dvl_factor_row])
+    assert len(gate.windows) == 1 and gate.windows[0][0] == 0                 # a single descent: one window
+    k1 = gate.windows[0][1]
+    assert k1 < problem.n_keyframes - 1                                       # up to the last ping judged only
+    idx = prepass_factors(problem, k1)
+    in_span = problem.factor_step <= k1
+    expected = {kind: int(np.sum((types == kind) & in_span)) for kind in set(types) if kind != "dvl"}
+    got = {kind: int(np.sum(types[idx] == kind)) for kind in set(types[idx])}
+    assert got == {k: v for k, v in expected.items() if v}
+    assert "dvl" not in got and np.sum((types == "dvl") & in_span) > 0
+    graph, values = prepass_problem(problem, k1)
+    assert graph.size() == gate.factors == idx.size
+    # the same factors (not rebuilt ones): equal error at the built initial values, factor by factor
+    for i in idx[:: max(1, idx.size // 50)].tolist():
+        j = int(np.searchsorted(idx, i))
+        assert graph.at(j).error(values) == pytest.approx(problem.graph.at(i).error(problem.initial), rel=1e-12)
+    # every variable the sub-graph uses has its value, no other
+    assert values.size() == len(set(graph.keyVector()))
+
+
+def test_the_rejected_rows_factors_are_absent_from_the_solve(gavia, opposed_false_lock):
+    """Where the gate rejects pings the graph solved has no factor of those rows and every
+    other usable ping's; its keyframes are the one build's (the pre-pass solution maps
+    onto it key by key), and the solve starts from that solution."""
+    from auvgraph.graph.smoother import build_and_gate, solve_problem, start_values
+
+    mission, false, problem, gate, config = opposed_false_lock
+    solved, gate2 = build_and_gate(mission, gavia, config)
+    np.testing.assert_array_equal(gate2.exclude, gate.exclude)
+    np.testing.assert_array_equal(gate.exclude, false)
+    assert gate2.rebuilt
+    rows = set(solved.dvl_factor_row.tolist())
+    assert not rows & set(np.flatnonzero(false).tolist())
+    assert rows == set(problem.dvl_factor_row.tolist()) - set(np.flatnonzero(false).tolist())
+    assert np.sum(np.asarray(solved.factor_type) == "dvl") == len(rows)
+    np.testing.assert_array_equal(solved.t_kf, problem.t_kf)
+    start = start_values(solved, gate2)
+    from factors.keys import V
+
+    k = gate2.windows[0][1] // 2
+    np.testing.assert_array_equal(start.atVector(V(k)), gate2.values.atVector(V(k)))
+    result = solve_problem(mission, solved, start=start)
+    assert any(r["stream"] == "dvl" and "false lock" in r["reason"] for r in result.summary["rejected"])
+
+
+def test_prepass_windows_start_at_the_surface_run_before_each_tested_segment():
+    """One window per dive (from its surface GPS run; the first from the mission's start),
+    overlapping ones merged."""
+    from types import SimpleNamespace
+
+    from auvgraph.graph.smoother import prepass_windows
+
+    t_kf = np.arange(0.0, 4000.0, 0.5)
+    gps = np.concatenate([np.arange(0.0, 100.0), np.arange(2000.0, 2100.0, 2.0)])   # two surface runs
+    problem = SimpleNamespace(t_kf=t_kf, factor_time=gps, factor_type=["gps"] * gps.size)
+    k = lambda t: int(np.searchsorted(t_kf, t, side="right")) - 1  # noqa: E731
+    # dive 1: two segments (merged); dive 2: one segment
+    windows = prepass_windows(problem, [300.0, 500.0, 2300.0], [330.0, 520.0, 2330.0])
+    assert windows == [(0, k(521.0)), (k(2000.0), k(2331.0))]
+    # a segment before any surface run: from the first keyframe
+    assert prepass_windows(problem, [50.0], [60.0]) == [(0, k(61.0))]
+
+
+def test_a_window_from_a_later_keyframe_keeps_the_priors_of_what_it_inherits(opposed_false_lock):
+    """A window that starts after the first keyframe (as each dive's of a survey day does)
+    uses variables from before it (the bias, the layer states, T, the calibration): they
+    keep their priors, the system is determined, and its prediction at the last pings
+    judged agrees with the window from the first keyframe within the σ of their
+    difference (nested estimates: √(σ_late² − σ_first²), the information of the
+    keyframes left out)."""
+    from auvgraph.graph import batch
+    from auvgraph.graph.smoother import prepass_problem
+    from factors.keys import V
+
+    mission, _, problem, gate, _ = opposed_false_lock
+    k1 = gate.windows[0][1]
+    late = [V(k) for k in range(k1 - 10, k1 + 1)]
+    sigma = {}
+    for k0 in (0, 2):
+        graph, values = prepass_problem(problem, k1, k0, mission)
+        if k0:
+            inherited = [key for key in graph.keyVector() if problem.key_step.get(key, 0) < k0]
+            assert len(inherited) >= 3      # bias, layer state(s), T block
+        sol = batch.solve_batch(graph, values, step_tol=0.1)
+        cov = batch.vector_covariances(batch.bayes_tree(graph, sol.values), late)
+        sigma[k0] = (np.array([sol.values.atVector(key)[:2] for key in late]), cov[:, [0, 1], [0, 1]])
+    diff = sigma[2][0] - sigma[0][0]
+    spread = np.sqrt(np.maximum(sigma[2][1] - sigma[0][1], 0.0))
+    assert np.all(sigma[2][1] >= sigma[0][1] * (1 - 1e-6))          # less data, not more certainty
+    assert np.all(np.abs(diff) < 2.0 * spread + 1e-3)

@@ -10,9 +10,10 @@ less (the same work, whatever the other processes do), and the ratio of those
 (``end_to_end_over_bare_cpu``).
 
 * ``end_to_end_s``: load the mission directory, ``--method graph`` exactly as the
-  command line runs it (DVL false-lock pre-pass, graph, solve, sigmas), write the
-  result directory (target ≤ 10 s, issue 18; it was 20 s). ``phases``: the same
-  path split into load / false-lock pre-pass / build / solve (Gauss–Newton) /
+  command line runs it (graph, DVL false-lock pre-pass on its sub-graph, solve,
+  sigmas), write the result directory (target ≤ 10 s, issue 18; it was 20 s).
+  ``phases``: the same path split into load / build (the one graph) / false-lock
+  pre-pass (with the rebuild where it rejects pings) / solve (Gauss–Newton) /
   marginal sigmas (one pass over the Bayes tree) / residual report / verdict /
   write, and what the split leaves unaccounted against the end-to-end run.
 * ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
@@ -114,9 +115,11 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     mission = load_mission(mission_dir)
     mark()
     config = GraphConfig.from_mission(mission, options, model)
-    exclude, reports = smoother.dvl_false_lock_gate(mission, model, config)
+    problem = build_graph(mission, model, config)   # the one graph: every usable DVL ping
     mark()
-    problem = build_graph(mission, model, config, dvl_exclude=exclude, dvl_exclude_reports=reports)
+    gate = smoother.false_lock_prepass(mission, problem)   # its sub-graph without the DVL factors
+    if gate.exclude is not None and gate.exclude.any():   # as smoother.build_and_gate: rebuilt without them
+        problem = build_graph(mission, model, config, dvl_exclude=gate.exclude, dvl_exclude_reports=gate.reports)
     mark()
     sol = batch_solver.solve_batch(problem.graph, problem.initial)
     mark()
@@ -143,7 +146,7 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     mark()
     write_result(result, out_dir)
     mark()
-    names = ("load_s", "false_lock_prepass_s", "build_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
+    names = ("load_s", "build_s", "false_lock_prepass_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
              "write_s")
     phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
     phases["cpu"] = {n: c[i + 1] - c[i] for i, n in enumerate(names)}

@@ -14,9 +14,10 @@ time, peak and base memory; the growth exponents b of time ∝ hoursᵇ and memo
 hoursᵇ (least squares on the logs over all lengths, and between consecutive
 lengths), targets: time ≤ 1.15, memory ≤ 1.1 (on the data's share, peak − base;
 the whole peak's exponent is printed too). Each length's DVL false-lock pre-pass
-(``auvgraph.graph.smoother.dvl_false_lock_gate``) is also run alone in a fresh
-interpreter, so that the growth of the rest (smoothing time − pre-pass time) is
-printed beside the whole. Times are wall-clock and CPU seconds of the process
+(``auvgraph.graph.smoother.false_lock_prepass`` on the graph, which is built first
+and not timed: the pre-pass is a sub-graph of the one graph) is also run alone in a
+fresh interpreter, so that the growth of the rest (smoothing time − pre-pass time)
+is printed beside the whole; its peak memory includes that build. Times are wall-clock and CPU seconds of the process
 (``*_cpu_s``, ``cpu_time_exponent``): on a loaded shared host the CPU seconds
 are the steadier measure of the same work. The longest length (2 h or more) is also smoothed in
 windows (``auvgraph smooth --window 3600 --overlap 600``) and, at every join, both
@@ -65,16 +66,20 @@ def child(argv: list[str]) -> dict:
         args = ["--quiet", "smooth", mission, "--out", out]
     elif kind == "prepass":
         def entry(a):
+            from auvgraph.graph.assembly import build_graph
             from auvgraph.graph.config import GraphConfig
-            from auvgraph.graph.smoother import dvl_false_lock_gate
+            from auvgraph.graph.smoother import false_lock_prepass
             from auvgraph.io.mission import load_mission
             from auvgraph.methods import SmoothOptions
             from auvgraph.model.modelfile import gavia_baseline
 
             m = load_mission(a[0])
-            t, c = time.perf_counter(), time.process_time()
             model = gavia_baseline()
-            dvl_false_lock_gate(m, model, GraphConfig.from_mission(m, SmoothOptions(), model))
+            problem = build_graph(m, model, GraphConfig.from_mission(m, SmoothOptions(), model))
+            t, c = time.perf_counter(), time.process_time()
+            gate = false_lock_prepass(m, problem)
+            print(json.dumps({"prepass_windows": len(gate.windows), "prepass_factors": gate.factors,
+                              "graph_factors": int(problem.graph.size())}), file=sys.stderr)
             return time.perf_counter() - t, time.process_time() - c
 
         args = [mission]

@@ -13,7 +13,12 @@ Figures (``main() -> dict``), each with its target (issues 15 and 18):
   in CPU time of the thread (what a shared, loaded machine does not inflate), the
   CPU used at real time by the whole push loop, rows between keyframes included,
   as % of one core (the mission's IMU is 100 Hz; target ≤ 10 %), and the resident
-  memory at 10 % of the run and at its end (fixed lag: growth ≤ 10 %).
+  memory at 10 % of the run and at its end (fixed lag: growth ≤ 10 %). Since the
+  handover fixed lag's window grows from lag to lag + period between handovers and
+  shrinks back (on bluewater-1h its resident memory swings by ~20 % each cycle),
+  one sample depends on where in that cycle it falls; the largest sample over
+  10-20 % of the run against the largest over its last 10 % (each a tenth of the
+  run, ≥ one 120 s cycle when the run is ≥ 20 min) compares like with like.
 * ``before``: the same runs with the navigator of :data:`BASELINE_REV` (exported
   with ``git archive`` into a temporary directory and run there), taken in the
   same run of the benchmark, alternating with the current code, so both see the
@@ -94,12 +99,21 @@ wall, cpu = np.array(wall), np.array(cpu)
 n = np.array([r[0] for r in rss])
 mb = np.array([r[1] for r in rss])
 early = int(np.searchsorted(n, len(wall) // 10))
+tenth = max(len(wall) // 10, 1)
+
+def peak(lo, hi):  # the largest sample in keyframes [lo, hi) (a fixed lag's window grows between handovers)
+    sel = (n >= lo) & (n < hi)
+    return float(mb[sel].max()) if sel.any() else float("nan")
+
+p_early, p_late = peak(tenth, 2 * tenth), peak(len(wall) - tenth, len(wall) + 1)
 out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
        "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
        "cpu_max_ms": float(cpu.max()), "cpu_pct_real_time": 100.0 * loop_cpu / span,
        "rss_at_10pct_mb": float(mb[early]), "rss_at_end_mb": float(mb[-1]),
        "rss_growth_pct": float(100.0 * (mb[-1] - mb[early]) / mb[early]),
+       "rss_peak_10_20pct_mb": p_early, "rss_peak_last_10pct_mb": p_late,
+       "rss_peak_growth_pct": float(100.0 * (p_late - p_early) / p_early),
        "load_average": os.getloadavg()[0]}
 print(json.dumps(out))
 '''
@@ -205,14 +219,19 @@ def _row(label: str, r: dict) -> str:
     return (f"| {label} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} / {r['max_ms']:.0f} | "
             f"{r['cpu_median_ms']:.2f} / {r['cpu_p99_ms']:.2f} / {r['cpu_max_ms']:.0f} | "
             f"{r['cpu_pct_real_time']:.2f} % | {r['rss_at_10pct_mb']:.0f} → {r['rss_at_end_mb']:.0f} MB "
-            f"({r['rss_growth_pct']:+.1f} %) | {r['load_average']:.1f} |")
+            f"({r['rss_growth_pct']:+.1f} %) | {_peaks(r)} | {r['load_average']:.1f} |")
+
+
+def _peaks(r: dict) -> str:
+    return (f"{r['rss_peak_10_20pct_mb']:.0f} → {r['rss_peak_last_10pct_mb']:.0f} MB "
+            f"({r['rss_peak_growth_pct']:+.1f} %)")
 
 
 def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: float = 0.0,
          mission_dir: Path | None = None) -> dict:
     out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
     lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
-             "(one core) | RSS 10 % → end | load |", "|---|---|---|---|---|---|"]
+             "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | load |", "|---|---|---|---|---|---|---|"]
     with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:
         tmp = Path(tmp)
         mission = mission_dir or _simulated(SCENARIO, tmp)

@@ -514,7 +514,8 @@ def release_freed_memory() -> None:
 
     A handover frees the old window (its Bayes tree, the dropped part's elimination),
     but glibc keeps the freed pages mapped, so the resident size would stay at the
-    largest handover's peak (bluewater-1h, 30 s lag: +50 MB at the deep descent's)."""
+    largest handover's peak (bluewater-1h, 30 s lag: 380 MB from the deep descent's
+    handover on; handed back, 260-325 MB over each 120 s cycle)."""
     if not _LIBC:
         try:
             import ctypes
@@ -638,9 +639,12 @@ class OnlineStep:
 
             def gone(key: int) -> bool:
                 # last touched before the lag; a key no longer stamped (the handover forgot it, below)
-                # that neither this step nor the engine holds has left the window for good
+                # that neither this step nor the engine holds has left the window for good (GTSAM's
+                # fixed lag has no handover: every key it held is stamped)
                 t = touch.get(key)
-                return t < oldest if t is not None else not (values.exists(key) or sm.engine.valueExists(key))
+                if t is not None:
+                    return t < oldest
+                return sm.kind == "handover" and not (values.exists(key) or sm.engine.valueExists(key))
 
             kept = [it for it in items if not any(gone(key) for key in it[0].keys())]
             self.dropped += len(items) - len(kept)

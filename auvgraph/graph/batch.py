@@ -210,61 +210,118 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
 
 
 def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
-    dims = _KeyDims(tree.optimize())
-    cliques: dict[int, object] = {}
-    keys_of: dict[int, tuple[list, list]] = {}   # clique -> ([(frontal key, dim)], [(separator key, dim)])
+    from scipy.linalg.lapack import dgeqrf, dtrtri  # imported here: the solving path starts faster
+
+    delta = tree.optimize()   # the tangent dimension of every key of the tree
+    dims: dict[int, int] = {}
+    # the cliques holding a wanted key, and their ancestors: conditional, parent, (key, dim) pairs
+    cond_of: dict[int, object] = {}
     parent_of: dict[int, int | None] = {}
+    frontal_of: dict[int, list] = {}
+    separator_of: dict[int, list] = {}
     located: set[int] = set()
     for key in sorted(wanted):
-        if key in located or not dims.exists(key):
+        if key in located or not delta.exists(key):
             continue
         clique = tree[key]
-        cid = int(clique.conditional().firstFrontalKey())
-        # register the clique and its ancestors up to one already known
-        while cid not in cliques:
-            cliques[cid] = clique
-            keys_of[cid] = _split_keys(clique.conditional(), dims)
-            located.update(k for k, _ in keys_of[cid][0])
-            parent = None if clique.isRoot() else clique.parent()
-            if parent is None:
+        cond = clique.conditional()
+        cid = int(cond.firstFrontalKey())
+        while cid not in cond_of:   # register the clique and its ancestors up to one already known
+            cond_of[cid] = cond
+            n = cond.rows()
+            frontal, separator, total = [], [], 0
+            for k in cond.keys():
+                d = dims.get(k)
+                if d is None:
+                    d = dims[k] = int(np.asarray(delta.at(k)).size)
+                (frontal if total < n else separator).append((k, d))
+                total += d
+            frontal_of[cid], separator_of[cid] = frontal, separator
+            located.update(k for k, _ in frontal)
+            if clique.isRoot():
                 parent_of[cid] = None
                 break
-            pid = int(parent.conditional().firstFrontalKey())
+            clique = clique.parent()
+            cond = clique.conditional()
+            pid = int(cond.firstFrontalKey())
             parent_of[cid] = pid
-            clique, cid = parent, pid
-    children: dict[int, list[int]] = {cid: [] for cid in cliques}
+            cid = pid
+    children: dict[int, list[int]] = {cid: [] for cid in cond_of}
     roots = []
     for cid, parent in parent_of.items():
         (roots if parent is None else children[parent]).append(cid)
     # the rows each clique hands on: its wanted frontal keys and its children's separators
-    needed: dict[int, set[int]] = {cid: {k for k, _ in keys_of[cid][0] if k in wanted} for cid in cliques}
+    needed: dict[int, set[int]] = {cid: {k for k, _ in frontal_of[cid] if k in wanted} for cid in cond_of}
     for cid, parent in parent_of.items():
         if parent is not None:
-            needed[parent].update(k for k, _ in keys_of[cid][1])
+            needed[parent].update(k for k, _ in separator_of[cid])
 
     out: dict[int, np.ndarray] = {}
     joint: dict[int, tuple[np.ndarray, dict[int, slice]]] = {}
     pending = {cid: len(ch) for cid, ch in children.items()}
+    unit = gtsam.noiseModel.Unit
     stack = list(roots)
     while stack:
         cid = stack.pop()
         parent = parent_of[cid]
-        cond = cliques[cid].conditional()
-        block = _clique_joint(cond, None if parent is None else joint.get(parent), keys_of[cid],
-                              needed[cid], compress=bool(children[cid]))
-        if block is not None:
-            root, offsets = block
-            for key, _ in keys_of[cid][0]:
-                if key in wanted:
-                    rows = root[offsets[key]]
-                    out[key] = rows @ rows.T
-            if children[cid]:
-                joint[cid] = block
+        kids = children[cid]
+        stack.extend(kids)
         if parent is not None:
             pending[parent] -= 1
+            parent_block = joint.get(parent)
             if pending[parent] == 0:
                 joint.pop(parent, None)
-        stack.extend(children[cid])
+        else:
+            parent_block = None
+        separator = separator_of[cid]
+        if separator and parent_block is None:
+            continue   # the parent has no finite joint: neither has this clique
+        cond = cond_of[cid]
+        R = cond.R()
+        model = cond.get_model()
+        sig = None
+        if model is not None and not isinstance(model, unit):
+            sig = np.asarray(model.sigmas(), dtype=float)
+            if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
+                continue  # a constrained row: no finite covariance from this clique
+            R = R / sig[:, None]
+        diag = np.abs(R.diagonal())
+        nF = diag.size
+        if nF and diag.min() <= 1e-12 * max(diag.max(), 1.0):
+            continue
+        R_inv, info = dtrtri(R, lower=0)
+        if info != 0:
+            continue
+        need = needed[cid]
+        offsets: dict[int, slice] = {}
+        f_idx, pos = _needed_rows(frontal_of[cid], need, offsets, 0)
+        R_inv_f = R_inv if f_idx == slice(0, nF) else R_inv[f_idx]
+        if not separator:
+            root = R_inv_f
+        else:
+            S = cond.S()
+            if sig is not None:
+                S = S / sig[:, None]
+            p_root, p_off = parent_block
+            all_rows, needed_rows, pos = _separator_rows(separator, need, p_off, offsets, pos)
+            nf = R_inv_f.shape[0]
+            c = p_root.shape[1]
+            root = np.empty((pos, c + nF))
+            np.matmul(-(R_inv_f @ S), p_root[all_rows], out=root[:nf, :c])
+            root[:nf, c:] = R_inv_f
+            root[nf:, :c] = p_root[needed_rows]
+            root[nf:, c:] = 0.0
+        for key, _ in frontal_of[cid]:
+            if key in wanted:
+                rows = root[offsets[key]]
+                out[key] = rows @ rows.T
+        if kids:
+            if root.shape[1] > _COMPRESS_RATIO * pos > 0:
+                # the same covariance with as many columns as rows: L Lᵀ = rᵀ r for Lᵀ = Q r
+                # (root.T of the C-ordered block is Fortran-ordered: LAPACK factors it in place)
+                r = dgeqrf(root.T, overwrite_a=1)[0]
+                root = np.where(_lower_mask(pos), r[:pos].T, 0.0)
+            joint[cid] = (root, offsets)
     return out
 
 
@@ -312,33 +369,10 @@ def single_threaded_blas():
             set_threads(int(n))
 
 
-class _KeyDims(dict):
-    """Tangent dimension of each key (read on first use from a VectorValues of the tree, e.g.
-    its solution); a dict, so that the lookups of the pass cost a dict's."""
-
-    def __init__(self, delta: gtsam.VectorValues) -> None:
-        super().__init__()
-        self._delta = delta
-
-    def exists(self, key: int) -> bool:
-        return key in self or bool(self._delta.exists(key))
-
-    def __missing__(self, key: int) -> int:
-        d = self[key] = int(np.asarray(self._delta.at(key)).size)
-        return d
-
-
-def _split_keys(cond, dims: _KeyDims) -> tuple[list, list]:
-    """The conditional's (frontal key, dim) and (separator key, dim) pairs (its keys come frontal first)."""
-    n = cond.rows()
-    frontal, separator, total = [], [], 0
-    for key in cond.keys():
-        d = dims[key]
-        (frontal if total < n else separator).append((key, d))
-        total += d
-    return frontal, separator
-
-
+#: a clique's square root is compressed (one QR to as many columns as rows) once it has more
+#: than this many times as many columns as rows: in between, each clique adds its frontal
+#: dimension's columns, and the QR, which cost the most per clique, runs on every few cliques.
+_COMPRESS_RATIO = 2.0
 _LOWER: dict[int, np.ndarray] = {}   # n -> (n, n) bool mask of the lower triangle
 
 
@@ -349,106 +383,67 @@ def _lower_mask(n: int) -> np.ndarray:
     return mask
 
 
-def _clique_joint(cond, parent_block, keys, needed, compress=True):
-    """Square root L (Σ = L Lᵀ) of the joint covariance of the ``needed`` frontal and separator
-    variables of a clique, and each needed key's rows in it (see marginal_covariances).
-
-    With x_S = L_S z (the parent's square root, z ~ N(0, I)), the conditional gives
-    x_F = −R⁻¹S L_S z + R⁻¹ n, so the rows [−R⁻¹S L_S, R⁻¹; L_S, 0] are a square root of
-    the clique's joint; ``compress`` replaces it by the triangular factor of its
-    transpose (as many columns as rows). Covariances are then products L Lᵀ, positive
-    semi-definite by construction: the covariance form of the same recursion,
-    Σ_FF = R⁻¹R⁻ᵀ + R⁻¹S Σ_SS SᵀR⁻ᵀ, lost every digit on long chains (bluewater-1h:
-    negative position variances at 236 keyframes, others off by 10⁵).
-
-    Per clique this is a few LAPACK/BLAS calls on blocks of ~50 rows, so what a clique
-    costs is mostly the number of NumPy calls: the row selections are index lists
-    (a slice where the rows are contiguous) and nothing is copied that need not be.
-    """
-    R = cond.R()
-    S = cond.S()
-    model = cond.get_model()
-    if model is not None and not isinstance(model, gtsam.noiseModel.Unit):
-        sig = np.asarray(model.sigmas(), dtype=float)
-        if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
-            return None  # a constrained row: no finite covariance from this clique
-        R = R / sig[:, None]
-        S = S / sig[:, None]
-    frontal, separator = keys
-    nF = R.shape[0]
-    diag = np.abs(R.diagonal())
-    if nF and diag.min() <= 1e-12 * max(diag.max(), 1.0):
-        return None
-    from scipy.linalg.lapack import dgeqrf, dtrtri  # imported here: the solving path starts faster
-
-    R_inv, info = dtrtri(R, lower=0)
-    if info != 0:
-        return None
-    # rows of the frontal part that are needed, and the separator keys that are
-    offsets: dict = {}
-    f_idx, pos = _needed_rows(frontal, needed, offsets, 0, nF)
-    R_inv_f = R_inv if isinstance(f_idx, slice) and f_idx == slice(0, nF) else R_inv[f_idx]
-    if not separator:
-        root = R_inv_f
-    else:
-        if parent_block is None:
-            return None
-        p_root, p_off = parent_block
-        L_S = p_root[_parent_rows(separator, p_off)]
-        s_idx, pos = _needed_rows(separator, needed, offsets, pos, L_S.shape[0])
-        c = L_S.shape[1]
-        nf = R_inv_f.shape[0]
-        root = np.empty((pos, c + nF))
-        np.matmul(-(R_inv_f @ S), L_S, out=root[:nf, :c])
-        root[:nf, c:] = R_inv_f
-        root[nf:, :c] = L_S[s_idx]
-        root[nf:, c:] = 0.0
-    if compress and root.shape[1] > pos > 0:
-        # the same covariance with as many columns as rows: L Lᵀ = rᵀ r for Lᵀ = Q r
-        # (root.T of the C-ordered block is Fortran-ordered: LAPACK factors it in place)
-        r = dgeqrf(np.asfortranarray(root.T), overwrite_a=1)[0]
-        root = np.where(_lower_mask(pos), r[:pos].T, 0.0)
-    return root, offsets
-
-
-def _needed_rows(keys, needed, offsets: dict, pos: int, total: int):
-    """Row indices (within ``keys``' block of ``total`` rows) of the keys in ``needed`` (a slice
-    when they are contiguous, else a list); each such key's slice in the output block goes
+def _needed_rows(pairs, needed, offsets: dict, pos: int):
+    """Row indices (within the block of ``pairs``' (key, dim) rows) of the keys in ``needed``: a
+    slice when they are contiguous, else a list; each such key's slice in the output block goes
     into ``offsets`` from ``pos`` on. Returns (indices, next pos)."""
-    rows: list[int] = []
-    first = last = -1
-    contiguous = True
+    first = stop = -1
+    gaps = False
     start = 0
-    for key, d in keys:
+    for key, d in pairs:
         if key in needed:
-            if last >= 0 and start != last:
-                contiguous = False
             if first < 0:
                 first = start
-            rows.extend(range(start, start + d))
-            last = start + d
+            elif stop != start:
+                gaps = True
+            stop = start + d
             offsets[key] = slice(pos, pos + d)
             pos += d
         start += d
     if first < 0:
         return slice(0, 0), pos
-    if contiguous:
-        return slice(first, last), pos
+    if not gaps:
+        return slice(first, stop), pos
+    rows: list[int] = []
+    start = 0
+    for key, d in pairs:
+        if key in needed:
+            rows.extend(range(start, start + d))
+        start += d
     return rows, pos
 
 
-def _parent_rows(separator, p_off: dict):
-    """Rows of the separator keys in the parent's block (a slice when contiguous and in order)."""
-    rows: list[int] = []
-    contiguous = True
-    stop = None
-    for key, _ in separator:
+def _separator_rows(separator, needed, p_off: dict, offsets: dict, pos: int):
+    """Rows in the parent's block of all the separator keys, and of those in ``needed`` (each a
+    slice when contiguous and in order, else a list); each needed key's slice in the output
+    block goes into ``offsets`` from ``pos`` on. Returns (all rows, needed rows, next pos)."""
+    a_first = n_first = None
+    a_stop = n_stop = -1
+    a_gaps = n_gaps = False
+    for key, d in separator:
         sl = p_off[key]
-        if stop is not None and sl.start != stop:
-            contiguous = False
-        rows.extend(range(sl.start, sl.stop))
-        stop = sl.stop
-    return slice(rows[0], stop) if contiguous else rows
+        if a_first is None:
+            a_first = sl.start
+        elif sl.start != a_stop:
+            a_gaps = True
+        a_stop = sl.stop
+        if key in needed:
+            if n_first is None:
+                n_first = sl.start
+            elif sl.start != n_stop:
+                n_gaps = True
+            n_stop = sl.stop
+            offsets[key] = slice(pos, pos + d)
+            pos += d
+    all_rows = slice(a_first, a_stop) if not a_gaps else [
+        i for key, _ in separator for i in range(p_off[key].start, p_off[key].stop)]
+    if n_first is None:
+        needed_rows = slice(0, 0)
+    elif not n_gaps:
+        needed_rows = slice(n_first, n_stop)
+    else:
+        needed_rows = [i for key, _ in separator if key in needed for i in range(p_off[key].start, p_off[key].stop)]
+    return all_rows, needed_rows, pos
 
 
 def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_keyframes: int) -> np.ndarray:

@@ -180,14 +180,19 @@ def test_blas_threads_are_restored():
     assert [get() for get, _ in libs] == before
 
 
-def test_one_pass_marginals_stay_exact_on_a_long_chain():
-    """1200 keyframes: the covariance form of the recursion lost every digit here (errors of
-    1e14 relative to the largest entry); the square-root form matches GTSAM's per-key
-    marginals to 1e-6 of the largest entry."""
+@pytest.fixture(scope="module")
+def long_chain():
     params = SyntheticDescent(duration_s=600.0, surface_s=15.0, level_at_s=40.0, bottom_depth_m=19.0)
     mission, model_velocity, _ = synthetic_descent(params, seed=3)
     problem = build_graph(mission, None, GraphConfig.from_mission(mission), model_velocity_body=model_velocity)
-    sol = batch_solver.solve_batch(problem.graph, problem.initial)
+    return problem, batch_solver.solve_batch(problem.graph, problem.initial)
+
+
+def test_one_pass_marginals_stay_exact_on_a_long_chain(long_chain):
+    """1200 keyframes: the covariance form of the recursion lost every digit here (errors of
+    1e14 relative to the largest entry); the square-root form matches GTSAM's per-key
+    marginals to 1e-6 of the largest entry."""
+    problem, sol = long_chain
     K = problem.n_keyframes
     keys = [X(k) for k in range(K)]
     cov = batch_solver.marginal_covariances(sol.tree, keys)
@@ -196,6 +201,64 @@ def test_one_pass_marginals_stay_exact_on_a_long_chain():
         ref = sol.tree.marginalCovariance(X(k))
         assert np.max(np.abs(cov[int(X(k))] - ref)) <= 1e-6 * np.abs(ref).max()
     assert all(np.all(np.linalg.eigvalsh(c) > 0) for c in cov.values())
+
+
+def _counting_qr(monkeypatch):
+    import scipy.linalg.lapack as lapack
+
+    calls = []
+    qr = lapack.dgeqrf
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return qr(*args, **kwargs)
+
+    monkeypatch.setattr(lapack, "dgeqrf", counted)
+    return calls
+
+
+def test_compressing_only_the_wide_square_roots_changes_only_rounding(long_chain, monkeypatch):
+    """A clique's square root is compressed (one QR) once it has twice as many columns as rows,
+    not at every clique: far fewer QRs, the same covariances to rounding."""
+    problem, sol = long_chain
+    K = problem.n_keyframes
+    keys = ([X(k) for k in range(K)] + [V(k) for k in range(K)] + [C(int(s)) for s in problem.layer_states])
+    calls = _counting_qr(monkeypatch)
+    lazy = batch_solver.marginal_covariances(sol.tree, keys)
+    n_lazy = len(calls)
+    monkeypatch.setattr(batch_solver, "_COMPRESS_RATIO", 1.0)   # every clique whose root can shrink
+    calls.clear()
+    eager = batch_solver.marginal_covariances(sol.tree, keys)
+    assert 0 < n_lazy < 0.7 * len(calls)
+    assert set(lazy) == set(eager) == {int(k) for k in keys}
+    for key in lazy:
+        assert np.max(np.abs(lazy[key] - eager[key])) <= 1e-12 * np.abs(eager[key]).max()
+
+
+def test_a_second_pass_over_the_same_tree_reuses_its_index(long_chain):
+    """The pipeline asks for the positions, then for the currents, of one tree: the second pass
+    reuses the first one's index of the tree (key dimensions, cliques) and gives what a fresh
+    pass gives; the index goes with its tree."""
+    import gc
+    import weakref
+
+    problem, sol = long_chain
+    currents = [C(int(s)) for s in problem.layer_states]
+    batch_solver._INDEX.clear()
+    fresh = batch_solver.marginal_covariances(sol.tree, currents)
+    batch_solver._INDEX.clear()
+    batch_solver.marginal_covariances(sol.tree, [X(k) for k in range(problem.n_keyframes)])
+    index = batch_solver._INDEX[0]
+    again = batch_solver.marginal_covariances(sol.tree, currents)
+    assert batch_solver._INDEX == [index] and index.tree() is sol.tree
+    assert set(again) == set(fresh) and all(np.array_equal(again[k], fresh[k]) for k in fresh)
+    tree = batch_solver.bayes_tree(problem.graph, sol.values)
+    batch_solver.marginal_covariances(tree, currents[:3])
+    assert batch_solver._INDEX[0] is not index   # a new tree, a new index
+    gone = weakref.ref(batch_solver._INDEX[0])
+    del tree
+    gc.collect()
+    assert batch_solver._INDEX == [] and gone() is None
 
 
 def test_cholesky_iterations_end_on_a_qr_check(solved):

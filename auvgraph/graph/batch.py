@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import weakref
 from dataclasses import dataclass
 
 import gtsam
@@ -212,46 +213,15 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
 def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     from scipy.linalg.lapack import dgeqrf, dtrtri  # imported here: the solving path starts faster
 
-    delta = tree.optimize()   # the tangent dimension of every key of the tree
-    dims: dict[int, int] = {}
-    # the cliques holding a wanted key, and their ancestors: conditional, parent, (key, dim) pairs
-    cond_of: dict[int, object] = {}
-    parent_of: dict[int, int | None] = {}
-    frontal_of: dict[int, list] = {}
-    separator_of: dict[int, list] = {}
-    located: set[int] = set()
-    for key in sorted(wanted):
-        if key in located or not delta.exists(key):
-            continue
-        clique = tree[key]
-        cond = clique.conditional()
-        cid = int(cond.firstFrontalKey())
-        while cid not in cond_of:   # register the clique and its ancestors up to one already known
-            cond_of[cid] = cond
-            n = cond.rows()
-            frontal, separator, total = [], [], 0
-            for k in cond.keys():
-                d = dims.get(k)
-                if d is None:
-                    d = dims[k] = int(np.asarray(delta.at(k)).size)
-                (frontal if total < n else separator).append((k, d))
-                total += d
-            frontal_of[cid], separator_of[cid] = frontal, separator
-            located.update(k for k, _ in frontal)
-            if clique.isRoot():
-                parent_of[cid] = None
-                break
-            clique = clique.parent()
-            cond = clique.conditional()
-            pid = int(cond.firstFrontalKey())
-            parent_of[cid] = pid
-            cid = pid
-    children: dict[int, list[int]] = {cid: [] for cid in cond_of}
+    index = _tree_index(tree)
+    cond_of, frontal_of, separator_of = index.cond, index.frontal, index.separator
+    parent_of = index.cliques(wanted)   # the cliques holding a wanted key and their ancestors
+    children: dict[int, list[int]] = {cid: [] for cid in parent_of}
     roots = []
     for cid, parent in parent_of.items():
         (roots if parent is None else children[parent]).append(cid)
     # the rows each clique hands on: its wanted frontal keys and its children's separators
-    needed: dict[int, set[int]] = {cid: {k for k, _ in frontal_of[cid] if k in wanted} for cid in cond_of}
+    needed: dict[int, set[int]] = {cid: {k for k, _ in frontal_of[cid] if k in wanted} for cid in parent_of}
     for cid, parent in parent_of.items():
         if parent is not None:
             needed[parent].update(k for k, _ in separator_of[cid])
@@ -285,9 +255,9 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
             if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
                 continue  # a constrained row: no finite covariance from this clique
             R = R / sig[:, None]
-        diag = np.abs(R.diagonal())
-        nF = diag.size
-        if nF and diag.min() <= 1e-12 * max(diag.max(), 1.0):
+        diag = [abs(x) for x in R.diagonal().tolist()]   # a few entries: cheaper as floats
+        nF = len(diag)
+        if nF and not min(diag) > 1e-12 * max(max(diag), 1.0):
             continue
         R_inv, info = dtrtri(R, lower=0)
         if info != 0:
@@ -307,9 +277,14 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
             nf = R_inv_f.shape[0]
             c = p_root.shape[1]
             root = np.empty((pos, c + nF))
-            np.matmul(-(R_inv_f @ S), p_root[all_rows], out=root[:nf, :c])
+            if needed_rows is None:   # every separator row is handed on: one gather for both
+                L_S = root[nf:, :c]
+                L_S[...] = p_root[all_rows]
+            else:
+                L_S = p_root[all_rows]
+                root[nf:, :c] = p_root[needed_rows]
+            np.matmul(-(R_inv_f @ S), L_S, out=root[:nf, :c])
             root[:nf, c:] = R_inv_f
-            root[nf:, :c] = p_root[needed_rows]
             root[nf:, c:] = 0.0
         for key, _ in frontal_of[cid]:
             if key in wanted:
@@ -323,6 +298,86 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
                 root = np.where(_lower_mask(pos), r[:pos].T, 0.0)
             joint[cid] = (root, offsets)
     return out
+
+
+class _TreeIndex:
+    """The structure of one Bayes tree as the marginal passes read it, kept for the next pass
+    over the same tree (the pipeline asks for the positions, then for the currents): each
+    key's tangent dimension and clique, and each clique's conditional, parent and (key, dim)
+    pairs, frontal first. Cliques are indexed as the passes first reach them."""
+
+    def __init__(self, tree: gtsam.GaussianBayesTree) -> None:
+        self.tree = weakref.ref(tree)
+        self.delta = tree.optimize()   # the tangent dimension of every key of the tree
+        self.dims: dict[int, int] = {}
+        self.clique_of: dict[int, int] = {}   # frontal key -> clique id (its first frontal key)
+        self.cond: dict[int, object] = {}
+        self.parent: dict[int, int | None] = {}
+        self.frontal: dict[int, list] = {}
+        self.separator: dict[int, list] = {}
+
+    def cliques(self, wanted) -> dict[int, int | None]:
+        """The cliques holding the ``wanted`` keys present in the tree, and their ancestors,
+        each with its parent (None at a root), in the order of a walk up from each key."""
+        selected: dict[int, int | None] = {}
+        for key in sorted(wanted):
+            cid = self.clique_of.get(key)
+            if cid is None:
+                if not self.delta.exists(key):
+                    continue
+                cid = self._register(self.tree()[key])
+            while cid not in selected:
+                parent = selected[cid] = self.parent[cid]
+                if parent is None:
+                    break
+                cid = parent
+        return selected
+
+    def _register(self, clique) -> int:
+        """Index the clique and its ancestors up to one already indexed; returns its id."""
+        dims, delta = self.dims, self.delta
+        cond = clique.conditional()
+        first = cid = int(cond.firstFrontalKey())
+        while cid not in self.cond:
+            self.cond[cid] = cond
+            n = cond.rows()
+            frontal, separator, total = [], [], 0
+            for k in cond.keys():
+                d = dims.get(k)
+                if d is None:
+                    d = dims[k] = int(np.asarray(delta.at(k)).size)
+                if total < n:
+                    frontal.append((k, d))
+                    self.clique_of[k] = cid
+                else:
+                    separator.append((k, d))
+                total += d
+            self.frontal[cid], self.separator[cid] = frontal, separator
+            clique = clique.parent()
+            if clique is None:
+                self.parent[cid] = None
+                break
+            cond = clique.conditional()
+            pid = self.parent[cid] = int(cond.firstFrontalKey())
+            cid = pid
+        return first
+
+
+_INDEX: list[_TreeIndex] = []   # the index of the last tree passed, dropped with that tree
+
+
+def _tree_index(tree: gtsam.GaussianBayesTree) -> _TreeIndex:
+    if _INDEX and _INDEX[0].tree() is tree:
+        return _INDEX[0]
+    index = _TreeIndex(tree)
+    _INDEX[:] = [index]
+    weakref.finalize(tree, _drop_index, id(index))
+    return index
+
+
+def _drop_index(index_id: int) -> None:
+    if _INDEX and id(_INDEX[0]) == index_id:
+        _INDEX.clear()
 
 
 _OPENBLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
@@ -415,11 +470,13 @@ def _needed_rows(pairs, needed, offsets: dict, pos: int):
 
 def _separator_rows(separator, needed, p_off: dict, offsets: dict, pos: int):
     """Rows in the parent's block of all the separator keys, and of those in ``needed`` (each a
-    slice when contiguous and in order, else a list); each needed key's slice in the output
-    block goes into ``offsets`` from ``pos`` on. Returns (all rows, needed rows, next pos)."""
+    slice when contiguous and in order, else a list; None for the needed rows when they are all
+    the rows); each needed key's slice in the output block goes into ``offsets`` from ``pos``
+    on. Returns (all rows, needed rows, next pos)."""
     a_first = n_first = None
     a_stop = n_stop = -1
     a_gaps = n_gaps = False
+    n_all = True
     for key, d in separator:
         sl = p_off[key]
         if a_first is None:
@@ -435,9 +492,13 @@ def _separator_rows(separator, needed, p_off: dict, offsets: dict, pos: int):
             n_stop = sl.stop
             offsets[key] = slice(pos, pos + d)
             pos += d
+        else:
+            n_all = False
     all_rows = slice(a_first, a_stop) if not a_gaps else [
         i for key, _ in separator for i in range(p_off[key].start, p_off[key].stop)]
-    if n_first is None:
+    if n_all:
+        needed_rows = None
+    elif n_first is None:
         needed_rows = slice(0, 0)
     elif not n_gaps:
         needed_rows = slice(n_first, n_stop)
@@ -454,13 +515,14 @@ def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_
     be computed (nearly indeterminate) are NaN.
     """
     out = np.full((n_keyframes, 3, 3), np.nan)
-    cov = marginal_covariances(tree, [X(k) for k in range(n_keyframes)])
-    for k in range(n_keyframes):
-        block = cov.get(int(X(k)))
-        if block is None:
-            continue
-        R = values.atPose3(X(k)).rotation().matrix()
-        out[k] = R @ block[3:6, 3:6] @ R.T
+    keys = [int(X(k)) for k in range(n_keyframes)]
+    cov = marginal_covariances(tree, keys)
+    have = [k for k, key in enumerate(keys) if key in cov]
+    if not have:
+        return out
+    rot = np.array([values.atPose3(keys[k]).rotation().matrix() for k in have])
+    block = np.array([cov[keys[k]][3:6, 3:6] for k in have])
+    out[have] = rot @ block @ rot.transpose(0, 2, 1)
     return out
 
 

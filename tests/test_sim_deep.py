@@ -121,10 +121,9 @@ def test_graph_gate_restores_the_spike_free_record(opposed, opposed_clean):
     assert rejected.mean() == pytest.approx(SPEC["gavia-deep-opposed"].imu_spike_fraction, abs=0.01)
 
 
-#: The issue-16 target, ≤ 1.0 % of the distance travelled; measured 0.71 % on
-#: gavia-deep-opposed (default seed) with the linked layer priors as good as none
-#: (docs/reliability.md, "Deep descents"; 0.87 % with them at 2 m/s). The graph's own
-#: 2-D NEES there is 2.1 (3.3 before): the error lies inside its
+#: The issue-16 target, ≤ 1.0 % of the distance travelled; measured 0.87 % on
+#: gavia-deep-opposed (default seed) with the tree of 17 December (docs/reliability.md,
+#: "Deep descents"). The graph's own 2-D NEES there is 3.3: the error lies inside its
 #: reported 3-σ, which is asserted too (a graph that is right by luck but claims
 #: centimetres would fail).
 OPPOSED_GRAPH_PCT_MAX = 1.0

@@ -110,16 +110,15 @@ class GraphConfig:
 
     # --- current layers --------------------------------------------------------
     current_prior_sigma: float = 2.0            # m/s, weak prior on the horizontal current of each epoch's first layer
-    current_prior_linked_sigma: float = 20.0    # m/s, the same on the other layers (linked to it by the smoothness):
-                                                # as good as none. Per-layer priors act together as one measurement
-                                                # of the mean current at σ/√n, pulled to the surface's (at 2 m/s on
-                                                # a 500 m descent: ±0.09 m/s, counted once per layer although the
-                                                # smoothness chain already links them). Measured 2 -> 20 on the
-                                                # six deep descents and bluewater-500, three seeds each (21
+    current_prior_linked_sigma: float = 2.0     # m/s, the same on the other layers (linked to it by the smoothness).
+                                                # Together the per-layer priors act as one on the mean current at
+                                                # σ/√n, pulled to the surface's. 20 (as good as none), measured on
+                                                # the six deep descents and bluewater-500, three seeds each (21
                                                 # missions): mean final error 0.740 -> 0.680 %, mean 2-D NEES
-                                                # 2.98 -> 2.34 (2 expected), worst 2.38 -> 2.02 %; the tides worse
-                                                # (gavia-deep-tide 0.81 -> 1.12 % mean), the shears and the NPS
-                                                # opposed better; tamar unchanged (docs/reliability.md)
+                                                # 2.98 -> 2.34, the tides worse, tamar unchanged; but onboard, with
+                                                # a diverging model (tests/test_graph_navigator.py), the first
+                                                # keyframes' causal speed reached 3.3 m/s (2.1 at 2): kept at 2
+                                                # (docs/reliability.md, "Deep descents")
     current_vertical_sigma: float = 0.01        # m/s, tight prior: no vertical mean current
     current_smoothness_per_sqrt_m: float = 0.05  # m/s/√m, random walk of the current with depth
     current_time_walk_per_sqrt_s: float = 1.0e-2  # m/s/√s, random walk in time between visits. Loose on

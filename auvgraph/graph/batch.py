@@ -195,13 +195,19 @@ def marginal_covariances(tree: gtsam.GaussianBayesTree, keys) -> dict[int, np.nd
         [x_F; x_S] = [−R⁻¹ S L_S, R⁻¹; L_S, 0] [z; n]
 
     (the covariance Σ_FF = R⁻¹ R⁻ᵀ + R⁻¹ S Σ_SS Sᵀ R⁻ᵀ of Kaess & Dellaert's
-    covariance recovery, kept as a square root: the covariance form lost every
-    digit on long chains, :func:`_clique_joint`). Each clique keeps only the rows
-    of its wanted keys and of its children's separators, compressed by one QR
-    to as many columns as rows; leaves are not compressed. A parent's root is
-    dropped once its last child is done, so memory stays at one root-to-leaf
-    path of cliques. A key missing from the tree, or a clique whose R
-    is singular, is left out of the returned dict (the caller reports NaN).
+    covariance recovery, kept as a square root L, Σ = L Lᵀ, positive semi-definite
+    by construction: the covariance form of the same recursion lost every digit on
+    long chains, bluewater-1h: negative position variances at 236 keyframes, others
+    off by 10⁵). Each clique keeps only the rows of its wanted keys and of its
+    children's separators. Each clique adds its frontal dimension's columns; the
+    root is compressed (one QR of its transpose, to as many columns as rows) only
+    once it has more than ``_COMPRESS_RATIO`` times as many columns as rows, since
+    a QR at every clique removed only those few columns at most of the pass's cost;
+    leaves are not compressed. A parent's root is dropped once its last child is
+    done, so memory stays at one root-to-leaf path of cliques. What the pass reads
+    of the tree's structure is kept for the next call on the same tree
+    (:class:`_TreeIndex`). A key missing from the tree, or a clique whose R is
+    singular, is left out of the returned dict (the caller reports NaN).
     """
     wanted = {int(k) for k in keys}
     if not wanted:

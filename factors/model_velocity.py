@@ -85,6 +85,19 @@ def calibration_prior_factor(a_key: int, sigma) -> gtsam.PriorFactorVector:
     return gtsam.PriorFactorVector(int(a_key), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 
+def calibration_walk_factor(a_prev: int, a_next: int, walk_per_sqrt_s, dt_s: float) -> gtsam.BetweenFactorVector:
+    """e = A(b+1) − A(b) (the calibration drifts slowly), σ_i = walk_i √Δt per parameter (k_u, b_v, b_w).
+
+    A random walk of the calibration between blocks of keyframes: over a mission it
+    lets a trim or buoyancy drift show, and it keeps each A(b) in its own block's
+    factors only (one state for the whole mission sits in every keyframe's factor).
+    """
+    sig = np.broadcast_to(np.asarray(walk_per_sqrt_s, dtype=float), (3,)) * np.sqrt(max(float(dt_s), 0.0))
+    if not np.all(sig > 0):
+        raise ValueError("the calibration walk needs a positive sigma and time step")
+    return gtsam.BetweenFactorVector(int(a_prev), int(a_next), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
 def model_sigma(velocity_rms=BASELINE_MODEL_RMS, speed: float = 0.0, speed_fraction: float = 0.0,
                 floor: float = 1e-3) -> np.ndarray:
     """Body-axes 1-σ of the model's water-relative velocity error, m/s.

@@ -169,6 +169,7 @@ class GraphProblem:
     common_of_keyframe: np.ndarray | None = None  # (K,) block of the depth-uniform current T (None: no T)
     report_keys: dict = field(default_factory=dict)  # layer state -> key of its reported current Q (with T)
     calibration_key: int | None = None    # A(0), the model calibration state (None: the model as identified)
+    calibration_of_keyframe: np.ndarray | None = None  # (K,) its block b, key A(b) (None: A(0) throughout)
     dvl_factor_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # graph index of each DVL factor
     dvl_factor_row: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))    # its dvl.csv row
 
@@ -644,6 +645,10 @@ def build_graph(mission, model, config: GraphConfig, *,
     if has_model and config.model_calibration:   # the model calibrated on the mission itself
         layout.calibration_key = A(0)
         controls_stream.emit_calibration_prior(book, layout, initial, key_step)
+        layout.calibration_of_kf = controls_stream.calibration_blocks(t_kf, config)
+        blocks, first = np.unique(layout.calibration_of_kf, return_index=True)
+        for b_prev, b, k in zip(blocks[:-1].tolist(), blocks[1:].tolist(), first[1:].tolist()):
+            controls_stream.emit_calibration_walk(book, layout, b_prev, b, k, values=initial, key_step=key_step)
 
     # ---- attitude, depth, GPS, DVL -------------------------------------------
     attitude_stream.emit(book, layout, 0, K)
@@ -698,6 +703,7 @@ def build_graph(mission, model, config: GraphConfig, *,
         imu_outliers_t=imu_t[imu_rej], notes=notes, config=config, has_model=has_model,
         imu_pims=pims, c_surface=c_surface, model_check=check,
         common_of_keyframe=layout.common_of_kf, report_keys=report_keys, calibration_key=layout.calibration_key,
+        calibration_of_keyframe=layout.calibration_of_kf,
         dvl_factor_index=dvl_index, dvl_factor_row=np.asarray(dvl_rows, dtype=np.int64)[:len(dvl_index)])
 
 

@@ -148,6 +148,13 @@ class GraphConfig:
     model_calibration: bool = True               # estimate A(0) = (surge scale k_u, sway b_v, heave b_w)
     model_calibration_sigma: tuple = (0.1, 0.05, 0.05)  # its prior: a 10 % surge change (≈ 20 % thrust), 5 cm/s
                                                  # offsets (a trim or payload change since identification)
+    model_calibration_block_s: float = 120.0     # s per calibration state A(b), linked by a slow random walk (0: one
+                                                 # state for the mission). One state for an hour sits in every
+                                                 # keyframe's factor, so onboard every iSAM2 update re-solved the
+                                                 # whole tree (full iSAM2 median 10.8 ms against 0.9 without it)
+    model_calibration_walk: tuple = (1.0e-3, 3.0e-4, 3.0e-4)  # per √s: its random walk between blocks (over an
+                                                 # hour ±0.06 surge scale, ±0.02 m/s offsets; a payload does not
+                                                 # change under way, a trim drifts with temperature and buoyancy)
 
     # --- measurement alignment -------------------------------------------------
     alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe

@@ -207,6 +207,7 @@ class Navigator:
         self._epoch = np.empty(cap, dtype=np.int64)
         self._bias = np.empty(cap, dtype=np.int64)
         self._common = np.full(cap, -1, dtype=np.int64)   # block of the depth-uniform current T (-1: none)
+        self._calib = np.zeros(cap, dtype=np.int64)        # block b of the model calibration A(b)
         self.causal_p = np.empty((cap, 3))
         self.causal_v = np.empty((cap, 3))
         self.causal_s = np.empty((cap, 3))
@@ -408,6 +409,7 @@ class Navigator:
         self.common_seen: dict[int, np.ndarray] = {}   # block -> its last estimate while current
         has_model = self.model is not None or self.model_velocity_body is not None
         self.calibration_key = A(0) if has_model and cfg.model_calibration else None
+        self.calibration_guess = np.zeros(3)   # the newest estimate of the current block's A(b)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
@@ -429,7 +431,7 @@ class Navigator:
     def _grow(self) -> None:
         if self.K < len(self._t_kf):
             return
-        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "_common", "causal_p", "causal_v",
+        for name in ("final_p", "final_v", "_vm", "_vdown", "_t_kf", "_R", "_depth", "_p", "_v", "_state", "_layer", "_epoch", "_bias", "_common", "_calib", "causal_p", "causal_v",
                      "causal_s", "latency_ms", "cpu_ms", "status_level"):
             a = getattr(self, name)
             b = np.full((2 * len(a),) + a.shape[1:], np.nan) if a.dtype.kind == "f" else \
@@ -448,7 +450,8 @@ class Navigator:
                       bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
                       config=self.config, state_of=self.layers.state_of, usage=self._usage,
                       common_of_kf=self._common[:K] if self.common is not None else None,
-                      calibration_key=self.calibration_key)
+                      calibration_key=self.calibration_key,
+                      calibration_of_kf=self._calib[:K] if self.calibration_key is not None else None)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -469,6 +472,8 @@ class Navigator:
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
         if self.common is not None:
             self._common[k] = int(self.common.block(t_k))
+        if self.calibration_key is not None:
+            self._calib[k] = int(controls_stream.calibration_blocks(np.array([self._t0, t_k]), cfg)[1])
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -502,6 +507,10 @@ class Navigator:
             values.insert(V(k), nav.velocity())
             if bias != self._bias[k - 1]:
                 values.insert(B(bias), self.prev_bias)
+            if self.calibration_key is not None and self._calib[k] != self._calib[k - 1]:
+                # a new calibration block: A(b) walks on from the newest estimate of A(b − 1)
+                controls_stream.emit_calibration_walk(self.book, lay, int(self._calib[k - 1]), int(self._calib[k]), k,
+                                                      guess=self.calibration_guess, values=values)
 
         # current layers used at k: its own and the ADCP ones
         grp = None
@@ -875,6 +884,8 @@ class Navigator:
         s = int(self._state[k])
         if s >= 0:
             self.current_guess[s] = est.calculateEstimateVector(C(s))
+        if self.calibration_key is not None and est.valueExists(A(int(self._calib[k]))):
+            self.calibration_guess = est.calculateEstimateVector(A(int(self._calib[k])))
         if self.common is not None and est.valueExists(T(int(self._common[k]))):
             self.common_guess = est.calculateEstimateVector(T(int(self._common[k])))
             self.common_seen[int(self._common[k])] = self.common_guess

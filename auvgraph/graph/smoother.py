@@ -33,7 +33,7 @@ from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
 from factors import anchors, current_layers
-from factors.keys import C, T, V, W, X
+from factors.keys import A, C, T, V, W, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
 MEASUREMENT_TYPES = ("gps", "depth", "dvl", "water_track", "adcp", "model_velocity")
@@ -571,7 +571,8 @@ CALIBRATION_NAMES = ("surge_scale", "sway_offset_mps", "heave_offset_mps")
 
 
 def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Values, tree) -> None:
-    """summary["model_calibration"]: the estimated A(0) with its σ and what the mission observed.
+    """summary["model_calibration"]: the estimated calibration at the mission's end, A(b) of its last block
+    (``model_calibration_block_s``; A(0) when there is one), with its σ and what the mission observed.
 
     ``surge_scale`` is 1 + k_u (the factor on the model's surge), the offsets are in
     m/s; a parameter is "observed" when the data shrank its σ below
@@ -579,6 +580,8 @@ def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Valu
     track sees the water-relative velocity directly; GPS at the surface and the
     DVL bottom lock see it against the current where the heading changes)."""
     key = problem.calibration_key
+    if key is not None and problem.calibration_of_keyframe is not None and len(problem.calibration_of_keyframe):
+        key = A(int(problem.calibration_of_keyframe[-1]))   # the calibration at the end of the mission
     if key is None or not values.exists(key):
         return
     a = values.atVector(key)

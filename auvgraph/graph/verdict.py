@@ -54,7 +54,7 @@ FACTOR_DOF = {"gps": 2, "depth": 1, "dvl": 3, "water_track": 3, "adcp": 3, "mode
               "imu": 9, "bias_walk": 6, "bias_prior": 6, "current_prior": 3,
               "current_smoothness": 3, "current_time_walk": 3,
               "common_current_prior": 6, "common_current_walk": 6, "velocity_split": 3, "current_report": 3,
-              "model_calibration_prior": 3}
+              "model_calibration_prior": 3, "model_calibration_walk": 3}
 
 #: Standard normal quantile of the verdict's χ² tests: a false alarm of 1e-3 per test.
 Z_1E3 = 3.0902

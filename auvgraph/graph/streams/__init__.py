@@ -70,7 +70,8 @@ class Layout:
     linearisation-free value (the attitude prior's free translation, the GPS σ of a
     fix moved to its keyframe). ``state_of`` maps (epoch, layer) to the layer-state
     index; ``usage`` counts the model and water factors on each state;
-    ``common_of_kf`` the block of the depth-uniform current T at each keyframe.
+    ``common_of_kf`` the block of the depth-uniform current T at each keyframe;
+    ``calibration_of_kf`` the block of the model calibration A at each keyframe.
     """
 
     t_kf: np.ndarray
@@ -87,6 +88,7 @@ class Layout:
     usage: dict = field(default_factory=dict)
     common_of_kf: np.ndarray | None = None   # T block per keyframe (None: no depth-uniform current T)
     calibration_key: int | None = None        # A(0), the model calibration (None: the model as identified)
+    calibration_of_kf: np.ndarray | None = None  # its block b per keyframe, key A(b) (None: A(0) throughout)
 
     @property
     def K(self) -> int:
@@ -115,6 +117,14 @@ class Layout:
         from factors.keys import V, W
 
         return W(k) if self.common_of_kf is not None else V(k)
+
+    def calibration_key_of(self, k: int) -> int | None:
+        """The calibration state A(b) keyframe ``k``'s model factor carries (None: no calibration)."""
+        from factors.keys import A
+
+        if self.calibration_key is None:
+            return None
+        return self.calibration_key if self.calibration_of_kf is None else A(int(self.calibration_of_kf[k]))
 
     def use(self, state: int, n: int = 1) -> None:
         self.usage[int(state)] = self.usage.get(int(state), 0) + n

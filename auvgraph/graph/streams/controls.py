@@ -76,16 +76,24 @@ def sigma(config, dt_kf: float) -> np.ndarray:
 
 def emit(book, layout, ks: np.ndarray, v_model: np.ndarray, sig_model: np.ndarray) -> None:
     """Model-velocity priors on keyframes ``ks`` with body velocities ``v_model`` (len(ks),3)."""
-    a_key = layout.calibration_key
     for k, v in zip(np.asarray(ks, dtype=int).tolist(), v_model):
         s = int(layout.layer_state_kf[k])
         layout.use(s)
+        a_key = layout.calibration_key_of(k)
         if a_key is None:
             f = model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model)
         else:
             f = model_velocity.calibrated_model_velocity_factor(layout.water_key(k), C(s), a_key, layout.R_kf[k],
                                                                 v, sig_model)
         book.add(f, "model_velocity", layout.t_kf[k], k)
+
+
+def calibration_blocks(t_kf, config) -> np.ndarray:
+    """Calibration block b per keyframe time: one per ``model_calibration_block_s`` from the first (0: one)."""
+    t = np.asarray(t_kf, dtype=float)
+    if config.model_calibration_block_s <= 0 or t.size == 0:
+        return np.zeros(t.size, dtype=np.int64)
+    return np.floor((t - t[0]) / config.model_calibration_block_s).astype(np.int64)
 
 
 def emit_calibration_prior(book, layout, values=None, key_step=None) -> None:
@@ -99,3 +107,20 @@ def emit_calibration_prior(book, layout, values=None, key_step=None) -> None:
         values.insert(layout.calibration_key, np.zeros(3))
     if key_step is not None:
         key_step[layout.calibration_key] = 0
+
+
+def emit_calibration_walk(book, layout, b_prev: int, b: int, k: int, guess=None, values=None,
+                          key_step=None) -> None:
+    """A(b) = A(b_prev) + w, w ~ N(0, walk² · Δt), Δt = (b − b_prev) blocks: a calibration that drifts
+    slowly (trim, buoyancy) and stays out of all but its own block's cliques; first guess ``guess``
+    (default zero), A(b) first used at keyframe ``k``."""
+    from factors.keys import A
+
+    cfg = layout.config
+    dt = (int(b) - int(b_prev)) * cfg.model_calibration_block_s
+    book.add(model_velocity.calibration_walk_factor(A(int(b_prev)), A(int(b)), cfg.model_calibration_walk, dt),
+             "model_calibration_walk", layout.t_kf[k], k)
+    if values is not None:
+        values.insert(A(int(b)), np.zeros(3) if guess is None else np.asarray(guess, dtype=float))
+    if key_step is not None:
+        key_step[A(int(b))] = int(k)

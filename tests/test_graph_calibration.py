@@ -75,3 +75,39 @@ def test_a_static_current_leaves_the_depth_uniform_part_flat(nominal_summary):
     assert common["max_speed_mps"] < 0.05
     for rate in common["rate_mps2"].values():
         assert np.hypot(*rate) < 1e-4
+
+
+def test_the_calibration_walks_between_blocks_and_each_model_factor_carries_its_own():
+    """A(b) per ``model_calibration_block_s``: one prior on A(0), a walk A(b−1) → A(b) of σ walk·√Δt,
+    and keyframe k's model-velocity factor on A(block(k)) only (one state for the mission would sit
+    in every keyframe's factor, and in every clique an iSAM2 update re-solves)."""
+    import dataclasses
+
+    import gtsam
+
+    from auvgraph.graph.assembly import build_graph
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.streams.controls import calibration_blocks
+    from factors.keys import A
+    from factors.model_velocity import calibration_walk_factor
+
+    m = simulate_scenario("tamar-m3")
+    cfg = dataclasses.replace(GraphConfig.from_mission(m, SmoothOptions(), gavia_baseline()),
+                              model_calibration_block_s=10.0)
+    p = build_graph(m, gavia_baseline(), cfg)
+    blocks = calibration_blocks(p.t_kf, cfg)
+    assert np.array_equal(p.calibration_of_keyframe, blocks) and blocks[-1] >= 3
+    types = np.asarray(p.factor_type)
+    assert (types == "model_calibration_prior").sum() == 1
+    assert (types == "model_calibration_walk").sum() == len(np.unique(blocks)) - 1
+    for i in np.flatnonzero(types == "model_velocity"):
+        keys = set(p.graph.at(int(i)).keys())
+        k = int(p.factor_step[i])
+        assert A(int(blocks[k])) in keys and not any(A(int(b)) in keys for b in np.unique(blocks) if b != blocks[k])
+    # the walk's σ: a unit step in each parameter costs (1 / (walk_i √Δt))² / 2
+    f = calibration_walk_factor(A(0), A(1), (1e-3, 3e-4, 3e-4), 100.0)
+    for i, w in enumerate((1e-3, 3e-4, 3e-4)):
+        v = gtsam.Values()
+        v.insert(A(0), np.zeros(3))
+        v.insert(A(1), 0.01 * np.eye(3)[i])
+        assert f.error(v) == pytest.approx(0.5 * (0.01 / (w * 10.0)) ** 2, rel=1e-9)

@@ -14,8 +14,8 @@ W(k)     vehicle velocity relative to the water moving 3-vector
          at T at keyframe k: V(k) − T(b(k)), NED
 Q(i)     current at a reported layer state i and its   3-vector
          reference time: C(i) + T(b), NED
-A(0)     model calibration (surge scale, sway and      3-vector
-         heave offsets in m/s), see
+A(b)     model calibration (surge scale, sway and      3-vector
+         heave offsets in m/s) of block b, see
          factors.model_velocity.calibration_matrix
 =======  ==========================================  ==================
 

@@ -20,9 +20,10 @@ Checks:
   run; the smoothed solution of ``finish()`` is assembled with the check.
 
 Factor: ``model_velocity`` (Gaussian, not robust). With ``GraphConfig.model_calibration``
-the factor also carries the calibration state A(0) (a surge scale and sway/heave
-offsets, :func:`factors.model_velocity.calibration_matrix`, one per mission with a
-prior of ``model_calibration_sigma``), estimated with everything else.
+the factor also carries the calibration state A(b) (a surge scale and sway/heave
+offsets, :func:`factors.model_velocity.calibration_matrix`), one per
+``model_calibration_block_s`` with a prior of ``model_calibration_sigma`` on A(0) and a
+slow random walk between blocks (``model_calibration_walk``), estimated with everything else.
 """
 
 from __future__ import annotations

@@ -361,9 +361,7 @@ class CommonCurrent:
                     T(prev), T(b), max(float(t) - self.t_first[prev], 1e-3), cfg.common_current_rate_walk),
                     "common_current_walk", t, k)
             else:
-                rate = cfg.common_current_rate_sigma
-                book.add(current_layers.common_current_start_factor(
-                    T(b), cfg.common_current_start_sigma, [rate, rate, 1e-2 * rate]), "common_current_prior", t, k)
+                book.add(common_current_start(cfg, T(b)), "common_current_prior", t, k)
             self.blocks.append(int(b))
             self.t_first[int(b)] = float(t)
             if values is not None:
@@ -707,15 +705,29 @@ def build_graph(mission, model, config: GraphConfig, *,
         dvl_factor_index=dvl_index, dvl_factor_row=np.asarray(dvl_rows, dtype=np.int64)[:len(dvl_index)])
 
 
+def common_current_start(cfg: GraphConfig, key: int):
+    """The prior of T's first block (``key``): T near zero (``common_current_start_sigma``), its rate
+    within ``common_current_rate_sigma`` (a hundredth of it vertically)."""
+    rate = cfg.common_current_rate_sigma
+    return current_layers.common_current_start_factor(int(key), cfg.common_current_start_sigma,
+                                                      [rate, rate, 1e-2 * rate])
+
+
 def emit_start_priors(book: FactorBook, layout: Layout) -> None:
     """Weak start priors that keep every incremental system determined.
 
     1 km on the first position, 5 m/s on the first velocity: far below what any
     measurement says, so the batch solution does not feel them."""
     t0 = layout.t_kf[0]
-    book.add(anchors.position_prior_factor(X(0), layout.nav_p[0], np.full(3, 1e3)), "start_prior", t0, 0)
-    book.add(gtsam.PriorFactorVector(V(0), layout.nav_v[0], gtsam.noiseModel.Isotropic.Sigma(3, 5.0)),
-             "start_prior", t0, 0)
+    for f in start_prior_factors(0, layout.nav_p[0], layout.nav_v[0]):
+        book.add(f, "start_prior", t0, 0)
+
+
+def start_prior_factors(k: int, position, velocity) -> tuple:
+    """The weak start priors of keyframe ``k`` (1 km on X(k)'s position, 5 m/s on V(k)): a mission's
+    first keyframe (:func:`emit_start_priors`), or a sub-graph's that starts later (the pre-pass)."""
+    return (anchors.position_prior_factor(X(k), np.asarray(position, dtype=float), np.full(3, 1e3)),
+            gtsam.PriorFactorVector(V(k), np.asarray(velocity, dtype=float), gtsam.noiseModel.Isotropic.Sigma(3, 5.0)))
 
 
 def _top_speed(model) -> float:

@@ -16,7 +16,6 @@ keyframe time.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -26,13 +25,19 @@ from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import false_lock, verdict
 from auvgraph.graph import online as online_solver
-from auvgraph.graph.assembly import FaultChecks, GraphProblem, build_graph, reported_states
+from auvgraph.graph.assembly import (
+    FaultChecks,
+    GraphProblem,
+    build_graph,
+    common_current_start,
+    reported_states,
+    start_prior_factors,
+)
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at, time_runs
 from auvgraph.graph.streams import dvl as dvl_stream
 from auvgraph.io.results import Result
 from auvgraph.io.tables import CURRENT_COLUMNS, TRAJECTORY_COLUMNS, Table
-from factors import anchors, current_layers
 from factors.keys import A, C, T, V, W, X
 
 #: Measurement types whose large residuals are reported as down-weighted by the robust kernel.
@@ -68,7 +73,7 @@ def solve(mission, model, options, checks: FaultChecks = FaultChecks()) -> Resul
     return solve_problem(mission, problem, options)
 
 
-@dataclass
+@dataclasses.dataclass
 class PrePass:
     """The DVL false-lock pre-pass on the one graph (:func:`false_lock_prepass`).
 
@@ -215,9 +220,7 @@ def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
         elif kind == "b" and first_bias is not None:
             graph.add(gtsam.PriorFactorConstantBias(int(key), gtsam.imuBias.ConstantBias(), first_bias.noiseModel()))
         elif kind == "t" and cfg is not None:
-            rate = cfg.common_current_rate_sigma
-            graph.add(current_layers.common_current_start_factor(int(key), cfg.common_current_start_sigma,
-                                                                 [rate, rate, 1e-2 * rate]))
+            graph.add(common_current_start(cfg, int(key)))
     if mission is not None and mission.has("gps"):
         g = mission.gps
         inside = np.flatnonzero((g.t >= problem.t_kf[k0]) & (g.t <= problem.t_kf[k1]))
@@ -231,9 +234,9 @@ def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
                 if values.exists(X(kk)):
                     P = values.atPose3(X(kk))
                     values.update(X(kk), gtsam.Pose3(P.rotation(), P.translation() + off))
-    # the weak start priors of emit_start_priors (1 km, 5 m/s), on the window's first keyframe
-    graph.add(anchors.position_prior_factor(X(k0), values.atPose3(X(k0)).translation(), np.full(3, 1e3)))
-    graph.add(gtsam.PriorFactorVector(V(k0), values.atVector(V(k0)), gtsam.noiseModel.Isotropic.Sigma(3, 5.0)))
+    # the weak start priors of a mission's first keyframe, on the window's first
+    for f in start_prior_factors(k0, values.atPose3(X(k0)).translation(), values.atVector(V(k0))):
+        graph.add(f)
     return graph, values
 
 

@@ -94,14 +94,13 @@ def _config(mission, model, options, overrides: dict):
 def build_problem(mission, model, options=None, config_overrides: dict | None = None,
                   check_overrides: dict | None = None):
     """The graph ``--method graph`` solves (false-lock pre-pass included), with overrides."""
-    from auvgraph.graph.assembly import FaultChecks, build_graph
-    from auvgraph.graph.smoother import dvl_false_lock_gate
+    from auvgraph.graph.assembly import FaultChecks
+    from auvgraph.graph.smoother import build_and_gate
 
     options = options or SmoothOptions()
     config = _config(mission, model, options, config_overrides or {})
     checks = dataclasses.replace(FaultChecks(), **(check_overrides or {}))
-    exclude, reports = dvl_false_lock_gate(mission, model, config, checks)
-    return build_graph(mission, model, config, checks=checks, dvl_exclude=exclude, dvl_exclude_reports=reports)
+    return build_and_gate(mission, model, config, checks)[0]   # the one graph, as solve builds it
 
 
 def true_layer_currents(mission, problem) -> np.ndarray:

@@ -89,7 +89,8 @@ import gtsam
 import numpy as np
 
 from auvgraph.graph.assembly import EPOCH_STRIDE, GraphProblem
-from auvgraph.graph.batch import solve_batch
+from auvgraph.graph.batch import marginal_covariances as batch_marginals
+from auvgraph.graph.batch import qr_tree, solve_batch
 from auvgraph.graph.config import GraphConfig
 from factors.keys import B, C, V, X
 
@@ -424,7 +425,7 @@ class _Smoother:
         the kept variables, and the current estimate: the estimate is unchanged,
         the window (and memory) shrinks back to ``lag``. The current-layer states it
         drops go to ``left_currents`` with their marginal covariance in the window,
-        all from one elimination (:func:`marginal_covariances`); then the old engine
+        all from one elimination and one square-root pass (:func:`marginal_covariances`); then the old engine
         is freed and the heap's free pages handed back (:func:`release_freed_memory`).
         """
         t_keep = t_k - self.lag_s
@@ -458,8 +459,9 @@ class _Smoother:
                     graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
         layers = [key for key in dropped if chr(gtsam.Symbol(key).chr()) == "c"]
         if layers:
-            # their marginal covariances in the window, all in one elimination (one call per layer
-            # cost ~3-7 ms each, ~0.5 s for the 124 layers of a deep descent's handover)
+            # their marginal covariances in the window, all from one elimination (one call per layer
+            # cost ~3-7 ms each, ~0.5 s for the 124 layers of a deep descent's handover; their joint
+            # as one dense root block: 100-230 ms)
             graph_all = gtsam.NonlinearFactorGraph(refeed)
             graph_all.push_back(old)
             covs = marginal_covariances(graph_all, self.engine.getLinearizationPoint(), layers)
@@ -532,22 +534,23 @@ def marginal_covariances(graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values,
     """{key: marginal covariance} of several vector ``keys`` of ``graph`` at ``theta``, in one pass.
 
     The graph linearised at ``theta`` (what iSAM2's ``marginalCovariance`` uses: its
-    linearisation point) is eliminated by QR in a COLAMD order with ``keys`` last, so
-    they end in the root of the Bayes tree, whose joint covariance gives every block
-    (equal to one ``marginalCovariance`` call per key to ~1e-11 relative, on the
-    handover of bluewater-1h). A key the graph does not determine gets NaN."""
+    linearisation point) is eliminated by QR in a COLAMD order, and the batch
+    smoother's square-root pass over that tree (:func:`auvgraph.graph.batch.marginal_covariances`)
+    gives every key's block (equal to one ``marginalCovariance`` call per key, tested).
+    A key the graph does not determine gets NaN."""
     keys = list(keys)
     try:
-        linear = graph.linearize(theta)
-        ordering = gtsam.Ordering.ColamdConstrainedLastGaussianFactorGraph(linear, keys)
-        joint = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR).jointMarginalCovariance(keys)
-        return {key: np.asarray(joint.at(key, key)) for key in keys}
+        covs = batch_marginals(qr_tree(graph.linearize(theta)), keys)
     except UPDATE_ERRORS:
-        out = {}
-        for key in keys:
+        covs = {}
+    out = {}
+    for key in keys:
+        if key in covs:
+            out[key] = np.asarray(covs[key])
+        else:
             dim = theta.atVector(key).size if theta.exists(key) else 3
             out[key] = np.full((dim, dim), np.nan)
-        return out
+    return out
 
 
 def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:

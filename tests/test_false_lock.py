@@ -278,3 +278,34 @@ def test_a_window_from_a_later_keyframe_keeps_the_priors_of_what_it_inherits(opp
     spread = np.sqrt(np.maximum(sigma[2][1] - sigma[0][1], 0.0))
     assert np.all(sigma[2][1] >= sigma[0][1] * (1 - 1e-6))          # less data, not more certainty
     assert np.all(np.abs(diff) < 2.0 * spread + 1e-3)
+
+
+def test_a_false_lock_before_each_dive_of_a_survey_day_is_rejected_and_no_true_ping(gavia):
+    """A two-dive survey day (``survey-8h`` shortened to 3000 s over a 150 m bed): a water-layer
+    lock injected 2 s before each dive's first true ping is rejected whole, in the second dive
+    too, whose pre-pass window starts at the surface run between the dives, and no ping of
+    either true lock is rejected."""
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.smoother import dvl_false_lock_gate
+    from auvgraph.methods import SmoothOptions
+    from auvgraph.sim.faults import dvl_false_lock
+    from auvgraph.sim.scenarios import simulate_scenario
+
+    mission = simulate_scenario("survey-8h", seed=900, duration=3000.0, dive_duration=1300.0,
+                                seabed_depth=150.0, lane_s=300.0)
+    t = np.asarray(mission.dvl.t)
+    valid = np.asarray(mission.dvl["valid"]) > 0.5
+    onsets = t[np.flatnonzero(valid[1:] & ~valid[:-1]) + 1]
+    onsets = onsets[np.diff(onsets, prepend=-np.inf) > 300.0]       # each dive's first lock
+    assert onsets.size == 2
+    rng = np.random.default_rng(3)
+    injected = np.zeros(t.size, dtype=bool)
+    for onset, length, altitude in zip(onsets, (12.0, 8.0), (18.0, 6.0)):
+        mission = dvl_false_lock(mission, onset - 2.0 - length, onset - 2.0, rng, layer_altitude=altitude)
+        injected |= (t >= onset - 2.0 - length) & (t <= onset - 2.0)
+    exclude, _ = dvl_false_lock_gate(mission, gavia, GraphConfig.from_mission(mission, SmoothOptions(), gavia))
+    false_pings = injected & (np.asarray(mission.dvl["valid"]) > 0.5)
+    for onset in onsets:
+        this_dive = false_pings & (np.abs(t - onset) < 60.0)
+        assert this_dive.sum() >= 6 and np.all(exclude[this_dive])
+    assert not np.any(exclude[valid & ~injected])

@@ -32,7 +32,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from .linear import linear_factor
+from .linear import linear_factor, linear_factors
 from .robust import robust
 
 
@@ -45,6 +45,17 @@ def linear_sum_factor(out_key: int, in_keys, sigma: float, in_dims=None) -> gtsa
     in_dims = [3] * len(in_keys) if in_dims is None else [int(d) for d in in_dims]
     terms = [(out_key, np.eye(3))] + [(k, -np.eye(3, d)) for k, d in zip(in_keys, in_dims)]
     return linear_factor(terms, sigma=sigma)
+
+
+def linear_sum_factors(out_keys, in_keys, sigma: float, in_dims=None) -> list:
+    """:func:`linear_sum_factor` for many relations of one shape at once: ``out_keys`` (N,),
+    ``in_keys`` (N, n_in), ``in_dims`` the input dimensions (the same for every relation)."""
+    in_keys = np.asarray(in_keys, dtype=np.uint64).reshape(len(out_keys), -1)
+    in_dims = [3] * in_keys.shape[1] if in_dims is None else [int(d) for d in in_dims]
+    if not float(sigma) > 0:
+        raise ValueError("sigma must be positive")
+    keys = np.column_stack([np.asarray(out_keys, dtype=np.uint64), in_keys])
+    return linear_factors(keys, [np.eye(3)] + [-np.eye(3, d) for d in in_dims], np.eye(3) / float(sigma))
 
 
 def common_current_start_factor(t_key: int, sigma_current, sigma_rate) -> gtsam.PriorFactorVector:

@@ -46,3 +46,40 @@ def linear_factor(terms, sigma=None, sqrt_information=None, rhs=None) -> gtsam.L
     for k, A in terms:
         zero.insert(k, np.zeros(A.shape[1]))
     return gtsam.LinearContainerFactor(jac, zero)
+
+
+def linear_factors(keys, blocks, sqrt_information, rhs=None) -> list:
+    """Many relations of one shape at once: e_n = Σ_i A_ni x_ni − b_n, whitened by L_n⁻¹ (the factors
+    :func:`linear_factor` makes one by one, for a whole stream).
+
+    ``keys`` (N, n) ints, n = 2 or 3 terms; ``blocks``: n matrices, each (m, d_i) shared by all
+    relations or (N, m, d_i); ``sqrt_information`` (m, m) or (N, m, m); ``rhs`` (N, m) or None
+    (zero). The whitening is done in numpy for all N, and the factors share one zero
+    linearisation point (each container keeps its own keys' zeros only)."""
+    keys = np.asarray(keys, dtype=np.uint64)
+    if keys.ndim != 2 or not 2 <= keys.shape[1] <= 3 or len(blocks) != keys.shape[1]:
+        raise ValueError("linear_factors takes (N, 2 or 3) keys and one block per term")
+    n = keys.shape[0]
+    W = np.asarray(sqrt_information, dtype=float)
+    mats = [np.asarray(A, dtype=float) for A in blocks]
+    m = W.shape[-1]
+    if any(A.shape[-2] != m for A in mats) or W.shape[-2] != m:
+        raise ValueError("every term's matrix must have as many rows as the square-root information")
+    white = [np.ascontiguousarray(np.broadcast_to(W @ A, (n, m, A.shape[-1]))) for A in mats]
+    b = np.zeros((n, m)) if rhs is None else np.einsum("...ij,...j->...i", W, np.asarray(rhs, dtype=float))
+    b = np.ascontiguousarray(np.broadcast_to(b, (n, m)))
+    zero = gtsam.Values()
+    for col, A in enumerate(mats):
+        z = np.zeros(A.shape[-1])
+        for key in np.unique(keys[:, col]).tolist():
+            if not zero.exists(key):
+                zero.insert(key, z)
+    unit = gtsam.noiseModel.Unit.Create(m)
+    jacobian, container = gtsam.JacobianFactor, gtsam.LinearContainerFactor
+    key_rows = keys.tolist()
+    if keys.shape[1] == 2:
+        A0, A1 = white
+        return [container(jacobian(k[0], A0[i], k[1], A1[i], b[i], unit), zero) for i, k in enumerate(key_rows)]
+    A0, A1, A2 = white
+    return [container(jacobian(k[0], A0[i], k[1], A1[i], k[2], A2[i], b[i], unit), zero)
+            for i, k in enumerate(key_rows)]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from .linear import linear_factor
+from .linear import linear_factor, linear_factors
 from .robust import gaussian_ned, robust
 
 #: Body-axes RMS error (u, v, w) of the baseline model against DVL-aided INS, m/s (thesis Table 2.4).
@@ -77,6 +77,22 @@ def calibrated_model_velocity_factor(v_key: int, c_key: int, a_key: int, R_nb, v
     sqrt_info = np.diag(1.0 / sig) @ R.T    # Σ_NED = R diag(σ²) Rᵀ
     return linear_factor([(v_key, np.eye(3)), (c_key, -np.eye(3)), (a_key, -R @ calibration_matrix(v))],
                          sqrt_information=sqrt_info, rhs=R @ v)
+
+
+def calibrated_model_velocity_factors(v_keys, c_keys, a_keys, R_nb, v_model_body, sigma_body) -> list:
+    """:func:`calibrated_model_velocity_factor` for N keyframes at once: keys (N,), ``R_nb``
+    (N,3,3), ``v_model_body`` (N,3), ``sigma_body`` (3,) shared (the same factors)."""
+    R = np.asarray(R_nb, dtype=float).reshape(-1, 3, 3)
+    v = np.asarray(v_model_body, dtype=float).reshape(-1, 3)
+    sig = np.broadcast_to(np.asarray(sigma_body, dtype=float), (3,))
+    Rt = R.transpose(0, 2, 1)
+    sqrt_info = (1.0 / sig)[None, :, None] * Rt     # diag(1/σ) Rᵀ: Σ_NED = R diag(σ²) Rᵀ
+    M = np.zeros((len(v), 3, 3))
+    M[:, 0, 0], M[:, 1, 1], M[:, 2, 2] = v[:, 0], 1.0, 1.0   # calibration_matrix per keyframe
+    keys = np.column_stack([np.asarray(v_keys, dtype=np.uint64), np.asarray(c_keys, dtype=np.uint64),
+                            np.asarray(a_keys, dtype=np.uint64)])
+    return linear_factors(keys, [np.eye(3), -np.eye(3), -(R @ M)], sqrt_info,
+                          rhs=np.einsum("kij,kj->ki", R, v))
 
 
 def calibration_prior_factor(a_key: int, sigma) -> gtsam.PriorFactorVector:

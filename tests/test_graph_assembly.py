@@ -171,3 +171,41 @@ def test_time_runs_split_at_gaps_and_sort_first():
     assert run_labels(t, 1.0).tolist() == [0, 0, 0, 1, 1, 2]
     assert time_runs(t[::-1], 1.0) == [(0.0, 1.0), (4.0, 4.5), (10.0, 10.0)]
     assert time_runs(np.array([]), 1.0) == []
+
+
+def test_the_batched_linear_factors_are_the_one_by_one_factors():
+    """The handlers make the calibrated model-velocity factors and the V = W + T splits of a
+    whole mission in one batch: the same keys, errors and whitened Jacobians as made one by one."""
+    import gtsam
+
+    from factors.current_layers import linear_sum_factor, linear_sum_factors
+    from factors.keys import A, C, T, V, W
+    from factors.model_velocity import calibrated_model_velocity_factor, calibrated_model_velocity_factors
+
+    rng = np.random.default_rng(5)
+    n = 40
+    R = Rotation.from_rotvec(rng.normal(size=(n, 3))).as_matrix()
+    v = rng.normal(size=(n, 3))
+    sig = np.array([0.13, 0.03, 0.02])
+    one = [calibrated_model_velocity_factor(W(k), C(k % 7), A(k // 10), R[k], v[k], sig) for k in range(n)]
+    batch = calibrated_model_velocity_factors([W(k) for k in range(n)], [C(k % 7) for k in range(n)],
+                                              [A(k // 10) for k in range(n)], R, v, sig)
+    one += [linear_sum_factor(V(k), [W(k), T(k // 20)], 1e-3, in_dims=(3, 6)) for k in range(n)]
+    batch += linear_sum_factors([V(k) for k in range(n)], [[W(k), T(k // 20)] for k in range(n)], 1e-3,
+                                in_dims=(3, 6))
+    x = gtsam.Values()
+    for k in range(n):
+        x.insert(V(k), rng.normal(size=3))
+        x.insert(W(k), rng.normal(size=3))
+    for j in range(7):
+        x.insert(C(j), rng.normal(size=3))
+    for j in range(4):
+        x.insert(A(j), rng.normal(size=3))
+        x.insert(T(j), rng.normal(size=6))
+    assert len(one) == len(batch) == 2 * n
+    for f, g in zip(one, batch):
+        assert list(f.keys()) == list(g.keys())
+        assert g.error(x) == pytest.approx(f.error(x), rel=1e-12)
+        lf, lg = f.linearize(x), g.linearize(x)
+        assert np.allclose(lg.jacobian()[0], lf.jacobian()[0], rtol=1e-12, atol=1e-12)
+        assert np.allclose(lg.jacobian()[1], lf.jacobian()[1], rtol=1e-12, atol=1e-9)

@@ -348,11 +348,12 @@ class CommonCurrent:
                         + 1e-9).astype(np.int64)
 
     def emit_keyframe(self, book: FactorBook, t: float, k: int, b: int, values: gtsam.Values | None = None,
-                      guess_v=None, guess_t=None) -> None:
+                      guess_v=None, guess_t=None, split=None) -> None:
         """Keyframe k in block b: T(b)'s prior or walk when b is new, and V(k) = W(k) + T(b).
 
         With ``values``, the new variables' first guesses go in: W(k) = ``guess_v``
-        (the velocity guess less T's), T(b) = ``guess_t`` ([T, Ṫ], default zero)."""
+        (the velocity guess less T's), T(b) = ``guess_t`` ([T, Ṫ], default zero).
+        ``split``: the V(k) = W(k) + T(b) factor already made (:meth:`emit_all` makes them in one batch)."""
         cfg = self.config
         if b not in self.t_first:
             if self.blocks:
@@ -366,8 +367,10 @@ class CommonCurrent:
             self.t_first[int(b)] = float(t)
             if values is not None:
                 values.insert(T(int(b)), np.zeros(6) if guess_t is None else np.asarray(guess_t, dtype=float))
-        book.add(current_layers.linear_sum_factor(V(k), [W(k), T(int(b))], cfg.common_current_split_sigma,
-                                                  in_dims=(3, 6)), "velocity_split", t, k)
+        if split is None:
+            split = current_layers.linear_sum_factor(V(k), [W(k), T(int(b))], cfg.common_current_split_sigma,
+                                                     in_dims=(3, 6))
+        book.add(split, "velocity_split", t, k)
         if values is not None:
             values.insert(W(k), np.zeros(3) if guess_v is None else np.asarray(guess_v, dtype=float))
 
@@ -375,9 +378,13 @@ class CommonCurrent:
                  key_step: dict) -> np.ndarray:
         """Batch: every keyframe's split and every block's prior or walk; the block per keyframe."""
         b_kf = self.block(t_kf)
-        for k in range(len(t_kf)):
+        K = len(t_kf)
+        inputs = np.array([[W(k) for k in range(K)], [T(int(b)) for b in b_kf.tolist()]], dtype=np.uint64).T
+        splits = current_layers.linear_sum_factors(np.array([V(k) for k in range(K)], dtype=np.uint64), inputs,
+                                                   self.config.common_current_split_sigma, in_dims=(3, 6))
+        for k in range(K):
             new = int(b_kf[k]) not in self.t_first
-            self.emit_keyframe(book, float(t_kf[k]), k, int(b_kf[k]), values, guess_v[k])
+            self.emit_keyframe(book, float(t_kf[k]), k, int(b_kf[k]), values, guess_v[k], split=splits[k])
             key_step[W(k)] = k
             if new:
                 key_step[T(int(b_kf[k]))] = k

@@ -76,17 +76,22 @@ def sigma(config, dt_kf: float) -> np.ndarray:
 
 
 def emit(book, layout, ks: np.ndarray, v_model: np.ndarray, sig_model: np.ndarray) -> None:
-    """Model-velocity priors on keyframes ``ks`` with body velocities ``v_model`` (len(ks),3)."""
-    for k, v in zip(np.asarray(ks, dtype=int).tolist(), v_model):
-        s = int(layout.layer_state_kf[k])
+    """Model-velocity priors on keyframes ``ks`` with body velocities ``v_model`` (len(ks),3)
+    (with the calibration: made in one batch, :func:`factors.model_velocity.calibrated_model_velocity_factors`)."""
+    ks = np.asarray(ks, dtype=int).tolist()
+    states = [int(layout.layer_state_kf[k]) for k in ks]
+    for s in states:
         layout.use(s)
-        a_key = layout.calibration_key_of(k)
-        if a_key is None:
-            f = model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model)
-        else:
-            f = model_velocity.calibrated_model_velocity_factor(layout.water_key(k), C(s), a_key, layout.R_kf[k],
-                                                                v, sig_model)
-        book.add(f, "model_velocity", layout.t_kf[k], k)
+    if layout.calibration_key is None:
+        made = [model_velocity.model_velocity_factor(layout.water_key(k), C(s), layout.R_kf[k], v, sig_model)
+                for k, s, v in zip(ks, states, v_model)]
+    else:
+        made = model_velocity.calibrated_model_velocity_factors(
+            [layout.water_key(k) for k in ks], [C(s) for s in states], [layout.calibration_key_of(k) for k in ks],
+            layout.R_kf[ks], v_model, sig_model)
+    t_kf = layout.t_kf
+    for k, f in zip(ks, made):
+        book.add(f, "model_velocity", t_kf[k], k)
 
 
 def calibration_blocks(t_kf, config) -> np.ndarray:

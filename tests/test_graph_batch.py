@@ -273,3 +273,60 @@ def test_cholesky_iterations_end_on_a_qr_check(solved):
     fresh = batch_solver.bayes_tree(problem.graph, gn.values)
     for k in (0, K // 2, K - 1):
         assert np.allclose(gn.tree.marginalCovariance(X(k)), fresh.marginalCovariance(X(k)), rtol=1e-9, atol=1e-15)
+
+
+def test_a_cholesky_check_keeps_the_estimate_and_gives_the_qr_sigmas(solved):
+    """check="cholesky" (the false-lock pre-pass): the point where Cholesky stops is checked by
+    one more Cholesky elimination, whose tree (at the result) gives the QR tree's marginals to
+    rounding, and the estimate is the QR-checked one."""
+    problem, gn, _ = solved
+    chol = batch_solver.solve_batch(problem.graph, problem.initial, check="cholesky")
+    K = problem.n_keyframes
+    assert chol.converged and chol.tree is not None and chol.iterations == gn.iterations
+    assert np.max(np.abs(_positions(chol.values, K) - _positions(gn.values, K))) < 1e-9
+    keys = [X(k) for k in range(0, K, 5)] + [V(k) for k in range(0, K, 5)]
+    mine, ref = batch_solver.marginal_covariances(chol.tree, keys), batch_solver.marginal_covariances(gn.tree, keys)
+    for key in keys:
+        assert np.max(np.abs(mine[key] - ref[key])) <= 1e-6 * np.abs(ref[key]).max()
+    with pytest.raises(ValueError):
+        batch_solver.solve_batch(problem.graph, problem.initial, check="lu")
+
+
+def test_combination_covariance_equals_the_joint_marginal(solved):
+    """Cov(V_k − C_s) and Cov(X_i + X_j) by the triangular solve up the tree equal A Σ_joint Aᵀ
+    from GTSAM's joint marginal; a key missing from the tree gives NaN."""
+    problem, gn, _ = solved
+    K = problem.n_keyframes
+    for k in (3, K // 2, K - 2):
+        s = int(problem.layer_state_of_keyframe[k])
+        keys = [V(k), C(s)]
+        joint = gn.tree.jointMarginalCovariance(keys).fullMatrix()
+        A = np.hstack([np.eye(3), -np.eye(3)])
+        mine, ref = batch_solver.combination_covariance(gn.tree, keys, [np.eye(3), -np.eye(3)]), A @ joint @ A.T
+        assert np.max(np.abs(mine - ref)) <= 1e-8 * np.abs(ref).max()
+    keys = [X(1), X(K - 1)]
+    joint = gn.tree.jointMarginalCovariance(keys).fullMatrix()
+    A = np.hstack([np.eye(6)[3:], 2.0 * np.eye(6)[3:]])   # translation of one plus twice the other's
+    mine, ref = batch_solver.combination_covariance(gn.tree, keys, [np.eye(6)[3:], 2.0 * np.eye(6)[3:]]), A @ joint @ A.T
+    assert np.max(np.abs(mine - ref)) <= 1e-8 * np.abs(ref).max()
+    assert not np.allclose(mine, A[:, :6] @ joint[:6, :6] @ A[:, :6].T, rtol=1e-3)   # both keys count
+    assert np.all(np.isnan(batch_solver.combination_covariance(gn.tree, [V(K + 5)], [np.eye(3)])))
+
+
+def test_residual_report_gives_the_base_gaussians_whitened_norms(solved):
+    """Each factor's residual is ‖Σ^{-1/2} e‖ of its base Gaussian, before any robust kernel."""
+    from auvgraph.graph.smoother import residual_report
+
+    problem, gn, _ = solved
+    residuals, _ = residual_report(problem, gn.values)
+    types = np.asarray(problem.factor_type)
+    for kind, (t, norms) in residuals.items():
+        idx = np.flatnonzero(types == kind)
+        assert len(idx) == len(norms) and np.array_equal(t, problem.factor_time[idx])
+        for i, got in zip(idx[::7].tolist(), norms[::7].tolist()):
+            f = problem.graph.at(i)
+            if hasattr(f, "noiseModel"):
+                want = float(np.linalg.norm(f.noiseModel().whiten(f.unwhitenedError(gn.values))))
+            else:
+                want = float(np.sqrt(2.0 * f.error(gn.values)))
+            assert got == pytest.approx(want, rel=1e-12, abs=1e-12)

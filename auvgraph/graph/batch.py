@@ -83,7 +83,7 @@ def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bo
 
 def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
                 step_tol: float = 0.02, relative_tol: float = 1e-7, method: str = "gauss-newton",
-                cholesky: bool = True) -> BatchSolution:
+                cholesky: bool = True, check: str = "qr") -> BatchSolution:
     """Minimise Σ‖e_i‖²_Σ over all variables (Gauss–Newton; LM with ``method="lm"``).
 
     Gauss–Newton stops when no tangent-space component of a **QR** step exceeds
@@ -95,7 +95,15 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     final ones by QR: see the module docstring. A step that raises the cost is
     discarded (a Cholesky one is redone by QR; a QR one hands over to LM from the
     best estimate so far).
+
+    ``check="cholesky"``: the point where Cholesky's steps stop is checked by one more
+    Cholesky elimination instead of QR, and that tree (linearised at the result) is
+    the solution's: for a solve whose marginals only need a fraction of their own
+    size in accuracy (the false-lock pre-pass), the QR elimination (about 6× a
+    Cholesky one) is saved.
     """
+    if check not in ("qr", "cholesky"):
+        raise ValueError(f"check must be 'qr' or 'cholesky', not {check!r}")
     e0 = float(graph.error(initial))
     if method in ("lm", "levenberg-marquardt"):
         return _solve_lm(graph, initial, e0, max_iterations)
@@ -109,6 +117,8 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     iteration = cholesky_steps = 0
     while iteration < int(max_iterations):
         iteration += 1
+        tree = delta = None   # the last iteration's tree and step: freed before this one's are made
+        checking = certify     # this elimination checks a point Cholesky judged converged
         linear = graph.linearize(values)
         if ordering is None:
             ordering = _colamd(linear)
@@ -119,11 +129,12 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
                 use_cholesky, by_qr = False, True
         if by_qr:
             tree = qr_tree(linear, ordering)
+        del linear
         delta = tree.optimize()
         step = float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
         if certify:
             certify = False
-            if step <= step_tol:   # QR agrees: converged here, and the tree is linearised at the result
+            if step <= step_tol:   # the check agrees: converged here, and the tree is linearised at the result
                 converged = True
                 break
         candidate = values.retract(delta)
@@ -139,12 +150,16 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         decrease = error - new_error
         values, error = candidate, new_error
         if step <= step_tol or decrease <= relative_tol * error:
-            if by_qr:
+            if by_qr or checking:
                 converged = True
                 break
-            use_cholesky, certify = False, True
+            certify = True
+            use_cholesky = check == "cholesky"
+    kept = by_qr or checking   # the tree of a final QR elimination, or of the Cholesky check
+    if kept and tree is not None:
+        _tree_index(tree, delta)   # the marginal passes read the tree's dimensions from this step
     return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
-                         tree=tree if by_qr else None, method="gauss-newton", converged=converged,
+                         tree=tree if kept else None, method="gauss-newton", converged=converged,
                          cholesky_iterations=cholesky_steps)
 
 
@@ -306,15 +321,87 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
     return out
 
 
+def combination_covariance(tree: gtsam.GaussianBayesTree, keys, coefficients) -> np.ndarray:
+    """Covariance (m, m) of Σ_i A_i x_i over ``keys`` (``coefficients``: one (m, dim x_i) matrix
+    each), by one transposed triangular solve up the tree; NaN if a key is missing or a
+    clique on the way is singular or constrained.
+
+    With the tree's square-root information R (Σ = R⁻¹ R⁻ᵀ), Cov(A x) = YᵀY for Rᵀ Y = Aᵀ.
+    Y is non-zero only in the cliques from the keys' own up to the root, so those alone
+    are solved, each after its descendants on those paths: y_F = R_FF⁻ᵀ (a_F − Σ S_cᵀ y_c)
+    over the cliques c below whose separators hold F. The same covariance as the joint
+    marginal A Σ_joint Aᵀ (``jointMarginalCovariance``), without forming the joint."""
+    from scipy.linalg.lapack import dtrtri  # imported here: the solving path starts faster
+
+    keys = [int(k) for k in keys]
+    mats = [np.atleast_2d(np.asarray(a, dtype=float)) for a in coefficients]
+    m = mats[0].shape[0]
+    bad = np.full((m, m), np.nan)
+    index = _tree_index(tree)
+    parent_of = index.cliques(set(keys))
+    if any(index.clique_of.get(k) is None for k in keys):
+        return bad
+    depth: dict[int, int] = {}
+    for cid in parent_of:
+        path = []
+        while cid is not None and cid not in depth:
+            path.append(cid)
+            cid = parent_of[cid]
+        d = depth[cid] if cid is not None else -1
+        for c in reversed(path):
+            d += 1
+            depth[c] = d
+    rhs: dict[int, np.ndarray] = {}
+    for k, a in zip(keys, mats):
+        rhs[k] = rhs[k] + a.T if k in rhs else a.T.copy()
+    unit = gtsam.noiseModel.Unit
+    cov = np.zeros((m, m))
+    for cid in sorted(parent_of, key=lambda c: -depth[c]):
+        frontal = index.frontal[cid]
+        if not any(k in rhs for k, _ in frontal):
+            continue   # nothing from below reaches this clique's variables
+        b = np.vstack([rhs.pop(k) if k in rhs else np.zeros((d, m)) for k, d in frontal])
+        cond = index.cond[cid]
+        R = cond.R()
+        model = cond.get_model()
+        sig = None
+        if model is not None and not isinstance(model, unit):
+            sig = np.asarray(model.sigmas(), dtype=float)
+            if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
+                return bad
+            R = R / sig[:, None]
+        diag = np.abs(np.diagonal(R))
+        if diag.size and not diag.min() > 1e-12 * max(diag.max(), 1.0):
+            return bad   # nearly singular, as the marginal pass judges it
+        R_inv, info = dtrtri(R, lower=0)
+        if info != 0:
+            return bad
+        y = R_inv.T @ b
+        cov += y.T @ y
+        separator = index.separator[cid]
+        if separator:
+            S = cond.S()
+            if sig is not None:
+                S = S / sig[:, None]
+            push = S.T @ y
+            start = 0
+            for k, d in separator:
+                part = push[start:start + d]
+                rhs[k] = rhs[k] - part if k in rhs else -part
+                start += d
+    return cov
+
+
 class _TreeIndex:
     """The structure of one Bayes tree as the marginal passes read it, kept for the next pass
     over the same tree (the pipeline asks for the positions, then for the currents): each
     key's tangent dimension and clique, and each clique's conditional, parent and (key, dim)
     pairs, frontal first. Cliques are indexed as the passes first reach them."""
 
-    def __init__(self, tree: gtsam.GaussianBayesTree) -> None:
+    def __init__(self, tree: gtsam.GaussianBayesTree, delta: gtsam.VectorValues | None = None) -> None:
         self.tree = weakref.ref(tree)
-        self.delta = tree.optimize()   # the tangent dimension of every key of the tree
+        # the tangent dimension of every key of the tree (a solution of it: any has every key)
+        self.delta = tree.optimize() if delta is None else delta
         self.dims: dict[int, int] = {}
         self.clique_of: dict[int, int] = {}   # frontal key -> clique id (its first frontal key)
         self.cond: dict[int, object] = {}
@@ -372,10 +459,12 @@ class _TreeIndex:
 _INDEX: list[_TreeIndex] = []   # the index of the last tree passed, dropped with that tree
 
 
-def _tree_index(tree: gtsam.GaussianBayesTree) -> _TreeIndex:
+def _tree_index(tree: gtsam.GaussianBayesTree, delta: gtsam.VectorValues | None = None) -> _TreeIndex:
+    """The index of ``tree`` (made on the first call for it; ``delta``: a solution of the tree
+    already computed, e.g. the solver's last step, which saves solving it again for the dimensions)."""
     if _INDEX and _INDEX[0].tree() is tree:
         return _INDEX[0]
-    index = _TreeIndex(tree)
+    index = _TreeIndex(tree, delta)
     _INDEX[:] = [index]
     weakref.finalize(tree, _drop_index, id(index))
     return index
@@ -478,39 +567,37 @@ def _separator_rows(separator, needed, p_off: dict, offsets: dict, pos: int):
     """Rows in the parent's block of all the separator keys, and of those in ``needed`` (each a
     slice when contiguous and in order, else a list; None for the needed rows when they are all
     the rows); each needed key's slice in the output block goes into ``offsets`` from ``pos``
-    on. Returns (all rows, needed rows, next pos)."""
-    a_first = n_first = None
+    on. Returns (all rows, needed rows, next pos). One pass: the lists are extended by ranges
+    (in C), as the separators' keys rarely lie in order in the parent's block."""
+    all_rows: list[int] = []
+    picked: list[int] = []
     a_stop = n_stop = -1
     a_gaps = n_gaps = False
     n_all = True
     for key, d in separator:
         sl = p_off[key]
-        if a_first is None:
-            a_first = sl.start
-        elif sl.start != a_stop:
+        start = sl.start
+        if start != a_stop and all_rows:
             a_gaps = True
         a_stop = sl.stop
+        rows = range(start, a_stop)
+        all_rows += rows
         if key in needed:
-            if n_first is None:
-                n_first = sl.start
-            elif sl.start != n_stop:
+            if start != n_stop and picked:
                 n_gaps = True
-            n_stop = sl.stop
+            n_stop = a_stop
+            picked += rows
             offsets[key] = slice(pos, pos + d)
             pos += d
         else:
             n_all = False
-    all_rows = slice(a_first, a_stop) if not a_gaps else [
-        i for key, _ in separator for i in range(p_off[key].start, p_off[key].stop)]
+    if not a_gaps and all_rows:
+        all_rows = slice(all_rows[0], a_stop)
     if n_all:
-        needed_rows = None
-    elif n_first is None:
-        needed_rows = slice(0, 0)
-    elif not n_gaps:
-        needed_rows = slice(n_first, n_stop)
-    else:
-        needed_rows = [i for key, _ in separator if key in needed for i in range(p_off[key].start, p_off[key].stop)]
-    return all_rows, needed_rows, pos
+        return all_rows, None, pos
+    if not picked:
+        return all_rows, slice(0, 0), pos
+    return all_rows, (slice(picked[0], n_stop) if not n_gaps else picked), pos
 
 
 def position_covariances(tree: gtsam.GaussianBayesTree, values: gtsam.Values, n_keyframes: int) -> np.ndarray:

@@ -16,6 +16,7 @@ keyframe time.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import gtsam
 import numpy as np
@@ -313,8 +314,10 @@ def false_lock_prepass(mission, problem: GraphProblem, checks: FaultChecks = Fau
     n_factors = iterations = 0
     for k0, k1 in windows:
         graph, initial = prepass_problem(problem, k1, k0, mission)
-        # The prediction only has to be good to a fraction of its own sigma: a looser stop.
-        pre = _optimise(mission, graph, initial, step_tol=0.1)
+        # The prediction only has to be good to a fraction of its own sigma: a looser stop, and the
+        # point where Cholesky stops checked by one more Cholesky elimination, not QR (whose tree the
+        # main solve's sigmas need; here ~6x a Cholesky one, for marginals that agree to 5e-7 relative)
+        pre = _optimise(mission, graph, initial, step_tol=0.1, check="cholesky")
         n_factors, iterations = n_factors + int(graph.size()), iterations + int(pre.iterations)
         values = pre.values
         tree = pre.tree if pre.tree is not None else batch_solver.bayes_tree(graph, values)
@@ -398,13 +401,10 @@ def _joined_bounds(bounds: list) -> false_lock.SeabedBounds:
 
 
 def _combination_covariance(tree, keys, coefficients) -> np.ndarray:
-    """Covariance of Σ a_i x_i over 3-vector keys (V − C, C + V − W) from their joint marginal (NaN if none)."""
-    try:
-        joint = tree.jointMarginalCovariance([int(k) for k in keys]).fullMatrix()
-    except RuntimeError:
-        return np.full((3, 3), np.nan)
-    A = np.hstack([a * np.eye(3) for a in coefficients])
-    return A @ joint @ A.T
+    """Covariance of Σ a_i x_i over 3-vector keys (V − C, C + V − W), NaN if none: by one triangular
+    solve up the tree (:func:`auvgraph.graph.batch.combination_covariance`; GTSAM's joint marginal
+    of the keys gave the same to 6e-8 relative on bluewater-1h, in 2-8x the time)."""
+    return batch_solver.combination_covariance(tree, keys, [a * np.eye(3) for a in coefficients])
 
 
 def _optimise(mission, graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values,
@@ -696,15 +696,23 @@ def residual_report(problem: GraphProblem, values: gtsam.Values) -> tuple[dict, 
     graph = problem.graph
     norms = np.full(graph.size(), np.nan)
     skip = {"attitude", "start_prior"}
-    for i in range(graph.size()):
-        if problem.factor_type[i] in skip:
+    at = graph.at
+    robust = gtsam.noiseModel.Robust
+    sqrt = math.sqrt
+    for i, kind in enumerate(problem.factor_type):
+        if kind in skip:
             continue
-        f = graph.at(i)
+        f = at(i)
+        noise_model = getattr(f, "noiseModel", None)
         try:
-            e = f.noiseModel().whiten(f.unwhitenedError(values))
-            norms[i] = float(np.linalg.norm(e))
-        except (AttributeError, RuntimeError):
-            norms[i] = float(np.sqrt(2.0 * f.error(values)))
+            nm = noise_model() if noise_model is not None else None
+            if isinstance(nm, robust):   # the base Gaussian's whitened error, before the kernel
+                e = nm.whiten(f.unwhitenedError(values))
+                norms[i] = sqrt(float(e.dot(e)))
+            else:   # Gaussian (or a linear factor): error = ½‖Σ^{-1/2} e‖²
+                norms[i] = sqrt(2.0 * f.error(values))
+        except RuntimeError:
+            norms[i] = sqrt(2.0 * f.error(values))
     types = np.asarray(problem.factor_type)
     residuals = {}
     for kind in np.unique(types):

@@ -53,6 +53,7 @@ from auvgraph.model.modelfile import (
 from auvgraph.model.parameters import HydroModel
 from auvgraph.sim import currents as cur
 from auvgraph.sim.deep_scenarios import deep_scenarios
+from auvgraph.sim.midwater_scenarios import midwater_scenarios
 from auvgraph.sim.sensors import ControlsConfig, DvlConfig, ImuConfig, SensorSuite, simulate_sensors
 from auvgraph.sim.sixdof_scenarios import sixdof_scenarios
 from auvgraph.sim.survey import survey_scenarios
@@ -441,6 +442,8 @@ SCENARIOS.update(sixdof_scenarios())
 SCENARIOS.update(survey_scenarios())
 # deep, outlier-heavy descents (200-500 m beds, IMU spikes): auvgraph.sim.deep_scenarios
 SCENARIOS.update(deep_scenarios())
+# mid-water surveys between surface fixes, no bottom lock (the model calibration): auvgraph.sim.midwater_scenarios
+SCENARIOS.update(midwater_scenarios())
 
 _COMMON_OPTIONS = ("vehicle", "vehicle_seed", "thrust_coefficient", "dt", "sensors")
 _SENSOR_NAMES = ("imu", "attitude", "controls", "depth", "gps", "dvl", "water_track", "adcp",

@@ -152,9 +152,13 @@ class GraphConfig:
                                                  # state for the mission). One state for an hour sits in every
                                                  # keyframe's factor, so onboard every iSAM2 update re-solved the
                                                  # whole tree (full iSAM2 median 10.8 ms against 0.9 without it)
-    model_calibration_walk: tuple = (1.0e-3, 3.0e-4, 3.0e-4)  # per √s: its random walk between blocks (over an
-                                                 # hour ±0.06 surge scale, ±0.02 m/s offsets; a payload does not
-                                                 # change under way, a trim drifts with temperature and buoyancy)
+    model_calibration_walk: tuple = (1.0e-4, 3.0e-4, 3.0e-4)  # per √s: its random walk between blocks (over an
+                                                 # hour ±0.006 surge scale, ±0.02 m/s offsets: a propeller or a
+                                                 # payload does not change under way, a trim drifts with temperature
+                                                 # and buoyancy). At 1e-3 the surge scale of a three-dive mid-water
+                                                 # survey rested on its last dive (σ 0.020 against 0.007 pooled,
+                                                 # docs/model.md, "The model calibrated on the mission"); tamar-m1..m6
+                                                 # and bluewater-500 unchanged to 1e-4 points of distance
 
     # --- measurement alignment -------------------------------------------------
     alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe

@@ -104,17 +104,23 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     """
     if check not in ("qr", "cholesky"):
         raise ValueError(f"check must be 'qr' or 'cholesky', not {check!r}")
-    e0 = float(graph.error(initial))
     if method in ("lm", "levenberg-marquardt"):
-        return _solve_lm(graph, initial, e0, max_iterations)
+        return _solve_lm(graph, initial, float(graph.error(initial)), max_iterations)
     if method != "gauss-newton":
         raise ValueError(f"method must be 'gauss-newton' or 'lm', not {method!r}")
-    values, error = initial, e0
     tree, ordering = None, None
     converged = False
     use_cholesky = bool(cholesky)
     certify = False        # the next QR elimination checks a point Cholesky judged converged
     iteration = cholesky_steps = 0
+    by_qr = checking = False
+    if use_cholesky and int(max_iterations) > 0:
+        ordering = graph.orderingCOLAMD()
+        fast = _cholesky_steps(graph, initial, ordering, int(max_iterations), step_tol, relative_tol, check)
+        values, error, e0, iteration, cholesky_steps, use_cholesky, certify = fast
+    else:
+        e0 = float(graph.error(initial))
+        values, error = initial, e0
     while iteration < int(max_iterations):
         iteration += 1
         tree = delta = None   # the last iteration's tree and step: freed before this one's are made
@@ -161,6 +167,49 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
                          tree=tree if kept else None, method="gauss-newton", converged=converged,
                          cholesky_iterations=cholesky_steps)
+
+
+def _cholesky_steps(graph, initial, ordering, max_iterations: int, step_tol: float, relative_tol: float, check: str):
+    """The Cholesky steps of :func:`solve_batch` until the point they stop (or one fails), each
+    taken by ``GaussNewtonOptimizer.iterate()`` in C++: the same linearise → eliminate
+    (multifrontal Cholesky, ``ordering``) → retract as the loop of :func:`solve_batch`, ~15 %
+    less time than driving those calls from Python (bluewater-1h: 6 steps 3.3 → 2.9 CPU s;
+    GTSAM's own optimizer 2.7). The step's size is read back as the tangent distance between
+    the iterates. Returns (values, error, initial error, iterations, Cholesky steps, whether
+    Cholesky continues, whether the next elimination is the check), the state
+    :func:`solve_batch`'s loop goes on from; a step Cholesky finds indeterminate is left to it
+    (not counted), one that raises the cost is discarded and counted, as there."""
+    params = gtsam.GaussNewtonParams()
+    params.setLinearSolverType("MULTIFRONTAL_CHOLESKY")
+    params.setOrdering(ordering)
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(0.0)
+    params.setAbsoluteErrorTol(0.0)
+    params.setErrorTol(0.0)
+    optimizer = gtsam.GaussNewtonOptimizer(graph, initial, params)
+    values = initial
+    e0 = error = float(optimizer.error())
+    iteration = steps = 0
+    while iteration < max_iterations:
+        try:
+            optimizer.iterate()
+        except RuntimeError as exc:
+            if "ndeterminant" in str(exc) or "ndeterminate" in str(exc):
+                return values, error, e0, iteration, steps, False, False   # QR from here on
+            raise
+        iteration += 1
+        new_error = float(optimizer.error())
+        candidate = gtsam.Values(optimizer.values())   # a copy: the optimizer replaces its own
+        if not np.isfinite(new_error) or new_error > error * (1.0 + 1e-12):
+            return values, error, e0, iteration, steps, False, False      # redone by QR
+        delta = values.localCoordinates(candidate)
+        step = float(np.max(np.abs(delta.vector()))) if delta.size() else 0.0
+        steps += 1
+        decrease = error - new_error
+        values, error = candidate, new_error
+        if step <= step_tol or decrease <= relative_tol * error:
+            return values, error, e0, iteration, steps, check == "cholesky", True
+    return values, error, e0, iteration, steps, True, False
 
 
 def _colamd(linear: gtsam.GaussianFactorGraph) -> gtsam.Ordering:

@@ -81,6 +81,7 @@ attitude, current-layer priors), which always determine the new variables.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -330,6 +331,7 @@ class _Smoother:
         # handover: the current-layer states the restart dropped, {key: (estimate, marginal covariance)}
         # (the driver takes them, e.g. the fixed-lag navigator's currents.csv)
         self.left_currents: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.last_keys: set[int] = set()   # the variables the last update's own factors touched
         self.engine = self._new()
 
     def _new(self):
@@ -337,11 +339,12 @@ class _Smoother:
                 else gtsam.ISAM2(self.params))
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict,
-               track: bool = True, weights: list | None = None) -> None:
+               track: bool = True, weights: list | None = None, root: set | None = None) -> None:
         """One engine update; ``track`` False: no re-weighting (a restart of the engine).
 
         ``weights``: the robust weight of each factor of ``graph`` at the prediction
-        (:func:`_screen`); those that entered down-weighted are re-weighted later."""
+        (:func:`_screen`); those that entered down-weighted are re-weighted later.
+        ``root``: variables to order last, in the root clique (a restart: see :meth:`_root_keys`)."""
         if self.kind == "gtsam":
             self.engine.update(graph, values, stamps)
             self.last_result = self.engine.getISAM2Result()
@@ -350,7 +353,9 @@ class _Smoother:
             remove, clones = self._reweighed() if track and self.reweigh_passes else ([], [])
             for clone in clones:
                 graph.add(clone[0])
-            params = self._ordering(graph, stamps)
+            params = self._ordering(graph, stamps) if root is None else self._restart_ordering(root)
+            if track:
+                self.last_keys = set(graph.keyVector()) if graph.size() else set()
             if remove:
                 params.removeFactorIndices = remove
             self.last_result = self.engine.update(graph, values, params)
@@ -407,6 +412,28 @@ class _Smoother:
         params.constrainedKeys = groups
         return params
 
+    def _root_keys(self, kept: set) -> set:
+        """A restart's root: what the next updates will touch again, as in the running engine.
+
+        The variables of the last update's own factors (the newest keyframe, its bias,
+        layer, current and calibration blocks) and the layers touched in the last
+        ``root_layers_s``, among those ``kept``. Left to COLAMD, the restarted window put
+        them anywhere, and the next updates re-eliminated the paths from them to the root:
+        bluewater-1h, 30 s lag, first 1200 s, the two updates after each of the first five
+        handovers re-eliminated 64-145 variables (6-26 ms CPU; ~46 and ~2.5 ms otherwise),
+        with this root 27-85 (1.8-8.8 ms). The estimate is the same (to 1e-9 m)."""
+        return {key for key in set(self.last_keys) | set(self.layer_touch) if key in kept}
+
+    @staticmethod
+    def _restart_ordering(root: set) -> gtsam.ISAM2UpdateParams:
+        params = gtsam.ISAM2UpdateParams()
+        if root:
+            groups = gtsam.KeyGroupMap()
+            for key in root:
+                groups.insert2(key, 1)
+            params.constrainedKeys = groups
+        return params
+
     def due(self, t_k: float) -> bool:
         """Handover: has the engine's window grown to lag + period?"""
         if self.kind != "handover":
@@ -451,12 +478,13 @@ class _Smoother:
             old_keys = set(old.keyVector())
             # eliminate the dropped variables in a COLAMD order (keys sorted by symbol would be a
             # disastrous order: 0.1 s for 20 s of a descent, minutes for 2 min)
-            marginal = old.linearize(_subset(estimate, old_keys)).eliminatePartialMultifrontal(
+            # (linearize and the container factor read only their own keys' values from the estimate)
+            marginal = old.linearize(estimate).eliminatePartialMultifrontal(
                 [k for k in dropped if k in old_keys], gtsam.EliminateQR)[1]
             for i in range(marginal.size()):
                 g = marginal.at(i)
                 if g is not None and not g.empty():
-                    graph.add(gtsam.LinearContainerFactor(g, _subset(estimate, set(g.keys()))))
+                    graph.add(gtsam.LinearContainerFactor(g, estimate))
         layers = [key for key in dropped if chr(gtsam.Symbol(key).chr()) == "c"]
         if layers:
             # their marginal covariances in the window, all from one elimination (one call per layer
@@ -473,7 +501,7 @@ class _Smoother:
         self.engine = None
         self.engine = gtsam.ISAM2(self.params)
         self.accepted = gtsam.NonlinearFactorGraph()
-        self.update(graph, _subset(estimate, kept), {}, track=False)
+        self.update(graph, _subset(estimate, kept), {}, track=False, root=self._root_keys(kept))
         # the factors still being re-weighted keep their passes under their new indices
         index = self.last_result.getNewFactorsIndices()
         self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
@@ -554,16 +582,26 @@ def marginal_covariances(graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values,
 
 
 def _subset(values: gtsam.Values, keys: set) -> gtsam.Values:
+    """The values of ``keys`` held in ``values`` (walking the smaller of the two: a handover
+    takes a marginal factor's few keys out of a window of ~1000)."""
     out = gtsam.Values()
-    for key in values.keys():
-        if key in keys:
-            out.insert(key, _value(values, key))
+    if len(keys) < values.size():
+        for key in keys:
+            if values.exists(key):
+                out.insert(key, _value(values, key))
+    else:
+        for key in values.keys():
+            if key in keys:
+                out.insert(key, _value(values, key))
     return out
+
+
+_TYPE_NAMES = {"x": "Pose3", "b": "ConstantBias"}
 
 
 def _type_name(key: int) -> str:
     """GTSAM's name of the value type of a key (pose X, bias B, vectors V and C)."""
-    return {"x": "Pose3", "b": "ConstantBias"}.get(chr(gtsam.Symbol(key).chr()), "Vector")
+    return _TYPE_NAMES.get(chr(key >> 56), "Vector")   # a Symbol's character: its key's top 8 bits
 
 
 def _value(values: gtsam.Values, key: int):
@@ -600,8 +638,9 @@ def robust_weight(factor, values: gtsam.Values) -> float:
     10 passes: 13 ms, as the replaced factors' variables sink deeper).
     """
     noise = factor.noiseModel()
-    r = float(np.linalg.norm(noise.noise().whiten(np.asarray(factor.unwhitenedError(values), dtype=float))))
-    return float(noise.robust().weight(r)) if np.isfinite(r) else float("nan")
+    e = noise.noise().whiten(np.asarray(factor.unwhitenedError(values), dtype=float))
+    r = math.sqrt(float(e.dot(e)))   # np.linalg.norm of a vector (its own sum), without its overhead
+    return float(noise.robust().weight(r)) if math.isfinite(r) else float("nan")
 
 
 def reweighted(factor, weight: float):

@@ -42,6 +42,7 @@ to the window and the result is each keyframe's estimate when it left the window
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -142,10 +143,8 @@ class _Buffer:
 
     def between(self, t0: float, t1: float, before: int = 0, after: int = 0) -> slice:
         """Rows with t0 < t ≤ t1, widened by ``before``/``after`` rows."""
-        t = self.t
-        a = int(np.searchsorted(t, t0, side="right")) - before
-        b = int(np.searchsorted(t, t1, side="right")) + after
-        return slice(max(a, 0), min(b, self.m))
+        a, b = np.searchsorted(self.data[:self.m, 0], (t0, t1), side="right").tolist()
+        return slice(max(a - before, 0), min(b + after, self.m))
 
     def trim_before(self, t0: float) -> None:
         i = int(np.searchsorted(self.t, t0)) - 2
@@ -216,6 +215,7 @@ class Navigator:
         self.health_reasons: list[dict] = []         # its reasons at the newest keyframe
         self._speed_hist = np.zeros(SPEED_BINS, dtype=np.int64)   # valid DVL / water-track speeds received
         self._gps_speed = 0.0               # the fastest surface GPS run so far (verdict.gps_run_speed's rule)
+        self._envelope: float | None | bool = False   # envelope() until a speed arrives (False: to compute)
         self._distance = 0.0                # horizontal distance of the causal track so far
         self._gated: list[tuple] = []       # (t, type, squared whitened residual) of recent gated factors
         self.cpu_ms = np.empty(cap)         # its CPU time (this thread; what a loaded machine does not inflate)
@@ -445,13 +445,14 @@ class Navigator:
         att = self.buffers["attitude"]
         t_prev = self._t_kf[K - 2] if K > 1 else self._t_kf[0] - 1.0
         s = att.between(t_prev - 1.0, self._t_kf[K - 1] + 1.0, before=2, after=2)
-        return Layout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
-                      nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
-                      bias_of_kf=self._bias[:K], attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
-                      config=self.config, state_of=self.layers.state_of, usage=self._usage,
-                      common_of_kf=self._common[:K] if self.common is not None else None,
-                      calibration_key=self.calibration_key,
-                      calibration_of_kf=self._calib[:K] if self.calibration_key is not None else None)
+        return _NavLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
+                          nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
+                          bias_of_kf=self._bias[:K],
+                          attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
+                          config=self.config, state_of=self.layers.state_of, usage=self._usage,
+                          common_of_kf=self._common[:K] if self.common is not None else None,
+                          calibration_key=self.calibration_key,
+                          calibration_of_kf=self._calib[:K] if self.calibration_key is not None else None)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -607,15 +608,17 @@ class Navigator:
         a, b = seg.start - win.start, seg.stop - win.start
         gap_all = imu_stream.gaps(t, imu_stream.gap_limit(t, self.checks))
         fresh = (t[a:b] > t0) & rej[a:b]
-        for r in imu_stream.gate_reports(t[a:b], fresh, cfg):
-            self._condition("imu_gate", True, "imu", r["t0"], r["reason"], t1=r["t1"], merge_s=1.0)
-        report = gap_all.copy()
-        report[:a] = False
-        report[b:] = False
-        if k > 1:
-            report &= t > t0
-        for r in imu_stream.gap_reports(t, report, self.checks):
-            self._reject(r["stream"], r["t0"], r["t1"], r["reason"])
+        if fresh.any():   # (the reports of no sample are none: the common case skips building them)
+            for r in imu_stream.gate_reports(t[a:b], fresh, cfg):
+                self._condition("imu_gate", True, "imu", r["t0"], r["reason"], t1=r["t1"], merge_s=1.0)
+        if gap_all[a:b].any():
+            report = gap_all.copy()
+            report[:a] = False
+            report[b:] = False
+            if k > 1:
+                report &= t > t0
+            for r in imu_stream.gap_reports(t, report, self.checks):
+                self._reject(r["stream"], r["t0"], r["t1"], r["reason"])
         imu_stream.emit(self.book, lay, self.pre, t[a:b], f_clean[a:b], w[a:b], gap_all[a:b], k - 1, k, self.pims)
 
     def _depth_keep(self, n: int) -> np.ndarray:
@@ -897,6 +900,7 @@ class Navigator:
             speed = float(np.sqrt(row[1] * row[1] + row[2] * row[2] + row[3] * row[3]))
             if np.isfinite(speed):
                 self._speed_hist[min(int(speed / SPEED_BIN_MPS), SPEED_BINS - 1)] += 1
+                self._envelope = False   # recomputed when next asked for
 
     def _note_gps_run(self) -> None:
         """The speed of the run of fixes ending with the newest one (verdict.gps_run_speed's rule)."""
@@ -908,13 +912,21 @@ class Navigator:
         tr = t[start:]
         A = np.column_stack([np.ones_like(tr), tr - tr.mean()])
         slope = np.linalg.lstsq(A, np.column_stack([g.col(1)[start:], g.col(2)[start:]]), rcond=None)[0][1]
-        self._gps_speed = max(self._gps_speed, float(np.hypot(*slope)))
+        speed = max(self._gps_speed, float(np.hypot(*slope)))
+        if speed != self._gps_speed:
+            self._gps_speed, self._envelope = speed, False
 
     def envelope(self) -> float | None:
         """The mission's speed envelope V so far (:func:`auvgraph.graph.verdict.speed_envelope`'s
         rule on the rows received: the model's top speed, the 99th percentile of the valid DVL
         and water-track speeds, the surface GPS run; at least 0.5 m/s), None while nothing
-        has measured a speed (no model, no velocity rows, no GPS run of 10 s yet)."""
+        has measured a speed (no model, no velocity rows, no GPS run of 10 s yet). Kept until a
+        speed arrives (it is asked for twice per keyframe)."""
+        if self._envelope is False:
+            self._envelope = self._speed_envelope()
+        return self._envelope
+
+    def _speed_envelope(self) -> float | None:
         if self._gps_speed <= 0 and self.model is None and self._speed_hist.sum() < 3:
             return None
         speeds = [0.5, self._gps_speed]
@@ -1250,6 +1262,69 @@ class Navigator:
         result.extra_tables["causal.csv"] = self.causal_table()
         result.diagnostics["latency_ms"] = lat.copy()
         return result
+
+
+class _NavLayout(Layout):
+    """The navigator's :class:`Layout`: the INS attitude at a few times without NumPy's per-call cost.
+
+    A keyframe asks for the attitude at its own time and at each DVL and water-track
+    row (none or one per keyframe); :func:`auvgraph.graph.keyframes.rotations_at` costs
+    ~0.1 ms per call whatever the number of times, most of it NumPy's overhead on
+    four-element arrays. Up to :data:`_FEW_ROTATIONS` times are computed here one by
+    one, with the same slerp (equal to rounding, tested); more go to ``rotations_at``."""
+
+    def rotations(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=float).reshape(-1)
+        if len(t) > _FEW_ROTATIONS:
+            return super().rotations(t)
+        out = np.empty((len(t), 3, 3))
+        ta, roll, pitch, yaw = self.attitude
+        for m, tq in enumerate(t.tolist()):
+            out[m] = _slerp_one(ta, roll, pitch, yaw, tq)
+        return out
+
+
+#: The most attitude times :class:`_NavLayout` computes one by one.
+_FEW_ROTATIONS = 3
+
+
+def _quaternion_one(roll: float, pitch: float, yaw: float) -> tuple:
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr)
+
+
+def _slerp_one(ta: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray, tq: float) -> np.ndarray:
+    """R_nb (3,3) at one time: :func:`auvgraph.graph.keyframes.rotations_at` for a single query."""
+    n = len(ta)
+    tq = min(max(tq, float(ta[0])), float(ta[n - 1]))
+    if n < 2:
+        i = j = 0
+        f = 0.0
+    else:
+        i = min(max(int(np.searchsorted(ta, tq, side="right")) - 1, 0), n - 2)
+        j = i + 1
+        t0 = float(ta[i])
+        f = (tq - t0) / (float(ta[j]) - t0)
+    q0 = _quaternion_one(float(roll[i]), float(pitch[i]), float(yaw[i]))
+    q1 = _quaternion_one(float(roll[j]), float(pitch[j]), float(yaw[j]))
+    dot = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    if dot < 0.0:   # the shortest arc
+        q1 = (-q1[0], -q1[1], -q1[2], -q1[3])
+    theta = math.acos(min(abs(dot), 1.0))
+    if theta < 1e-9:
+        w0, w1 = 1.0 - f, f
+    else:
+        sin_t = math.sin(theta)
+        w0, w1 = math.sin((1.0 - f) * theta) / sin_t, math.sin(f * theta) / sin_t
+    w, x, y, z = (w0 * a + w1 * b for a, b in zip(q0, q1))
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def _currents_table(rows: list[tuple]) -> Table:

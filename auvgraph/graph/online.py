@@ -402,7 +402,7 @@ class _Smoother:
         groups = gtsam.KeyGroupMap()
         for key in graph.keyVector():
             groups.insert2(key, 1)
-            if chr(gtsam.Symbol(key).chr()) in "ct":   # layers and the depth-uniform current: hubs
+            if chr(key >> 56) in "ct":   # layers and the depth-uniform current (a Symbol's character): hubs
                 self.layer_touch[key] = t_now
         for key, t in list(self.layer_touch.items()):
             if t < t_now - self.root_layers_s:

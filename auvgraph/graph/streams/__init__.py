@@ -27,6 +27,7 @@ import gtsam
 import numpy as np
 
 from auvgraph.graph.keyframes import nearest_keyframe, rotations_at
+from factors.keys import A, V, W
 
 #: Streams of the mission format with a handler, in the order their factors are emitted.
 STREAMS = ("imu", "attitude", "depth", "gps", "dvl", "controls", "water_track", "adcp")
@@ -114,14 +115,10 @@ class Layout:
 
         V(k) over ground, or with the depth-uniform current T (``common_of_kf``)
         W(k) = V(k) − T(b(k)): the layer states then carry the current less T."""
-        from factors.keys import V, W
-
         return W(k) if self.common_of_kf is not None else V(k)
 
     def calibration_key_of(self, k: int) -> int | None:
         """The calibration state A(b) keyframe ``k``'s model factor carries (None: no calibration)."""
-        from factors.keys import A
-
         if self.calibration_key is None:
             return None
         return self.calibration_key if self.calibration_of_kf is None else A(int(self.calibration_of_kf[k]))

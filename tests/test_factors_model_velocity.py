@@ -57,8 +57,10 @@ def test_robust_kernel_option():
     factor = model_velocity_factor(V(0), C(0), R_NB, V_MODEL, SIGMA, robust_kernel="huber")
     vals = truth_values()
     vals.update(V(0), vals.atVector(V(0)) + R_NB[:, 0] * 10 * SIGMA[0])
-    # Huber (k = 1.345): cost k(|e| − k/2) instead of ½e² for |e| = 10.
-    np.testing.assert_allclose(factor.error(vals), 1.345 * (10 - 1.345 / 2), rtol=1e-6)
+    # Huber on the 3-vector's norm, k = 2.2155 (1.345 mapped to χ₃, factors.robust.vector_threshold):
+    # cost k(|e| − k/2) instead of ½e² for |e| = 10.
+    k = 2.2155
+    np.testing.assert_allclose(factor.error(vals), k * (10 - k / 2), rtol=1e-4)
 
 
 def test_known_attitude_error_bound():

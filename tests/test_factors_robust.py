@@ -68,10 +68,11 @@ def test_robust_kernels_keep_estimate_near_truth_with_a_20_sigma_outlier():
     np.testing.assert_allclose(plain, 20.0 / 11.0, rtol=1e-6)  # least squares: the mean
     huber = solve_gps_cluster("huber")
     cauchy = solve_gps_cluster("cauchy")
-    # Huber bounds the outlier's pull to k·σ shared by 10 inliers: ≈ 0.13 σ.
-    assert abs(huber) < 0.15
+    # Huber bounds the outlier's pull to k·σ shared by 10 inliers: k = 2.2155 on the 3-vector's
+    # norm (1.345 mapped to χ₃), ≈ 0.22 σ.
+    assert abs(huber) < 0.25
     assert abs(cauchy) < 0.05
-    assert abs(plain) > 10 * abs(huber)
+    assert abs(plain) > 5 * abs(huber)
 
 
 @pytest.mark.parametrize("sigma", [[0.004, 0.004, 0.006], [1e-3, 1.0, 1e6]])
@@ -83,3 +84,25 @@ def test_gaussian_ned_both_paths_and_signed_diagonals(sigma, R):
     e_body = np.array([1.0, -2.0, 0.5]) * sigma  # whitened body error (1, −2, 0.5)
     np.testing.assert_allclose(model.squaredMahalanobisDistance(R @ e_body), 5.25, rtol=1e-8)
     np.testing.assert_allclose(model.whiten(R @ e_body) @ model.whiten(R @ e_body), 5.25, rtol=1e-8)
+
+
+def test_the_default_threshold_of_a_vector_error_passes_inliers_as_often_as_a_scalar_ones():
+    """GTSAM weighs the norm of the whole whitened error: the scalar constant mapped to χ_d
+    keeps the share of Gaussian inliers that are down-weighted at P(|z| > k) (17.9 % for Huber's
+    1.345), checked on the distribution and on samples through GTSAM's own weight; the scalar
+    constant on a 3-vector would down-weight 61 %."""
+    from scipy import stats
+
+    from factors.robust import vector_threshold
+
+    tail = 2.0 * stats.norm.sf(1.345)
+    for d in (1, 2, 3, 6):
+        k = vector_threshold(1.345, d)
+        assert stats.chi2.sf(k * k, d) == pytest.approx(tail, rel=1e-9)
+    assert vector_threshold(1.345, 3) == pytest.approx(2.2155, abs=1e-4)
+    rng = np.random.default_rng(0)
+    e = rng.standard_normal((20000, 3)) * 0.5                      # inliers of BASE (σ 0.5)
+    for model, share in ((robust(BASE, "huber"), tail), (robust(BASE, "huber", k=1.345), stats.chi2.sf(1.345 ** 2, 3))):
+        weights = np.array([model.robust().weight(float(np.linalg.norm(x / 0.5))) for x in e])
+        assert np.mean(weights < 1.0) == pytest.approx(share, abs=0.01)
+    assert stats.chi2.sf(1.345 ** 2, 3) > 0.6

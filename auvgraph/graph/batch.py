@@ -320,14 +320,10 @@ def _marginal_covariances(tree, wanted: set[int]) -> dict[int, np.ndarray]:
         if separator and parent_block is None:
             continue   # the parent has no finite joint: neither has this clique
         cond = cond_of[cid]
-        R = cond.R()
-        model = cond.get_model()
-        sig = None
-        if model is not None and not isinstance(model, unit):
-            sig = np.asarray(model.sigmas(), dtype=float)
-            if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
-                continue  # a constrained row: no finite covariance from this clique
-            R = R / sig[:, None]
+        whitened = _whitened(cond, unit)
+        if whitened is None:
+            continue  # a constrained row: no finite covariance from this clique
+        R, sig = whitened
         diag = [abs(x) for x in R.diagonal().tolist()]   # a few entries: cheaper as floats
         nF = len(diag)
         if nF and not min(diag) > 1e-12 * max(max(diag), 1.0):
@@ -414,14 +410,10 @@ def combination_covariance(tree: gtsam.GaussianBayesTree, keys, coefficients) ->
             continue   # nothing from below reaches this clique's variables
         b = np.vstack([rhs.pop(k) if k in rhs else np.zeros((d, m)) for k, d in frontal])
         cond = index.cond[cid]
-        R = cond.R()
-        model = cond.get_model()
-        sig = None
-        if model is not None and not isinstance(model, unit):
-            sig = np.asarray(model.sigmas(), dtype=float)
-            if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
-                return bad
-            R = R / sig[:, None]
+        whitened = _whitened(cond, unit)
+        if whitened is None:
+            return bad
+        R, sig = whitened
         diag = np.abs(np.diagonal(R))
         if diag.size and not diag.min() > 1e-12 * max(diag.max(), 1.0):
             return bad   # nearly singular, as the marginal pass judges it
@@ -442,6 +434,21 @@ def combination_covariance(tree: gtsam.GaussianBayesTree, keys, coefficients) ->
                 rhs[k] = rhs[k] - part if k in rhs else -part
                 start += d
     return cov
+
+
+def _whitened(cond, unit) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """A Bayes-tree conditional's R divided row by row by its noise model's σ, and those σ
+    (None for a unit model); None where a row is constrained (σ ≤ 0 or not finite), which
+    gives no finite covariance. ``unit`` is ``gtsam.noiseModel.Unit`` (looked up once by
+    the caller's loop)."""
+    R = cond.R()
+    model = cond.get_model()
+    if model is None or isinstance(model, unit):
+        return R, None
+    sig = np.asarray(model.sigmas(), dtype=float)
+    if np.any(sig <= 0) or not np.all(np.isfinite(sig)):
+        return None
+    return R / sig[:, None], sig
 
 
 class _TreeIndex:

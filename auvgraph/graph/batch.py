@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors.keys import C, X
+from factors.keys import X
 
 
 @dataclass
@@ -687,8 +687,3 @@ def vector_covariances(tree: gtsam.GaussianBayesTree, keys) -> np.ndarray:
         if key in cov:
             out[i] = cov[key]
     return out
-
-
-def current_covariances(tree: gtsam.GaussianBayesTree, layer_states) -> np.ndarray:
-    """(S,3,3) NED covariance of the current-layer states."""
-    return vector_covariances(tree, [C(int(s)) for s in layer_states])

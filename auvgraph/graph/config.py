@@ -92,7 +92,7 @@ class GraphConfig:
     gps_sigma_default: float = 3.0         # m, used only if a fix's own sigma is not positive
     gps_max_depth_m: float = 0.5           # fixes taken deeper than this are rejected (antenna submerged)
 
-    # --- DVL bottom track (±0.004 m/s or 0.2 % of velocity) -------------------
+    # --- DVL bottom track (±0.004 m/s and 0.2 % of velocity, combined as √(σ² + (f·|v|)²)) ---
     dvl_sigma: float = 0.004               # m/s, body axes
     dvl_sigma_fraction: float = 2.0e-3
 
@@ -223,9 +223,15 @@ class GraphConfig:
         return np.maximum(self.depth_sigma_min, self.depth_sigma_fraction * np.abs(depth))
 
     def dvl_sigma_body(self, v_body: np.ndarray) -> np.ndarray:
-        """Per-axis σ of bottom track: max(σ, fraction·|v|), (N,3) for (N,3) body velocities."""
+        """Per-axis σ of bottom track: √(σ² + (fraction·|v|)²), (N,3) for (N,3) body velocities.
+
+        The two terms are independent errors (a white noise and a scale error), combined as
+        the simulator draws them (``auvgraph.sim.sensors.DvlConfig``). Until 17 December this
+        was max(σ, fraction·|v|): 0.004 m/s against the 0.005 drawn at 1.5 m/s, and the
+        DVL factors' whitened norms came out with a median of 1.93–1.98 at the solution
+        (bluewater-500, tamar-m4) where χ₃ has 1.54."""
         speed = np.linalg.norm(np.atleast_2d(v_body), axis=1, keepdims=True)
-        return np.maximum(self.dvl_sigma, self.dvl_sigma_fraction * speed) * np.ones((1, 3))
+        return np.hypot(self.dvl_sigma, self.dvl_sigma_fraction * speed) * np.ones((1, 3))
 
 
 _IMU_KEYS = ("accel_noise_density", "gyro_noise_density", "accel_bias_rw", "gyro_bias_rw",

@@ -161,9 +161,11 @@ def check_model(mission, model, t_kf: np.ndarray, R_kf: np.ndarray, v_model: np.
             res_new = np.isfinite(rms) & res_new
             sources[name] = {"samples": n, "windows": W, "rms": [None if not np.isfinite(x) else float(x) for x in rms],
                              "resolved": [bool(x) for x in res_new]}
-            # per axis the largest estimate, a resolved one first
+            # per axis the largest resolved estimate; where none resolves the axis, the source that
+            # bounds it most tightly (the lowest noise floor: tamar-m6's surge is 0.004 m/s by the DVL,
+            # floor 0.004, not the 0.36 m/s of a GPS run whose floor is 0.52)
             better = np.isfinite(rms) & ((res_new & (~resolved | (rms > measured)))
-                                         | (~res_new & ~resolved & ~(rms <= np.nan_to_num(measured, nan=-1.0))))
+                                         | (~res_new & ~resolved & ~(fl >= np.nan_to_num(floor, nan=np.inf))))
             measured[better] = rms[better]
             floor[better] = fl[better]
             resolved[better] = res_new[better]

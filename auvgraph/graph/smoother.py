@@ -691,7 +691,8 @@ def residual_report(problem: GraphProblem, values: gtsam.Values) -> tuple[dict, 
     """Whitened residual norm per factor, grouped by type; large measurement residuals listed.
 
     The norm is ‖Σ^{-1/2} e‖ of the base Gaussian (before the robust kernel), so it
-    reads in σ: a measurement above 3 σ has been down-weighted by the kernel.
+    reads in σ; the kernel down-weights a measurement above its threshold
+    (:func:`factors.robust.vector_threshold`: 1.345 for a scalar, 2.216 for a 3-vector).
     """
     graph = problem.graph
     norms = np.full(graph.size(), np.nan)

@@ -352,7 +352,7 @@ def anchor_checks(mission, result, config: VerdictConfig = DEFAULT, gps_max_dept
             R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[ok])
             v_ned = np.einsum("kij,kj->ki", R, vb[ok])[:, :2]
             est = np.column_stack([np.interp(d.t[ok], t, traj[c]) for c in ("vn", "ve")])
-            s = np.maximum(dvl_sigma, dvl_sigma_fraction * np.linalg.norm(vb[ok], axis=1))
+            s = np.hypot(dvl_sigma, dvl_sigma_fraction * np.linalg.norm(vb[ok], axis=1))   # as GraphConfig.dvl_sigma_body
             s = np.hypot(s, config.anchor_velocity_sigma)
             d2 = np.sum((est - v_ned) ** 2, axis=1) / s ** 2
             out.extend(_gate("dvl", d2, CHI2_95[2], config, "bottom-track pings", "the trajectory's velocity",

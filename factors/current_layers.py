@@ -41,10 +41,7 @@ def linear_sum_factor(out_key: int, in_keys, sigma: float, in_dims=None) -> gtsa
 
     For definitions with a small σ: V = W + T, Q = C + T (T the first half of the
     depth-uniform current's [T, Ṫ] state: ``in_dims`` (3, 6))."""
-    in_keys = [int(k) for k in in_keys]
-    in_dims = [3] * len(in_keys) if in_dims is None else [int(d) for d in in_dims]
-    terms = [(out_key, np.eye(3))] + [(k, -np.eye(3, d)) for k, d in zip(in_keys, in_dims)]
-    return linear_factor(terms, sigma=sigma)
+    return linear_sum_factors([out_key], [[int(k) for k in in_keys]], sigma, in_dims)[0]
 
 
 def linear_sum_factors(out_keys, in_keys, sigma: float, in_dims=None) -> list:

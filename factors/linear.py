@@ -39,13 +39,8 @@ def linear_factor(terms, sigma=None, sqrt_information=None, rhs=None) -> gtsam.L
         W = np.diag(1.0 / sig)
     else:
         W = np.asarray(sqrt_information, dtype=float).reshape(m, m)
-    b = np.zeros(m) if rhs is None else np.asarray(rhs, dtype=float).reshape(m)
-    blocks = [x for k, A in terms for x in (k, W @ A)]
-    jac = gtsam.JacobianFactor(*blocks, W @ b, gtsam.noiseModel.Unit.Create(m))
-    zero = gtsam.Values()
-    for k, A in terms:
-        zero.insert(k, np.zeros(A.shape[1]))
-    return gtsam.LinearContainerFactor(jac, zero)
+    b = None if rhs is None else np.asarray(rhs, dtype=float).reshape(1, m)
+    return linear_factors([[k for k, _ in terms]], [A for _, A in terms], W, b)[0]
 
 
 def linear_factors(keys, blocks, sqrt_information, rhs=None) -> list:
@@ -68,15 +63,15 @@ def linear_factors(keys, blocks, sqrt_information, rhs=None) -> list:
     white = [np.ascontiguousarray(np.broadcast_to(W @ A, (n, m, A.shape[-1]))) for A in mats]
     b = np.zeros((n, m)) if rhs is None else np.einsum("...ij,...j->...i", W, np.asarray(rhs, dtype=float))
     b = np.ascontiguousarray(np.broadcast_to(b, (n, m)))
+    key_rows = keys.tolist()
     zero = gtsam.Values()
     for col, A in enumerate(mats):
         z = np.zeros(A.shape[-1])
-        for key in np.unique(keys[:, col]).tolist():
+        for key in dict.fromkeys(row[col] for row in key_rows):
             if not zero.exists(key):
                 zero.insert(key, z)
     unit = gtsam.noiseModel.Unit.Create(m)
     jacobian, container = gtsam.JacobianFactor, gtsam.LinearContainerFactor
-    key_rows = keys.tolist()
     if keys.shape[1] == 2:
         A0, A1 = white
         return [container(jacobian(k[0], A0[i], k[1], A1[i], b[i], unit), zero) for i, k in enumerate(key_rows)]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from .linear import linear_factor, linear_factors
+from .linear import linear_factors
 from .robust import gaussian_ned, robust
 
 #: Body-axes RMS error (u, v, w) of the baseline model against DVL-aided INS, m/s (thesis Table 2.4).
@@ -68,15 +68,11 @@ def calibrated_model_velocity_factor(v_key: int, c_key: int, a_key: int, R_nb, v
 
     The model-velocity prior with the calibration state a = A(0) (:func:`calibration_matrix`):
     linear in V, C and a (R_nb and v_model are known), so it is one linear three-key
-    factor (:func:`factors.linear.linear_factor`); at a = 0 it equals
+    factor (:func:`calibrated_model_velocity_factors` with one keyframe); at a = 0 it equals
     :func:`model_velocity_factor`. Gaussian, as that factor is.
     """
-    R = _matrix(R_nb)
-    v = np.asarray(v_model_body, dtype=float).reshape(3)
-    sig = np.broadcast_to(np.asarray(sigma_body, dtype=float), (3,))
-    sqrt_info = np.diag(1.0 / sig) @ R.T    # Σ_NED = R diag(σ²) Rᵀ
-    return linear_factor([(v_key, np.eye(3)), (c_key, -np.eye(3)), (a_key, -R @ calibration_matrix(v))],
-                         sqrt_information=sqrt_info, rhs=R @ v)
+    return calibrated_model_velocity_factors([v_key], [c_key], [a_key], _matrix(R_nb)[None],
+                                             np.asarray(v_model_body, dtype=float).reshape(1, 3), sigma_body)[0]
 
 
 def calibrated_model_velocity_factors(v_keys, c_keys, a_keys, R_nb, v_model_body, sigma_body) -> list:
@@ -88,7 +84,7 @@ def calibrated_model_velocity_factors(v_keys, c_keys, a_keys, R_nb, v_model_body
     Rt = R.transpose(0, 2, 1)
     sqrt_info = (1.0 / sig)[None, :, None] * Rt     # diag(1/σ) Rᵀ: Σ_NED = R diag(σ²) Rᵀ
     M = np.zeros((len(v), 3, 3))
-    M[:, 0, 0], M[:, 1, 1], M[:, 2, 2] = v[:, 0], 1.0, 1.0   # calibration_matrix per keyframe
+    M[:, 0, 0], M[:, 1, 1], M[:, 2, 2] = v[:, 0], 1.0, 1.0   # calibration_matrix(v_k) for every k
     keys = np.column_stack([np.asarray(v_keys, dtype=np.uint64), np.asarray(c_keys, dtype=np.uint64),
                             np.asarray(a_keys, dtype=np.uint64)])
     return linear_factors(keys, [np.eye(3), -np.eye(3), -(R @ M)], sqrt_info,

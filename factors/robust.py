@@ -51,7 +51,9 @@ def robust(noise_model: gtsam.noiseModel.Base, kernel: str | None = "huber",
 
 
 def _chi2_cdf(x: float, d: int) -> float:
-    """P(χ²_d ≤ x): the regularised lower incomplete gamma P(d/2, x/2) by its series."""
+    """P(χ²_d ≤ x): the regularised lower incomplete gamma P(d/2, x/2) by its series (a few
+    lines here rather than ``scipy.special``, whose import alone costs ~0.26 s of the
+    solving path's 0.5 s start-up budget)."""
     a, y = 0.5 * d, 0.5 * x
     if y <= 0.0:
         return 0.0

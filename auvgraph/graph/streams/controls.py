@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from factors import model_velocity
-from factors.keys import C
+from factors.keys import A, C
 
 NAME = "controls"
 COLUMNS = ("rpm",)
@@ -120,8 +120,6 @@ def emit_calibration_walk(book, layout, b_prev: int, b: int, k: int, guess=None,
     """A(b) = A(b_prev) + w, w ~ N(0, walk² · Δt), Δt = (b − b_prev) blocks: a calibration that drifts
     slowly (trim, buoyancy) and stays out of all but its own block's cliques; first guess ``guess``
     (default zero), A(b) first used at keyframe ``k``."""
-    from factors.keys import A
-
     cfg = layout.config
     dt = (int(b) - int(b_prev)) * cfg.model_calibration_block_s
     book.add(model_velocity.calibration_walk_factor(A(int(b_prev)), A(int(b)), cfg.model_calibration_walk, dt),

@@ -213,6 +213,40 @@ def solution_metrics(mission, result) -> dict:
 GAUSSIAN_2SIGMA_2D = 1.0 - math.exp(-2.0)
 
 
+def between_fix_error(mission, result, gap_s: float = 10.0) -> dict:
+    """The worst horizontal error between two consecutive GPS fixes, in % of the distance between them.
+
+    The metric of a mid-water survey, whose final error the last surface fix pins.
+
+    For every interval between consecutive fixes longer than ``gap_s`` (a dive): the
+    largest |error| of the smoothed track strictly inside it, over the truth's path
+    length from the one fix to the next. Returns the worst interval's ``pct``, ``error_m``,
+    ``distance_m``, ``t`` (of the worst error) and ``per_interval`` (pct of each)."""
+    gps_t = np.asarray(mission.gps.t, dtype=float)
+    truth = mission.truth
+    tt = np.asarray(truth.t, dtype=float)
+    tn, te = np.asarray(truth["north"], dtype=float), np.asarray(truth["east"], dtype=float)
+    traj = result.trajectory
+    est = traj.as_array("north", "east")
+    out = []
+    for g in np.flatnonzero(np.diff(gps_t) > gap_s):
+        a, b = gps_t[g], gps_t[g + 1]
+        inside = (traj.t > a) & (traj.t < b)
+        if not inside.any():
+            continue
+        t = traj.t[inside]
+        err = np.hypot(est[inside, 0] - np.interp(t, tt, tn), est[inside, 1] - np.interp(t, tt, te))
+        on = (tt >= a) & (tt <= b)
+        dist = float(np.sum(np.hypot(np.diff(tn[on]), np.diff(te[on]))))
+        i = int(np.argmax(err))
+        out.append({"pct": 100.0 * float(err[i]) / dist, "error_m": float(err[i]), "distance_m": dist,
+                    "t": float(t[i])})
+    if not out:
+        raise ValueError("between_fix_error: the mission has no interval between GPS fixes")
+    worst = max(out, key=lambda r: r["pct"])
+    return dict(worst, per_interval=[r["pct"] for r in out])
+
+
 def binomial_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Clopper–Pearson (exact) interval of a proportion from k successes in n trials."""
     from scipy.stats import beta

@@ -110,6 +110,26 @@ def calibration_walk_factor(a_prev: int, a_next: int, walk_per_sqrt_s, dt_s: flo
     return gtsam.BetweenFactorVector(int(a_prev), int(a_next), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
 
 
+def calibration_hold_factor(a_key: int, axes, sigma: float = 1e-5) -> gtsam.LinearContainerFactor:
+    """e_i = a_i / σ for the parameters ``axes`` (indices into (k_u, b_v, b_w)) only: those held
+    at the identified model (a_i = 0) while the others stay free.
+
+    A parameter the mission's data do not show is held rather than estimated (see
+    ``GraphConfig.model_calibration_min_z``). The rows select the held parameters, so the
+    free ones get no information from this factor; σ (default 1e-5, i.e. 0.001 % of surge
+    and 0.01 mm/s) is small enough to hold and large enough to keep the elimination
+    well conditioned against the prior's 0.05–0.1. A enters linearly, so the factor is a
+    linear one at the zero point (exact)."""
+    rows = np.eye(3)[np.asarray(sorted(set(int(i) for i in axes)), dtype=int)]
+    if rows.shape[0] == 0:
+        raise ValueError("calibration_hold_factor needs at least one parameter to hold")
+    zero = gtsam.Values()
+    zero.insert(int(a_key), np.zeros(3))
+    jacobian = gtsam.JacobianFactor(int(a_key), rows / float(sigma), np.zeros(rows.shape[0]),
+                                    gtsam.noiseModel.Unit.Create(rows.shape[0]))
+    return gtsam.LinearContainerFactor(jacobian, zero)
+
+
 def model_sigma(velocity_rms=BASELINE_MODEL_RMS, speed: float = 0.0, speed_fraction: float = 0.0,
                 floor: float = 1e-3) -> np.ndarray:
     """Body-axes 1-σ of the model's water-relative velocity error, m/s.

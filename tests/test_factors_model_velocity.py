@@ -9,6 +9,7 @@ from factors.keys import A, C, V
 from factors.model_velocity import (
     BASELINE_MODEL_RMS,
     calibrated_model_velocity_factor,
+    calibration_hold_factor,
     calibration_matrix,
     correlated_sigma,
     model_sigma,
@@ -164,3 +165,18 @@ def test_calibration_scales_surge_and_offsets_sway_and_heave():
     np.testing.assert_allclose(J, expected, rtol=1e-9, atol=1e-9)
     # surge scale multiplies u, the offsets add to v and w
     np.testing.assert_allclose(calibration_matrix(V_MODEL) @ a, [a[0] * V_MODEL[0], a[1], a[2]])
+
+
+def test_the_hold_factor_holds_only_its_parameters():
+    """e = S a / σ for the held rows S: the free parameters get no information, the held ones are
+    pulled to the identified model (zero) with weight 1/σ², and the Jacobian is S / σ."""
+    f = calibration_hold_factor(A(0), [0, 2], sigma=1e-3)
+    a = np.array([0.02, -0.3, 0.004])
+    vals = _with_calibration(gtsam.Values(), a)
+    assert f.error(vals) == pytest.approx(0.5 * ((0.02 / 1e-3) ** 2 + (0.004 / 1e-3) ** 2), rel=1e-12)
+    moved = _with_calibration(gtsam.Values(), a + np.array([0.0, 5.0, 0.0]))   # the free sway
+    assert f.error(moved) == pytest.approx(f.error(vals), rel=1e-12)
+    jac = f.linearize(vals).jacobian()[0]
+    np.testing.assert_allclose(jac, np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]) / 1e-3)
+    with pytest.raises(ValueError, match="at least one"):
+        calibration_hold_factor(A(0), [])

@@ -42,8 +42,8 @@ def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
     identified model is the same in both runs, so the ratio of the two estimates is
     what the change did)."""
     weak, _ = _calibration(changed_vehicle(true_vehicle(), thrust_scale=0.9))
-    ratio = weak["surge_scale"]["value"] / nominal["surge_scale"]["value"]
-    sigma = np.hypot(weak["surge_scale"]["sigma"], nominal["surge_scale"]["sigma"]) / nominal["surge_scale"]["value"]
+    ratio = weak["surge_scale"]["estimate"] / nominal["surge_scale"]["estimate"]
+    sigma = np.hypot(weak["surge_scale"]["sigma"], nominal["surge_scale"]["sigma"]) / nominal["surge_scale"]["estimate"]
     assert abs(ratio - np.sqrt(0.9)) < 3 * sigma + 0.01
     assert ratio < 0.98   # the change is seen, not left to the prior
     assert weak["surge_scale"]["observed"]
@@ -51,7 +51,7 @@ def test_a_weaker_thrust_shows_as_a_smaller_surge_scale(nominal):
 
 def test_a_trim_change_shows_as_a_heave_offset(nominal):
     trimmed, _ = _calibration(changed_vehicle(true_vehicle(), heave_offset=HEAVE_OFFSET))
-    diff = trimmed["heave_offset_mps"]["value"] - nominal["heave_offset_mps"]["value"]
+    diff = trimmed["heave_offset_mps"]["estimate"] - nominal["heave_offset_mps"]["estimate"]
     sigma = np.hypot(trimmed["heave_offset_mps"]["sigma"], nominal["heave_offset_mps"]["sigma"])
     assert abs(diff - HEAVE_OFFSET) < 3 * sigma + 0.005
     assert trimmed["heave_offset_mps"]["observed"]

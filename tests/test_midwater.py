@@ -70,5 +70,44 @@ def test_the_calibration_recovers_a_thrust_change_on_a_short_l_without_water_tra
     assert 0.95 < truth < 0.97
     assert surge["observed"]
     assert surge["sigma"] < 0.35 * surge["prior_sigma"]
-    assert abs(surge["value"] - truth) <= 2.0 * surge["sigma"]
-    assert surge["value"] < 1.0 - surge["sigma"]
+    assert abs(surge["estimate"] - truth) <= 2.0 * surge["sigma"]
+    assert surge["estimate"] < 1.0 - surge["sigma"]
+
+
+def test_a_calibration_the_data_do_not_show_is_held_at_the_identified_model():
+    """The L without water track or ADCP, flown by the unchanged vehicle: the surge scale and the
+    sway offset are within 2 σ of the identified model, so they are held there and the track
+    re-solved; the heave offset (the baseline is 3.7 cm/s off in heave) is kept. The worst error
+    between the fixes is then within 5 % of the fixed model's (measured 0.351 against 0.356 %)
+    where the free estimate lost 30 % (0.465 %)."""
+    import dataclasses
+
+    from auvgraph.evaluate import between_fix_error
+    from auvgraph.graph.config import GraphConfig
+    from auvgraph.graph.smoother import build_and_gate, solve_problem
+
+    m = simulate_scenario("midwater-lshape")
+    m = Mission(m.manifest, {k: v for k, v in m.streams.items() if k not in ("water_track", "adcp")}, m.root)
+    model, options = gavia_baseline(), SmoothOptions()
+    base = GraphConfig.from_mission(m, options, model)
+
+    def worst(**change):
+        problem, _ = build_and_gate(m, model, dataclasses.replace(base, **change))
+        r = solve_problem(m, problem, options)
+        assert r.summary["status"] == "ok"
+        return between_fix_error(m, r)["pct"], r.summary
+
+    tested, summary = worst()
+    fixed, _ = worst(model_calibration=False)
+    free, free_summary = worst(model_calibration_min_z=None)
+    cal = summary["model_calibration"]
+    assert [name for name, c in cal.items() if c["held"]] == ["surge_scale", "sway_offset_mps"]
+    for name in ("surge_scale", "sway_offset_mps"):
+        assert abs(cal[name]["z"]) < 2.0
+        assert cal[name]["value"] == pytest.approx(1.0 if name == "surge_scale" else 0.0, abs=1e-6)
+        assert cal[name]["estimate"] == pytest.approx(free_summary["model_calibration"][name]["estimate"], abs=1e-9)
+    assert abs(cal["heave_offset_mps"]["z"]) > 2.0 and cal["heave_offset_mps"]["value"] < -0.02
+    assert any("held at the identified model" in n for n in summary["notes"])
+    assert not any(c["held"] for c in free_summary["model_calibration"].values())
+    assert tested <= 1.05 * fixed
+    assert tested < 0.9 * free

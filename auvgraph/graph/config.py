@@ -159,6 +159,11 @@ class GraphConfig:
                                                  # survey rested on its last dive (σ 0.020 against 0.007 pooled,
                                                  # docs/model.md, "The model calibrated on the mission"); tamar-m1..m6
                                                  # and bluewater-500 unchanged to 1e-4 points of distance
+    model_calibration_min_z: float | None = 2.0  # a parameter whose estimate is within this many σ of the
+                                                 # identified model (the 95 % test) is held there and the
+                                                 # track re-solved: an unsupported estimate only adds noise
+                                                 # (mid-water L, model right: +42 % estimated freely against
+                                                 # -2 % tested, six seeds; docs/model.md). None: keep every estimate
 
     # --- measurement alignment -------------------------------------------------
     alignment_accel_mps2: float = 0.2      # m/s², bound on acceleration for velocity samples moved to a keyframe

@@ -471,6 +471,16 @@ def _solve_batch(mission, problem: GraphProblem, start: gtsam.Values | None = No
     sol = _optimise(mission, problem.graph, problem.initial if start is None else start)
     values = sol.values
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
+    test = calibration_test(problem, values, tree)
+    if test is not None and test["held"]:
+        # The track re-solved from the free solution with the unsupported parameters held at the
+        # identified model (two Cholesky steps: bluewater-1h 5 -> 7 iterations, +0.7 CPU s).
+        # The covariances stay the free solve's (QR): they keep what the data leave uncertain
+        # about the model, which a held parameter does not remove.
+        held = _optimise(mission, calibration_held_graph(problem, test["held"]), values, check="cholesky")
+        values = held.values
+        sol = dataclasses.replace(sol, values=values, iterations=sol.iterations + held.iterations,
+                                  final_error=held.final_error, converged=held.converged)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
     cur_cov = batch_solver.vector_covariances(tree, reported_current_keys(problem, reported))
@@ -481,7 +491,7 @@ def _solve_batch(mission, problem: GraphProblem, start: gtsam.Values | None = No
     summary.update({"iterations": sol.iterations, "initial_graph_error": sol.initial_error,
                     "final_graph_error": sol.final_error})
     _note_missing_sigmas(summary, pos_cov, cur_cov)
-    _report_calibration(summary, problem, values, tree)
+    _report_calibration(summary, problem, values, tree, test)
     _report_common_current(summary, problem, values)
     currents = current_table(problem, reported_currents(problem, values), reported, cur_cov)
     diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
@@ -573,33 +583,83 @@ CALIBRATION_OBSERVED_RATIO = 0.7
 CALIBRATION_NAMES = ("surge_scale", "sway_offset_mps", "heave_offset_mps")
 
 
-def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Values, tree) -> None:
-    """summary["model_calibration"]: the estimated calibration at the mission's end, A(b) of its last block
+def _calibration_blocks(problem: GraphProblem) -> np.ndarray:
+    b_kf = problem.calibration_of_keyframe
+    return np.unique(b_kf) if b_kf is not None and len(b_kf) else np.array([0])
+
+
+def calibration_test(problem: GraphProblem, values: gtsam.Values, tree, hold: bool = True) -> dict | None:
+    """Which calibration parameters the mission's data show: the estimate at the mission's end
+    (A(b) of the last block) against the identified model, per parameter.
+
+    z_i = a_i / σ_i with the free solve's marginal σ. A parameter with |z_i| below
+    ``config.model_calibration_min_z`` (2: the two-sided 95 % test) is ``held`` at the
+    identified model. Estimating it anyway costs: where the model is right, a surge scale
+    or a sway offset that one turn cannot tell from a drifting accelerometer bias wanders
+    by its σ and the track with it (docs/model.md, "The model calibrated on the
+    mission"). Returns ``{"estimate", "sigma", "z", "held"}`` (held: parameter indices; none
+    with ``hold`` False, the test off or a σ not finite), or None when the graph has no calibration."""
+    key = problem.calibration_key
+    if key is None:
+        return None
+    key = A(int(_calibration_blocks(problem)[-1]))   # the calibration at the end of the mission
+    if not values.exists(key):
+        return None
+    a = np.asarray(values.atVector(key), dtype=float)
+    cov = batch_solver.vector_covariances(tree, [key])[0]
+    sig = np.sqrt(np.maximum(np.diag(cov), 0.0)) if np.all(np.isfinite(cov)) else np.full(3, np.nan)
+    z = np.divide(a, sig, out=np.full(3, np.nan), where=sig > 0)
+    min_z = problem.config.model_calibration_min_z
+    held = [] if not hold or min_z is None or not np.all(np.isfinite(z)) else [int(i) for i in np.flatnonzero(np.abs(z) < min_z)]
+    return {"estimate": a, "sigma": sig, "z": z, "held": held}
+
+
+def calibration_held_graph(problem: GraphProblem, held) -> gtsam.NonlinearFactorGraph:
+    """The problem's graph with the parameters ``held`` (indices into (k_u, b_v, b_w)) held at the
+    identified model in every calibration block (:func:`factors.model_velocity.calibration_hold_factor`)."""
+    from factors.model_velocity import calibration_hold_factor
+
+    graph = gtsam.NonlinearFactorGraph(problem.graph)
+    for b in _calibration_blocks(problem):
+        graph.add(calibration_hold_factor(A(int(b)), held))
+    return graph
+
+
+def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Values, tree,
+                        test: dict | None = None) -> None:
+    """summary["model_calibration"]: the calibration at the mission's end, A(b) of its last block
     (``model_calibration_block_s``; A(0) when there is one), with its σ and what the mission observed.
 
     ``surge_scale`` is 1 + k_u (the factor on the model's surge), the offsets are in
-    m/s; a parameter is "observed" when the data shrank its σ below
+    m/s. ``estimate`` and ``sigma`` are what the data say (the free solve, ``z`` their
+    ratio against the identified model); ``value`` is what the track used: the estimate,
+    or the identified model where the parameter is ``held`` (:func:`calibration_test`).
+    A parameter is "observed" when the data shrank its σ below
     :data:`CALIBRATION_OBSERVED_RATIO` of the prior's (which data do: the water
     track sees the water-relative velocity directly; GPS at the surface and the
     DVL bottom lock see it against the current where the heading changes)."""
-    key = problem.calibration_key
-    if key is not None and problem.calibration_of_keyframe is not None and len(problem.calibration_of_keyframe):
-        key = A(int(problem.calibration_of_keyframe[-1]))   # the calibration at the end of the mission
-    if key is None or not values.exists(key):
+    if test is None:
+        test = calibration_test(problem, values, tree, hold=False)
+    if test is None:
         return
-    a = values.atVector(key)
-    cov = batch_solver.vector_covariances(tree, [key])[0]
-    sig = np.sqrt(np.maximum(np.diag(cov), 0.0)) if np.all(np.isfinite(cov)) else np.full(3, np.nan)
-    prior = np.asarray(problem.config.model_calibration_sigma, dtype=float)
+    sig, prior = test["sigma"], np.asarray(problem.config.model_calibration_sigma, dtype=float)
     observed = [bool(np.isfinite(s) and s < CALIBRATION_OBSERVED_RATIO * p) for s, p in zip(sig, prior)]
-    est = [1.0 + float(a[0]), float(a[1]), float(a[2])]
+    shift = np.array([1.0, 0.0, 0.0])   # the surge as a scale 1 + k_u
+    used = np.asarray(values.atVector(A(int(_calibration_blocks(problem)[-1]))), dtype=float) + shift
     summary["model_calibration"] = {
-        name: {"value": v, "sigma": float(sg) if np.isfinite(sg) else None, "prior_sigma": float(p), "observed": o}
-        for name, v, sg, p, o in zip(CALIBRATION_NAMES, est, sig, prior, observed)}
-    held = [n for n, o in zip(CALIBRATION_NAMES, observed) if not o]
+        name: {"value": float(u), "estimate": float(e), "sigma": float(sg) if np.isfinite(sg) else None,
+               "z": float(z) if np.isfinite(z) else None, "held": i in test["held"],
+               "prior_sigma": float(p), "observed": o}
+        for i, (name, u, e, sg, z, p, o) in enumerate(zip(CALIBRATION_NAMES, used, test["estimate"] + shift, sig,
+                                                          test["z"], prior, observed))}
+    notes = summary.setdefault("notes", [])
+    unseen = [n for n, o in zip(CALIBRATION_NAMES, observed) if not o]
+    if unseen:
+        notes.append("model calibration: " + ", ".join(unseen) + " not observed by this mission (the prior holds)")
+    held = [CALIBRATION_NAMES[i] for i in test["held"]]
     if held:
-        summary.setdefault("notes", []).append(
-            "model calibration: " + ", ".join(held) + " not observed by this mission (the prior holds)")
+        notes.append(f"model calibration: {', '.join(held)} held at the identified model (estimate within "
+                     f"{problem.config.model_calibration_min_z:g} σ of it)")
 
 
 def _report_common_current(summary: dict, problem: GraphProblem, values: gtsam.Values) -> None:

@@ -162,6 +162,14 @@ REWEIGH_TOLERANCE = 0.05
 #: Current layers touched in the last this-many seconds stay at the root of the Bayes tree
 #: (see :class:`_Smoother`).
 ROOT_LAYERS_S = 3.0
+#: At a new layer epoch, the previous epoch's layers touched in the last this-many seconds stay in
+#: the root until their successor's time walk arrives (at most this long; about the ADCP's ping
+#: cycle, so that the first ping of each head finds them there; see :class:`_Smoother`).
+EPOCH_HOLD_S = 6.0
+#: A Symbol key's character (its top 8 bits) for the layer states and the depth-uniform current, and
+#: the mask of its index.
+_C_CHAR, _T_CHAR = ord("c"), ord("t")
+_INDEX_MASK = (1 << 56) - 1
 
 
 def isam2_params(relinearize_threshold: float | dict | None = None, relinearize_skip: int = 1,
@@ -310,6 +318,21 @@ class _Smoother:
     (30 s fixed lag, 10 s of layers, same run otherwise): per-update p99 23 →
     6.4 ms, variables re-eliminated p99 159 → 86, causal error mean 1.73 m both;
     :func:`solve_online` has the figures of the chosen 3 s.
+
+    A new layer epoch (:func:`auvgraph.graph.assembly.layer_epoch_step`): its states
+    appear at their first ping, each linked by a time walk to the previous epoch's
+    state of its layer, and from then on only the new states are touched. The old
+    states are therefore never put in the last group (nor kept there as recently
+    touched): in the update that adds the walk they are eliminated first, below
+    their successors. Left with the new ones in the last group (as before), they
+    were ordered above them, since their many old factors give them the larger degree,
+    and stayed there: the next ping onto the new states, ~5 s later, re-eliminated
+    both epochs' layers (bluewater-1h: 74-145 variables against ~55 for a ping,
+    6-14 ms of update, most of the full iSAM2's top 1 %). The previous epoch's
+    layers in use up to the change that have no successor yet wait in the last
+    group for ``hold_s`` (:data:`EPOCH_HOLD_S`: a ping cycle), so that the walk of
+    the other ADCP head's first ping finds them at the root. docs/online.md, "What
+    sets the p99", has the figures.
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",
@@ -318,6 +341,11 @@ class _Smoother:
         self.params = params
         self.root_layers_s = float(root_layers_s)
         self.layer_touch: dict[int, float] = {}       # current-layer key -> last time a factor touched it
+        self.layer_epoch = 0                          # the newest layer epoch the updates have touched
+        self.layer_seen: dict[int, float] = {}        # layer key -> last touch, over the last hold_s
+        self.waiting: set[int] = set()                # old-epoch layers in use at the change, without successor
+        self.epoch_t0 = 0.0                           # time of the newest epoch's first update
+        self.hold_s = EPOCH_HOLD_S
         self.reweigh_passes = int(reweigh_passes) if engine != "gtsam" else 0
         self.reweigh: list[list] = []                 # [engine factor index, robust factor, weight held, passes left]
         self.lag_s = lag_s
@@ -394,21 +422,46 @@ class _Smoother:
         return remove, clones
 
     def _ordering(self, graph: gtsam.NonlinearFactorGraph, stamps: dict) -> gtsam.ISAM2UpdateParams:
-        """The update's own variables and the recently touched layers in the last group."""
+        """The update's own variables and the recently touched layers in the last group (a previous
+        epoch's layers only while they wait for their successor: see the class docstring)."""
         params = gtsam.ISAM2UpdateParams()
         if self.root_layers_s <= 0 or not stamps or graph.size() == 0:
             return params  # GTSAM's default: the update's own variables last
         t_now = max(stamps.values())
         groups = gtsam.KeyGroupMap()
-        for key in graph.keyVector():
+        keys = graph.keyVector()
+        newest = self.layer_epoch
+        for key in keys:
+            if key >> 56 == _C_CHAR:   # a Symbol's character is its key's top 8 bits
+                newest = max(newest, (key & _INDEX_MASK) // EPOCH_STRIDE)
+        if newest > self.layer_epoch:
+            self.waiting = {key for key, t in self.layer_seen.items()
+                            if t >= t_now - self.hold_s and (key & _INDEX_MASK) // EPOCH_STRIDE < newest}
+            self.epoch_t0 = t_now
+            self.layer_epoch = newest
+        for key in keys:
+            ch = key >> 56
+            if ch == _C_CHAR and (key & _INDEX_MASK) // EPOCH_STRIDE < newest:
+                self.waiting.discard(key)   # the far end of its successor's time walk: eliminated first
+                continue
             groups.insert2(key, 1)
-            if chr(key >> 56) in "ct":   # layers and the depth-uniform current (a Symbol's character): hubs
+            if ch == _C_CHAR or ch == _T_CHAR:   # layers and the depth-uniform current: hubs
                 self.layer_touch[key] = t_now
+                self.layer_seen[key] = t_now
         for key, t in list(self.layer_touch.items()):
-            if t < t_now - self.root_layers_s:
+            if t < t_now - self.root_layers_s or (key >> 56 == _C_CHAR
+                                                  and (key & _INDEX_MASK) // EPOCH_STRIDE < newest):
                 del self.layer_touch[key]
             elif self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
                 groups.insert2(key, 1)
+        if self.waiting:
+            if t_now - self.epoch_t0 > self.hold_s:
+                self.waiting = set()
+            for key in self.waiting:
+                if self.engine.valueExists(key):
+                    groups.insert2(key, 1)
+        if len(self.layer_seen) > 64:
+            self.layer_seen = {key: t for key, t in self.layer_seen.items() if t >= t_now - self.hold_s}
         params.constrainedKeys = groups
         return params
 

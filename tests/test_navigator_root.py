@@ -1,0 +1,97 @@
+"""The online smoother's ordering at a layer epoch change (issues 15 and 18).
+
+A linear toy of the navigator's graph: a velocity chain, one current layer per keyframe
+(the vehicle's own) and, every 5 s, an ADCP ping of each of two heads onto ten layers
+each; a new layer epoch every 30 s, whose states appear at their first use and are
+linked to the previous epoch's states by a time walk. After the change the previous
+epoch's layers are never touched again, so they belong below the new ones: a ping onto
+the new epoch's layers must not re-eliminate them (with the ordering before this test
+it did, for the whole first ping cycle: the old layers sat above the new ones).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from auvgraph.graph.assembly import EPOCH_STRIDE
+from auvgraph.graph.online import _Smoother, isam2_params
+from factors.keys import C, V
+
+DT = 0.5
+EPOCH_S = 30.0
+OWN = 10
+HEADS = (tuple(range(0, 10)), tuple(range(11, 21)))   # layers each head's ping sees
+NOISE = gtsam.noiseModel.Isotropic.Sigma(3, 0.1)
+LOOSE = gtsam.noiseModel.Isotropic.Sigma(3, 2.0)
+
+
+def _epoch(k: int) -> int:
+    return int(k * DT // EPOCH_S)
+
+
+def _keyframe(k: int, made: dict, rng) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """Keyframe k's new variables and factors (the layer states first used at k included)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    values.insert(V(k), np.zeros(3))
+    if k == 0:
+        graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), NOISE))
+    else:
+        graph.add(gtsam.BetweenFactorVector(V(k - 1), V(k), rng.normal(0, 0.01, 3), NOISE))
+    e = _epoch(k)
+    used = [OWN] + (list(HEADS[k % 10 - 1]) if k % 10 in (1, 2) else [])
+    for j in used:
+        if (e, j) in made:
+            continue
+        key = C(e * EPOCH_STRIDE + j)
+        made[(e, j)] = key
+        values.insert(key, np.zeros(3))
+        graph.add(gtsam.PriorFactorVector(key, np.zeros(3), LOOSE))
+        for jj in (j - 1, j + 1):   # smoothness to the epoch's existing neighbours
+            if (e, jj) in made and (jj not in used or jj < j):
+                graph.add(gtsam.BetweenFactorVector(made[(e, jj)], key, np.zeros(3), NOISE))
+        if (e - 1, j) in made:      # the time walk from the previous epoch's state
+            graph.add(gtsam.BetweenFactorVector(made[(e - 1, j)], key, np.zeros(3), NOISE))
+    for j in used:                  # velocity relative to the water of each layer used
+        graph.add(gtsam.BetweenFactorVector(V(k), made[(e, j)], rng.normal(0, 0.05, 3), NOISE))
+    return graph, values
+
+
+def _run(root_layers_s: float, K: int = 200):
+    smoother = _Smoother(isam2_params(relinearize=False), None, "isam2", root_layers_s=root_layers_s)
+    rng = np.random.default_rng(3)
+    made: dict = {}
+    old_in_pings, estimates = [], []
+    for k in range(K):
+        graph, values = _keyframe(k, made, rng)
+        stamps = {key: k * DT for key in graph.keyVector()}
+        e = _epoch(k)
+        if e >= 1 and k % 10 in (1, 2) and (e, HEADS[k % 10 - 1][0]) in made and k * DT - e * EPOCH_S > 2.0:
+            # a ping onto the new epoch's existing layers: which variables would it re-eliminate?
+            params = smoother._ordering(graph, stamps) if root_layers_s > 0 else gtsam.ISAM2UpdateParams()
+            affected, _ = smoother.engine.predictUpdateInfo(graph, values, params)
+            old = [key for key in affected
+                   if chr(gtsam.Symbol(key).chr()) == "c" and gtsam.Symbol(key).index() // EPOCH_STRIDE < e]
+            old_in_pings.append(len(old))
+        smoother.update(graph, values, stamps)
+        estimates.append(smoother.engine.calculateEstimateVector(V(k)))
+    return np.array(old_in_pings), np.array(estimates)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return _run(3.0), _run(0.0)
+
+
+def test_pings_after_an_epoch_change_leave_the_old_layers_below(runs):
+    (old_in_pings, _), _ = runs
+    assert len(old_in_pings) >= 10   # the pings of five epochs after their first cycle
+    # at most the one old layer eliminated just before the new ones, merged into their clique
+    # (all 21 of them with the ordering before)
+    assert np.all(old_in_pings <= 1)
+
+
+def test_the_ordering_changes_the_cost_not_the_estimate(runs):
+    (_, ordered), (_, default) = runs
+    assert np.max(np.abs(ordered - default)) < 1e-9

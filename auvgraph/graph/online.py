@@ -324,15 +324,14 @@ class _Smoother:
     state of its layer, and from then on only the new states are touched. The old
     states are therefore never put in the last group (nor kept there as recently
     touched): in the update that adds the walk they are eliminated first, below
-    their successors. Left with the new ones in the last group (as before), they
-    were ordered above them, since their many old factors give them the larger degree,
-    and stayed there: the next ping onto the new states, ~5 s later, re-eliminated
-    both epochs' layers (bluewater-1h: 74-145 variables against ~55 for a ping,
-    6-14 ms of update, most of the full iSAM2's top 1 %). The previous epoch's
-    layers in use up to the change that have no successor yet wait in the last
-    group for ``hold_s`` (:data:`EPOCH_HOLD_S`: a ping cycle), so that the walk of
-    the other ADCP head's first ping finds them at the root. docs/online.md, "What
-    sets the p99", has the figures.
+    their successors. Left in the last group with the new ones (as before), they
+    were ordered above them (COLAMD within the group) and stayed there: the next
+    ping onto the new states, ~5 s later, re-eliminated both epochs' layers
+    (bluewater-1h: 84 variables against ~55 for a ping, a 6.5 ms update, once per
+    ADCP head and epoch). The previous epoch's layers in use up to the change that
+    have no successor yet wait in the last group for ``hold_s`` (:data:`EPOCH_HOLD_S`,
+    about a ping cycle), so that the walks of the other head's first ping find them
+    at the root. The figures are in docs/online.md, "What sets the p99".
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",

@@ -38,13 +38,11 @@ def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndar
     if not ok.any():
         return None
     t, u, rng = t[ok], u[ok], rng[ok]
-    R = layout.rotations(t)
-    d_vehicle = np.interp(t, t_kf, layout.depth_kf)
-    d_bin = d_vehicle + R[:, 2, 2] * rng  # body z projected on down
-    layer = current_layers.layer_of_depth(np.maximum(d_bin, 0.0), config.layer_thickness_m)
     order = np.argsort(t, kind="stable")
-    t, u, rng, R, d_vehicle, layer = t[order], u[order], rng[order], R[order], d_vehicle[order], layer[order]
-    ping = np.concatenate([[0], np.cumsum(np.diff(t) > PING_GAP_S)])
+    t, u, rng = t[order], u[order], rng[order]
+    new_ping = t[1:] - t[:-1] > PING_GAP_S
+    ping = np.zeros(t.size, np.int64)
+    np.cumsum(new_ping, out=ping[1:])
     locked = np.zeros(t.size, bool)
     if dvl_t is not None and dvl_t.size:
         j = np.clip(np.searchsorted(dvl_t, t), 1, dvl_t.size - 1)
@@ -54,23 +52,29 @@ def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndar
         # ADCP rows dominate the QR elimination cost on long missions (4.4x on bluewater-500)
         head = (rng > 0).astype(int)
         interval = np.where(locked, config.adcp_ping_interval_locked_s, config.adcp_ping_interval_s)
-        ping_t0 = np.full(ping.max() + 1, np.inf)
-        np.minimum.at(ping_t0, ping, t)
+        ping_t0 = t[np.flatnonzero(np.r_[True, new_ping])]   # each ping's first time (t is sorted)
         thin = interval > 0
         slot = np.where(thin, np.floor((ping_t0[ping] - t_kf[0]) / np.where(thin, interval, 1.0)), -1 - ping)
         key = (slot.astype(np.int64) * 2 + head) * 2 + locked.astype(int)
-        uniq, key_idx = np.unique(key, return_inverse=True)
-        first_ping = np.full(uniq.size, np.iinfo(np.int64).max)
-        np.minimum.at(first_ping, key_idx.ravel(), ping)
-        keep = ping == first_ping[key_idx.ravel()]
+        # the first ping of each key: that of the key's first row (pings rise with the sorted rows)
+        _, first_row, key_idx = np.unique(key, return_index=True, return_inverse=True)
+        keep = ping == ping[first_row][key_idx.ravel()]
         if taken is not None:
             thinned = thin & keep
-            old = np.isin(key, np.fromiter(taken, np.int64, len(taken))) if taken else np.zeros(t.size, bool)
-            keep &= ~(thinned & old)
-            taken.update(int(x) for x in np.unique(key[thinned]))
-        t, u, rng, R, d_vehicle, layer, ping = (x[keep] for x in (t, u, rng, R, d_vehicle, layer, ping))
+            slots = set(key[thinned].tolist())
+            used = [x for x in slots if x in taken]   # slots of earlier calls (only thinned rows are looked up)
+            if used:
+                keep &= ~(thinned & (key[:, None] == np.array(used, dtype=np.int64)).any(axis=1))
+            taken.update(slots)
+        if not keep.all():
+            t, u, rng, ping = t[keep], u[keep], rng[keep], ping[keep]
         if t.size == 0:
             return None
+    # the attitude and layer of the rows kept only (each row's own: thinning needs neither)
+    R = layout.rotations(t)
+    d_vehicle = np.interp(t, t_kf, layout.depth_kf)
+    d_bin = d_vehicle + R[:, 2, 2] * rng  # body z projected on down
+    layer = current_layers.layer_of_depth(np.maximum(d_bin, 0.0), config.layer_thickness_m)
     # (ping, layer) groups in lexicographic order; layer ≥ 0 (depths clipped at the surface)
     n_layer = int(layer.max()) + 1
     gid, inv = np.unique(ping.astype(np.int64) * n_layer + layer, return_inverse=True)

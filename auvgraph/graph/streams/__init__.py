@@ -127,6 +127,22 @@ class Layout:
         self.usage[int(state)] = self.usage.get(int(state), 0) + n
 
 
+def median_of(x: np.ndarray) -> float:
+    """``float(np.median(x))`` of a 1-D array, by one partition when finite: the same number without
+    np.median's overhead (~15 µs, most of the cost on the few hundred intervals of a keyframe's
+    window, asked for several times per keyframe)."""
+    n = len(x)
+    if n == 0:
+        return float("nan")
+    if not np.isfinite(x).all():
+        return float(np.median(x))   # (NaN: np.median's own answer)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    part = np.partition(x, (h - 1, h))
+    return float((part[h - 1] + part[h]) / 2)
+
+
 def runs(times: np.ndarray, mask: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
     """(t0, t1) of the runs of ``mask`` true, runs closer than ``max_gap`` merged."""
     from auvgraph.graph.keyframes import time_runs

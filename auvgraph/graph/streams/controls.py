@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from auvgraph.graph.streams import median_of
 from factors import model_velocity
 from factors.keys import A, C
 
@@ -59,7 +60,7 @@ def age(t_controls: np.ndarray, t: np.ndarray) -> np.ndarray:
 def stale_limit(t_controls: np.ndarray, checks) -> float:
     """The age beyond which the RPM is stale (s): the check's or 10 median intervals of the log."""
     if len(t_controls) > 1:
-        return max(checks.controls_stale_s, 10.0 * float(np.median(np.diff(t_controls))))
+        return max(checks.controls_stale_s, 10.0 * median_of(np.diff(t_controls)))
     return checks.controls_stale_s
 
 

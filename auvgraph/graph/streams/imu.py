@@ -23,8 +23,8 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from auvgraph.graph.keyframes import rotations_at, split_imu
-from auvgraph.graph.streams import runs
+from auvgraph.graph.keyframes import ImuSplit, rotations_at, split_imu
+from auvgraph.graph.streams import median_of, runs
 from factors import imu
 from factors.keys import B, V, X
 
@@ -68,11 +68,17 @@ def gate_reports(t: np.ndarray, rejected: np.ndarray, config) -> list[dict]:
 
 def gaps(t_imu: np.ndarray, min_gap_s: float) -> np.ndarray:
     """(N,) bool: sample i is followed by a gap longer than ``min_gap_s`` (the last sample: False)."""
-    return np.r_[np.diff(t_imu) > min_gap_s, False]
+    t_imu = np.asarray(t_imu)
+    out = np.zeros(max(len(t_imu), 1), bool)
+    out[:len(t_imu) - 1] = t_imu[1:] - t_imu[:-1] > min_gap_s
+    return out
 
 
-def gap_limit(t_imu: np.ndarray, checks) -> float:
-    rate = 1.0 / float(np.median(np.diff(t_imu)))
+def gap_limit(t_imu: np.ndarray, checks, rate: float | None = None) -> float:
+    """The gap threshold (s): ``FaultChecks.imu_gap_s`` and 10 median intervals (``rate``: 1 / the
+    median interval of ``t_imu``, when the caller has it)."""
+    if rate is None:
+        rate = 1.0 / median_of(np.diff(t_imu))
     return max(checks.imu_gap_s, 10.0 / rate)
 
 
@@ -103,6 +109,19 @@ def gap_bridge(attitude, t0: np.ndarray, dt: np.ndarray, gravity: float) -> tupl
     return f, w
 
 
+def _split_one(t_imu: np.ndarray, t0: float, t1: float) -> ImuSplit:
+    """``split_imu(t_imu, [t0, t1])`` of one keyframe interval (the streaming navigator's), the same
+    segments without the union of the two time lines: t0, the samples strictly inside, t1
+    (``t_imu`` increasing, as the IMU buffer is)."""
+    i = int(np.searchsorted(t_imu, t0, side="right"))
+    j = max(int(np.searchsorted(t_imu, t1, side="left")), i)
+    edges = np.empty(j - i + 2)
+    edges[0], edges[1:-1], edges[-1] = t0, t_imu[i:j], t1
+    sample = np.arange(i - 1, j)
+    sample[0] = min(max(i - 1, 0), len(t_imu) - 1)
+    return ImuSplit(sample=sample, dt=edges[1:] - edges[:-1], start=np.array([0, j - i + 1]))
+
+
 class Preintegration:
     """The preintegration parameters of the graph (normal and gap-bridging noise)."""
 
@@ -129,18 +148,20 @@ def emit(book, layout, pre: Preintegration, t_imu: np.ndarray, f_clean: np.ndarr
     on; each sample is held until the next (zero-order hold, :func:`split_imu`).
     """
     t_kf = layout.t_kf[k0:k1 + 1]
-    split = split_imu(t_imu, t_kf)
+    split = split_imu(t_imu, t_kf) if k1 > k0 + 1 else _split_one(t_imu, t_kf[0], t_kf[-1])
     f_seg, w_seg = f_clean[split.sample], w_raw[split.sample]
     gap_seg = gap_after[split.sample]
+    # zero-length segments (a keyframe on a sample time) carry nothing; an interval is a gap
+    # interval if any of its segments is
     if gap_seg.any():
         f_seg, w_seg = f_seg.copy(), w_seg.copy()
         seg_t0 = t_kf[0] + np.cumsum(split.dt) - split.dt
         f_seg[gap_seg], w_seg[gap_seg] = gap_bridge(layout.attitude, seg_t0[gap_seg], split.dt[gap_seg],
                                                     pre.gravity)
-    # zero-length segments (a keyframe on a sample time) carry nothing; an interval is a gap
-    # interval if any of its segments is
-    counts = np.r_[0, np.cumsum(gap_seg)]
-    in_gap = (counts[split.start[1:]] - counts[split.start[:-1]] > 0).tolist()
+        counts = np.r_[0, np.cumsum(gap_seg)]
+        in_gap = (counts[split.start[1:]] - counts[split.start[:-1]] > 0).tolist()
+    else:
+        in_gap = [False] * (len(t_kf) - 1)
     kept = np.flatnonzero(split.dt > 1e-9)
     made = imu.preintegrate_intervals([pre.gap_params if g else pre.params for g in in_gap],
                                       gtsam.imuBias.ConstantBias(), f_seg[kept], w_seg[kept], split.dt[kept],

@@ -55,7 +55,7 @@ from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import CommonCurrent, FaultChecks, LayerStates, emit_start_priors, layer_epoch_step
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import nearest_keyframe
-from auvgraph.graph.streams import FactorBook, Layout
+from auvgraph.graph.streams import FactorBook, Layout, median_of
 from auvgraph.graph.streams import adcp as adcp_stream
 from auvgraph.graph.streams import attitude as attitude_stream
 from auvgraph.graph.streams import controls as controls_stream
@@ -235,6 +235,7 @@ class Navigator:
         self._usage: dict = {}
         self.calibration_key: int | None = None   # A(0) once started with a model (see _start)
         self._last_estimate: Estimate | None = None
+        self._gate_run: tuple | None = None   # the IMU gate's last run (see _gate)
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
 
@@ -282,6 +283,8 @@ class Navigator:
                                  f"(later than the {self.latency_s:g} s latency): dropped (counted in summary)")
                 return
             buf.insert(row)  # late within the tolerance: in time order
+            if stream == "imu":
+                self._gate_run = None   # the gate's kept verdicts are of the rows as they were
         else:
             buf.append(row)
         if stream in ("dvl", "water_track"):
@@ -411,6 +414,7 @@ class Navigator:
         self.calibration_key = A(0) if has_model and cfg.model_calibration else None
         self.calibration_guess = np.zeros(3)   # the newest estimate of the current block's A(b)
         self.pre = imu_stream.Preintegration(cfg, self.checks)
+        self._model_sigma = controls_stream.sigma(cfg, 1.0 / cfg.keyframe_rate_hz)   # the model factor's σ
         params = online_solver.isam2_params(None, RELINEARIZE_SKIP, online_solver.WILDFIRE_THRESHOLD_FULL)
         engine = "isam2" if self.lag_s is None else "handover"
         self.smoother = online_solver._Smoother(params, self.lag_s, engine, HANDOVER_PERIOD_S if self.lag_s else 0.0)
@@ -465,16 +469,20 @@ class Navigator:
         d_rows = dep.between(t_prev if k else t_k - 0.5 / cfg.keyframe_rate_hz - 1e-9, t_k)
         d_ok = self._depth_checks(d_rows, t_k)
         dt_, dd_ = dep.t, dep.col(1)
-        keep = self._depth_keep(dep.m)
-        depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
+        if getattr(self, "_stuck_rows", None):
+            keep = self._depth_keep(dep.m)
+            depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
+        else:   # no stuck reading so far: every reading is kept
+            depth_k = float(np.interp(t_k, dt_, dd_))
         layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
         if self.common is not None:
             self._common[k] = int(self.common.block(t_k))
-        if self.calibration_key is not None:
-            self._calib[k] = int(controls_stream.calibration_blocks(np.array([self._t0, t_k]), cfg)[1])
+        if self.calibration_key is not None:   # controls_stream.calibration_blocks of [t_0, t_k]
+            block_s = cfg.model_calibration_block_s
+            self._calib[k] = math.floor((t_k - self._t0) / block_s) if block_s > 0 else 0
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -552,8 +560,7 @@ class Navigator:
         self._gps(lay, t_prev, t_k)
         self._dvl(lay, t_prev, t_k)
         if v_m is not None and self._model_usable(t_k, v_m):
-            controls_stream.emit(self.book, lay, np.array([k]), v_m[None, :],
-                                 controls_stream.sigma(cfg, 1.0 / cfg.keyframe_rate_hz))
+            controls_stream.emit(self.book, lay, np.array([k]), v_m[None, :], self._model_sigma)
         if "water_track" in self.buffers and self._state[k] >= 0:
             w = self.buffers["water_track"]
             sl = w.between(t_prev, t_k)
@@ -602,12 +609,13 @@ class Navigator:
         # the samples of the interval and the gate's half window on either side (all it needs)
         win = imu.between(t0 - half_w, t1 + half_w, before=1, after=1)
         t = imu.t[win]
-        f_clean, rej = imu_stream.gate(imu.data[win, 1:4], 1.0 / float(np.median(np.diff(t))), cfg)
+        rate = 1.0 / median_of(t[1:] - t[:-1])
         w = imu.data[win, 4:7]
         seg = imu.between(t0, t1, before=1)
         a, b = seg.start - win.start, seg.stop - win.start
-        gap_all = imu_stream.gaps(t, imu_stream.gap_limit(t, self.checks))
-        fresh = (t[a:b] > t0) & rej[a:b]
+        f_clean, rej = self._gate(imu, win, seg, rate)   # of the rows seg (a:b of win)
+        gap_all = imu_stream.gaps(t, imu_stream.gap_limit(t, self.checks, rate=rate))
+        fresh = (t[a:b] > t0) & rej
         if fresh.any():   # (the reports of no sample are none: the common case skips building them)
             for r in imu_stream.gate_reports(t[a:b], fresh, cfg):
                 self._condition("imu_gate", True, "imu", r["t0"], r["reason"], t1=r["t1"], merge_s=1.0)
@@ -619,7 +627,37 @@ class Navigator:
                 report &= t > t0
             for r in imu_stream.gap_reports(t, report, self.checks):
                 self._reject(r["stream"], r["t0"], r["t1"], r["reason"])
-        imu_stream.emit(self.book, lay, self.pre, t[a:b], f_clean[a:b], w[a:b], gap_all[a:b], k - 1, k, self.pims)
+        imu_stream.emit(self.book, lay, self.pre, t[a:b], f_clean, w[a:b], gap_all[a:b], k - 1, k, self.pims)
+
+    def _gate(self, imu: _Buffer, win: slice, seg: slice, rate: float) -> tuple[np.ndarray, np.ndarray]:
+        """The gate's clean specific force and rejections of the rows ``seg``: ``imu_stream.gate``
+        on the rows ``win`` (which hold ``seg``), taken at ``seg``.
+
+        With the Hampel gate and its median fill a sample's verdict and value depend on the
+        samples of its own window only. So when every sample of ``seg`` has its whole window
+        inside ``win`` (not in the padded ends), they are those of any run of the gate over
+        rows that hold those windows: the gate runs once over the rows visible now and the
+        samples whose windows they hold are kept for the next keyframes (at 2 Hz the latency
+        leaves ~0.85 s of decided samples beyond t_k, so one run serves two keyframes). Kept
+        runs are used only with the same window length; a late IMU row inserted in the buffer
+        drops them (:meth:`push`). Other gates, fills or windows: the gate on ``win``."""
+        cfg = self.config
+        a, b = seg.start - win.start, seg.stop - win.start
+        window = imu_stream.gate_window(rate, cfg)
+        half = window // 2
+        if (cfg.imu_gate != "robust" or cfg.imu_gate_fill != "median" or a < half
+                or (seg.stop - 1) + half > win.stop - 1):
+            f, rej = imu_stream.gate(imu.data[win, 1:4], rate, cfg)
+            return f[a:b], rej[a:b]
+        lo, hi = imu.offset + seg.start, imu.offset + seg.stop   # rows counted from the first ever
+        run = self._gate_run
+        if run is None or run[0] != window or lo < run[1] or hi > run[2]:
+            r0, r1 = seg.start - half, imu.m
+            f, rej = imu_stream.gate(imu.data[r0:r1, 1:4], rate, cfg)
+            run = self._gate_run = (window, imu.offset + r0 + half, imu.offset + r1 - half,
+                                    f[half:r1 - r0 - half], rej[half:r1 - r0 - half])
+        i = lo - run[1]
+        return run[3][i:i + hi - lo], run[4][i:i + hi - lo]
 
     def _depth_keep(self, n: int) -> np.ndarray:
         keep = np.ones(n, bool)
@@ -636,6 +674,9 @@ class Navigator:
         if n == 0 or not self._n_vm:
             return ok
         dep = self.buffers["depth"]
+        d = dep.col(1)[max(rows.start - 1, 0):rows.stop]
+        if not np.any(d[1:] == d[:-1]):
+            return ok   # no reading repeats the one before it: none is in a run of identical readings
         back = dep.between(t_k - 3.0 * self.checks.stuck_depth_min_s - 30.0, t_k)
         lo = min(back.start, rows.start)
         ks = np.arange(max(self.K - 1 - int(120 * self.config.keyframe_rate_hz), 0), self.K - 1)
@@ -837,8 +878,9 @@ class Navigator:
         sc = ctl.between(-np.inf, t_k)
         tc = ctl.t[max(sc.stop - 2000, 0):sc.stop]
         limit = controls_stream.stale_limit(tc, self.checks)
-        stale = controls_stream.age(tc[-1:], np.array([t_k]))[0] > limit
-        self._condition("controls_stale", finite and stale, "controls", t_k, controls_stream.stale_reason(limit))
+        stale = (float(t_k - tc[-1]) if len(tc) else np.inf) > limit   # controls_stream.age of the latest row
+        self._condition("controls_stale", finite and stale, "controls", t_k,
+                        controls_stream.stale_reason(limit) if finite and stale else "")
         fast = False
         if finite and self.model is not None:
             # the model check's divergence rule (docs/reliability.md), keyframe by keyframe: a model
@@ -846,12 +888,12 @@ class Navigator:
             from auvgraph.graph.verdict import DEFAULT
 
             top = DEFAULT.model_speed_factor * max(self.envelope() or 0.5, float(self.model.speed_range[1]))
-            speed = float(np.linalg.norm(v_m))
+            speed = math.sqrt(float(v_m.dot(v_m)))   # np.linalg.norm of a vector, without its overhead
             fast = speed > top
             self._condition("model_diverges", fast, "controls", t_k,
                             f"model velocity {speed:.3g} m/s, above {DEFAULT.model_speed_factor:g}× the envelope "
                             f"and the model's top speed ({top:.2f} m/s): the model prior is left out (the model "
-                            "diverges or is of another vehicle)")
+                            "diverges or is of another vehicle)" if fast else "")
         return finite and not stale and not fast
 
     def _condition(self, key: str, active: bool, stream: str, t: float, reason: str, t1: float | None = None,
@@ -1338,6 +1380,31 @@ class _Options:
     fixed_lag_s: float | None = None
 
 
+def _gradient_rows(f: np.ndarray, d: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows ``rows`` of ``np.gradient(f, t, axis=0)`` (edge order 1), ``d = np.diff(t)``.
+
+    NumPy's own formulas, computed for those rows only: its scalar-spacing form where the
+    spacing is exactly constant (as np.gradient reduces it), else the second-order
+    non-uniform one; first-order differences at the two ends."""
+    n = len(f)
+    uniform = bool((d == d[0]).all())
+    out = np.empty((len(rows), f.shape[1]))
+    for m, i in enumerate(rows.tolist()):
+        if i == 0:
+            out[m] = (f[1] - f[0]) / d[0]
+        elif i == n - 1:
+            out[m] = (f[n - 1] - f[n - 2]) / (d[0] if uniform else d[n - 2])
+        elif uniform:
+            out[m] = (f[i + 1] - f[i - 1]) / (2. * d[0])
+        else:
+            dx1, dx2 = d[i - 1], d[i]
+            a = -(dx2) / (dx1 * (dx1 + dx2))
+            b = (dx2 - dx1) / (dx1 * dx2)
+            c = dx1 / (dx2 * (dx1 + dx2))
+            out[m] = a * f[i - 1] + b * f[i] + c * f[i + 1]
+    return out
+
+
 _SAVGOL: dict = {}
 
 
@@ -1347,36 +1414,47 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
     As :func:`auvgraph.model.hydrodynamics.inputs_from_mission` (RPM held, attitude
     interpolated, IMU rates, their Savitzky–Golay derivative over 0.25 s), on a window of
     rows: the derivative of a sample needs the samples 0.125 s after it, inside the latency.
+    Only the samples from ``t_from`` on are computed (the rows before are the filter's).
     """
-    from auvgraph.frames import interpolate_euler, wrap_angle
     from auvgraph.model import hydrodynamics as hd
 
     t = imu_rows[:, 0]
-    if len(t) < 3 or len(att_rows) < 2:
+    n = len(t)
+    if n < 3 or len(att_rows) < 2:
         raise InsufficientDataError("too few IMU / attitude rows for the model")
-    dt = float(np.median(np.diff(t)))
+    d = t[1:] - t[:-1]
+    dt = median_of(d)
     window = max(hd.DERIVATIVE_POLYORDER + 1 + (hd.DERIVATIVE_POLYORDER % 2 == 0),
                  int(round(hd.DERIVATIVE_WINDOW_S / dt)) | 1)
     rates = imu_rows[:, 4:7]
-    uniform = np.abs(np.diff(t) - dt).max() < 1e-6 * max(dt, 1e-12)
-    if uniform and window <= len(t):
+    first = max(int(np.searchsorted(t, t_from, side="right")) - 1, 0)
+    uniform = np.abs(d - dt).max() < 1e-6 * max(dt, 1e-12)
+    if uniform and window <= n:
         key = (window, round(dt, 12))
         if key not in _SAVGOL:
             from scipy.signal import savgol_coeffs
 
             _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
         h = window // 2
-        dots = np.gradient(rates, t, axis=0)
-        dots[h:len(t) - h] = np.lib.stride_tricks.sliding_window_view(rates, window, axis=0) @ _SAVGOL[key]
+        # the filter on the rows [h, n - h), np.gradient's differences on the rest (from `first` on)
+        dots = np.empty((n - first, 3))
+        lo = max(first, h)
+        if n - h > lo:
+            dots[lo - first:n - h - first] = (np.lib.stride_tricks.sliding_window_view(rates[lo - h:], window, axis=0)
+                                              @ _SAVGOL[key])
+        ends = np.r_[first:lo, max(n - h, first):n]
+        dots[ends - first] = _gradient_rows(rates, d, ends)
     else:
-        dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])
-    first = max(int(np.searchsorted(t, t_from, side="right")) - 1, 0)
+        dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])[first:]
     tt = t[first:]
-    euler = interpolate_euler(att_rows[:, 0], att_rows[:, 1], att_rows[:, 2], att_rows[:, 3], tt)
-    return hd.ModelInputs(t=tt, rpm=hd.hold_previous(ctl_rows[:, 0], ctl_rows[:, 1], tt),
-                          roll=euler[:, 0], pitch=euler[:, 1], yaw=wrap_angle(euler[:, 2]),
+    ta, yaw = att_rows[:, 0], att_rows[:, 3]
+    if not np.all(np.abs(yaw[1:] - yaw[:-1]) < np.pi):
+        yaw = np.unwrap(yaw)   # (np.unwrap changes nothing when no step reaches π)
+    rpm = ctl_rows[:, 1][np.clip(np.searchsorted(ctl_rows[:, 0], tt, side="right") - 1, 0, len(ctl_rows) - 1)]
+    return hd.ModelInputs(t=tt, rpm=rpm, roll=np.interp(tt, ta, att_rows[:, 1]), pitch=np.interp(tt, ta, att_rows[:, 2]),
+                          yaw=np.pi - np.mod(np.pi - np.interp(tt, ta, yaw), 2.0 * np.pi),
                           p=rates[first:, 0], q=rates[first:, 1], r=rates[first:, 2],
-                          p_dot=dots[first:, 0], q_dot=dots[first:, 1], r_dot=dots[first:, 2])
+                          p_dot=dots[:, 0], q_dot=dots[:, 1], r_dot=dots[:, 2])
 
 
 def mission_rows(mission: Mission):

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import gtsam
@@ -217,7 +218,8 @@ class Navigator:
         self._gps_speed = 0.0               # the fastest surface GPS run so far (verdict.gps_run_speed's rule)
         self._envelope: float | None | bool = False   # envelope() until a speed arrives (False: to compute)
         self._distance = 0.0                # horizontal distance of the causal track so far
-        self._gated: list[tuple] = []       # (t, type, squared whitened residual) of recent gated factors
+        self._gated: deque = deque()        # (t, type, squared whitened residual) of recent gated factors
+        self._gated_count: dict[str, list[int]] = {}   # type -> [factors in _gated, those above its χ² 95 %]
         self.cpu_ms = np.empty(cap)         # its CPU time (this thread; what a loaded machine does not inflate)
         self.final_p = np.full((cap, 3), np.nan)   # fixed lag: each keyframe's estimate when it left the window
         self.final_v = np.full((cap, 3), np.nan)
@@ -474,7 +476,10 @@ class Navigator:
             depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
         else:   # no stuck reading so far: every reading is kept
             depth_k = float(np.interp(t_k, dt_, dd_))
-        layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
+        if math.isfinite(depth_k) and cfg.layer_thickness_m > 0:   # current_layers.layer_of_depth of one depth
+            layer = max(math.floor(max(depth_k, 0.0) / cfg.layer_thickness_m), 0)
+        else:
+            layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
@@ -983,7 +988,7 @@ class Navigator:
     def _gate_residuals(self, items: list, t_k: float) -> None:
         """Squared whitened residuals of the keyframe's GPS, DVL and water-track factors at the
         causal estimate (the verdict's residual gate, applied to the newest factors)."""
-        from auvgraph.graph.verdict import GATED_TYPES
+        from auvgraph.graph.verdict import CHI2_95, FACTOR_DOF, GATED_TYPES
 
         engine = self.smoother.engine
         newest = {X(self.K - 1), V(self.K - 1)}
@@ -1004,9 +1009,16 @@ class Navigator:
                 r = np.asarray(base.whiten(np.asarray(factor.unwhitenedError(vals), dtype=float)))
             except online_solver.UPDATE_ERRORS:  # a key left out by a recovery: not judged
                 continue
-            self._gated.append((float(t), kind, float(r @ r)))
+            d2 = float(r @ r)
+            self._gated.append((float(t), kind, d2))
+            count = self._gated_count.setdefault(kind, [0, 0])
+            count[0] += 1
+            count[1] += d2 > CHI2_95[FACTOR_DOF[kind]]
         while self._gated and self._gated[0][0] < t_k - HEALTH_RECENT_S:
-            self._gated.pop(0)
+            _, kind, d2 = self._gated.popleft()
+            count = self._gated_count[kind]
+            count[0] -= 1
+            count[1] -= d2 > CHI2_95[FACTOR_DOF[kind]]
 
     def health(self, k: int | None = None) -> list[dict]:
         """The live health verdict at keyframe ``k`` (the newest): reasons in the verdict's records.
@@ -1058,8 +1070,11 @@ class Navigator:
                                           f"{cfg.sigma_failed_fraction:g}× the {self._distance:.0f} m travelled",
                                           s, limit))
         by_type: dict[str, list[float]] = {}
-        for _, kind, d2 in self._gated:
-            by_type.setdefault(kind, []).append(d2)
+        if any(n >= cfg.gate_min_count and above / n > cfg.gate_fraction_failed
+               for n, above in self._gated_count.values() if n):
+            # (a type fails the gate: its reason, in the order the types come in _gated)
+            for _, kind, d2 in self._gated:
+                by_type.setdefault(kind, []).append(d2)
         for kind, d2 in by_type.items():
             # the failed level only: at a lock onset the causal estimate still carries the bias and
             # the robust weights of the prediction, so its residuals exceed their χ² quantile more
@@ -1075,10 +1090,11 @@ class Navigator:
         seen = set()
         recent = list(self._open.values()) + self.rejected[-50:]
         for r in recent:
-            if id(r) in seen or any(x in r["reason"] for x in ROUTINE_REJECTIONS):
+            # (an entry that is not recent is not, the second time it is listed, either)
+            if id(r) in seen or not max(r.get("decided_t", r["t1"]), r["t1"]) >= t_k - HEALTH_RECENT_S:
                 continue
             seen.add(id(r))
-            if max(r.get("decided_t", r["t1"]), r["t1"]) >= t_k - HEALTH_RECENT_S:
+            if not any(x in r["reason"] for x in ROUTINE_REJECTIONS):
                 out.append(verdict.reason(f"rejected_{r['stream']}", "suspect",
                                           f"live: {r['stream']} {r['t0']:.1f}–{r['t1']:.1f} s: {r['reason']}",
                                           r["t0"], r["t1"]))

@@ -1396,28 +1396,29 @@ class _Options:
     fixed_lag_s: float | None = None
 
 
-def _gradient_rows(f: np.ndarray, d: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Rows ``rows`` of ``np.gradient(f, t, axis=0)`` (edge order 1), ``d = np.diff(t)``.
+def _gradient_rows(f: np.ndarray, d: np.ndarray, r0: int, r1: int, uniform: bool) -> np.ndarray:
+    """Rows r0:r1 of ``np.gradient(f, t, axis=0)`` (edge order 1), ``d = np.diff(t)``, ``uniform``:
+    ``(d == d[0]).all()``.
 
-    NumPy's own formulas, computed for those rows only: its scalar-spacing form where the
-    spacing is exactly constant (as np.gradient reduces it), else the second-order
-    non-uniform one; first-order differences at the two ends."""
+    NumPy's own formulas, element by element the same operations, on those rows only: its
+    scalar-spacing form where the spacing is exactly constant (as np.gradient reduces it),
+    else the second-order non-uniform one; first-order differences at the two ends."""
     n = len(f)
-    uniform = bool((d == d[0]).all())
-    out = np.empty((len(rows), f.shape[1]))
-    for m, i in enumerate(rows.tolist()):
-        if i == 0:
-            out[m] = (f[1] - f[0]) / d[0]
-        elif i == n - 1:
-            out[m] = (f[n - 1] - f[n - 2]) / (d[0] if uniform else d[n - 2])
-        elif uniform:
-            out[m] = (f[i + 1] - f[i - 1]) / (2. * d[0])
+    out = np.empty((r1 - r0, f.shape[1]))
+    i0, i1 = max(r0, 1), min(r1, n - 1)   # the interior rows
+    if i1 > i0:
+        if uniform:
+            out[i0 - r0:i1 - r0] = (f[i0 + 1:i1 + 1] - f[i0 - 1:i1 - 1]) / (2. * d[0])
         else:
-            dx1, dx2 = d[i - 1], d[i]
+            dx1, dx2 = d[i0 - 1:i1 - 1, None], d[i0:i1, None]
             a = -(dx2) / (dx1 * (dx1 + dx2))
             b = (dx2 - dx1) / (dx1 * dx2)
             c = dx1 / (dx2 * (dx1 + dx2))
-            out[m] = a * f[i - 1] + b * f[i] + c * f[i + 1]
+            out[i0 - r0:i1 - r0] = a * f[i0 - 1:i1 - 1] + b * f[i0:i1] + c * f[i0 + 1:i1 + 1]
+    if r0 == 0 < r1:
+        out[0] = (f[1] - f[0]) / d[0]
+    if r0 < n == r1:
+        out[-1] = (f[n - 1] - f[n - 2]) / (d[0] if uniform else d[n - 2])
     return out
 
 
@@ -1458,8 +1459,11 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
         if n - h > lo:
             dots[lo - first:n - h - first] = (np.lib.stride_tricks.sliding_window_view(rates[lo - h:], window, axis=0)
                                               @ _SAVGOL[key])
-        ends = np.r_[first:lo, max(n - h, first):n]
-        dots[ends - first] = _gradient_rows(rates, d, ends)
+        spaced = bool((d == d[0]).all())
+        if lo > first:
+            dots[:lo - first] = _gradient_rows(rates, d, first, lo, spaced)
+        tail = max(n - h, first)
+        dots[tail - first:] = _gradient_rows(rates, d, tail, n, spaced)
     else:
         dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])[first:]
     tt = t[first:]

@@ -105,27 +105,43 @@ HANDOVER_PERIOD_S = 120.0
 
 
 class _Buffer:
-    """Rows of one stream: (n, 1 + columns) float array grown by doubling; ``t`` increasing."""
+    """Rows of one stream: (n, 1 + columns) float array, ``t`` increasing.
+
+    ``data`` is a view of the rows held from the first one not trimmed: trimming the
+    front (fixed lag) moves that start, and the array is compacted or doubled only when
+    the rows reach its end (copying the whole buffer at every keyframe's trim cost
+    ~0.17 ms per keyframe of bluewater-1h's 30 s fixed lag, its 60 s of IMU rows)."""
 
     def __init__(self, width: int) -> None:
-        self.data = np.empty((256, width))
+        self._rows = np.empty((256, width))
+        self._start = 0   # first row held (rows before it are trimmed)
         self.n = 0
         self.offset = 0  # rows trimmed from the front (fixed lag)
         self.vis: int | None = None  # rows visible to the keyframe being committed (None: all)
 
+    @property
+    def data(self) -> np.ndarray:
+        return self._rows[self._start:]
+
     def append(self, row: np.ndarray) -> None:
-        if self.n == len(self.data):
-            grown = np.empty((2 * len(self.data), self.data.shape[1]))
-            grown[:self.n] = self.data[:self.n]
-            self.data = grown
-        self.data[self.n] = row
+        end = self._start + self.n
+        if end == len(self._rows):
+            if 2 * self._start >= len(self._rows):   # at least half trimmed: compact in place
+                self._rows[:self.n] = self._rows[self._start:end]
+            else:
+                grown = np.empty((2 * len(self._rows), self._rows.shape[1]))
+                grown[:self.n] = self._rows[self._start:end]
+                self._rows = grown
+            self._start, end = 0, self.n
+        self._rows[end] = row
         self.n += 1
 
     def insert(self, row: np.ndarray) -> None:
         i = int(np.searchsorted(self.data[:self.n, 0], row[0]))
         self.append(row)
-        self.data[i + 1:self.n] = self.data[i:self.n - 1].copy()
-        self.data[i] = row
+        data = self.data
+        data[i + 1:self.n] = data[i:self.n - 1].copy()
+        data[i] = row
 
     @property
     def m(self) -> int:
@@ -150,7 +166,7 @@ class _Buffer:
     def trim_before(self, t0: float) -> None:
         i = int(np.searchsorted(self.t, t0)) - 2
         if i > 0:
-            self.data[:self.n - i] = self.data[i:self.n].copy()
+            self._start += i
             self.n -= i
             self.offset += i
 
@@ -238,6 +254,7 @@ class Navigator:
         self.calibration_key: int | None = None   # A(0) once started with a model (see _start)
         self._last_estimate: Estimate | None = None
         self._gate_run: tuple | None = None   # the IMU gate's last run (see _gate)
+        self._surface_seen: tuple | None = None   # (what it saw, the surface current) of _surface_current
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
 
@@ -492,7 +509,7 @@ class Navigator:
         self._state[k] = -1
         self.K = k + 1
         lay = self.layout()   # its arrays are views: R_k written below is in lay.R_kf
-        R_k = self._R[k] = lay.rotations(np.array([t_k]))[0]
+        R_k = self._R[k] = _slerp_one(*lay.attitude, float(t_k))   # lay.rotations of the one time
         values = gtsam.Values()
         mark = len(self.book)
 
@@ -561,7 +578,9 @@ class Navigator:
                                           guess_t=self.common_guess)
 
         attitude_stream.emit(self.book, lay, k, k + 1)
-        depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok], self._depth_rate(d_rows)[d_ok])
+        if d_rows.stop > d_rows.start:   # (a 1 Hz depth log: every other keyframe has no reading)
+            depth_stream.emit(self.book, lay, dep.t[d_rows][d_ok], dep.col(1)[d_rows][d_ok],
+                              self._depth_rate(d_rows)[d_ok])
         self._gps(lay, t_prev, t_k)
         self._dvl(lay, t_prev, t_k)
         if v_m is not None and self._model_usable(t_k, v_m):
@@ -569,9 +588,10 @@ class Navigator:
         if "water_track" in self.buffers and self._state[k] >= 0:
             w = self.buffers["water_track"]
             sl = w.between(t_prev, t_k)
-            vb = w.data[sl, 1:4]
-            ok = water_track_stream.usable(w.data[sl, 4], vb)
-            water_track_stream.emit(self.book, lay, w.t[sl][ok], vb[ok])
+            if sl.stop > sl.start:
+                vb = w.data[sl, 1:4]
+                ok = water_track_stream.usable(w.data[sl, 4], vb)
+                water_track_stream.emit(self.book, lay, w.t[sl][ok], vb[ok])
         adcp_stream.emit(self.book, lay, grp)
         self._update(k, t_k, values, mark)
         self._judge_health(k, t_k)
@@ -837,9 +857,17 @@ class Navigator:
             return np.zeros(2)
         # the keyframes during the fixes (the fit uses the model there only)
         k0 = int(np.searchsorted(self._t_kf[:self.K], g.t[sl.start]))
+        # the fit sees the fixes and the keyframes up to the last fix only (their model velocities
+        # are set once): the same fixes and keyframes, the same current (asked at each new layer state)
+        k1 = int(np.searchsorted(self._t_kf[:self.K], g.t[sl.stop - 1], side="right"))
+        key = (g.offset + sl.start, g.offset + sl.stop, k1)
+        if self._surface_seen is not None and self._surface_seen[0] == key:
+            return self._surface_seen[1].copy()
         ks = k0 + np.flatnonzero(np.all(np.isfinite(self._vm[k0:self.K]), axis=1))
-        return gps_stream.surface_current(g.t[sl], g.col(1)[sl], g.col(2)[sl], self._t_kf[ks], self._R[ks],
-                                          self._vm[ks])
+        c = gps_stream.surface_current(g.t[sl], g.col(1)[sl], g.col(2)[sl], self._t_kf[ks], self._R[ks],
+                                       self._vm[ks])
+        self._surface_seen = (key, c.copy())
+        return c
 
     # ---- the model ------------------------------------------------------------------
     def _model_velocity(self, k: int, t_k: float) -> np.ndarray | None:

@@ -74,7 +74,11 @@ def _inputs_reference(imu_rows, att_rows, ctl_rows, t_from):
     if np.abs(np.diff(t) - dt).max() < 1e-6 * dt and window <= len(t):
         h = window // 2
         dots = np.gradient(rates, t, axis=0)
-        coeffs = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
+        # the navigator's coefficients where it holds them (it keeps those of the first dt of a
+        # rounded key), so that both filters are the same
+        coeffs = navigator._SAVGOL.get((window, round(dt, 12)))
+        if coeffs is None:
+            coeffs = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
         dots[h:len(t) - h] = np.lib.stride_tricks.sliding_window_view(rates, window, axis=0) @ coeffs
     else:
         dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])

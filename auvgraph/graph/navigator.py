@@ -501,7 +501,8 @@ class Navigator:
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
         if self.common is not None:
-            self._common[k] = int(self.common.block(t_k))
+            # CommonCurrent.block of one time
+            self._common[k] = math.floor((t_k - self.common.t0) / cfg.common_current_block_s + 1e-9)
         if self.calibration_key is not None:   # controls_stream.calibration_blocks of [t_0, t_k]
             block_s = cfg.model_calibration_block_s
             self._calib[k] = math.floor((t_k - self._t0) / block_s) if block_s > 0 else 0
@@ -727,8 +728,9 @@ class Navigator:
         lo, hi = max(rows.start - 1, 0), min(rows.stop + 1, dep.m)
         if hi - lo < 2:
             return np.zeros(rows.stop - rows.start)
-        rate = np.gradient(dep.col(1)[lo:hi], dep.t[lo:hi])
-        return rate[rows.start - lo:rows.stop - lo]
+        # np.gradient(depth[lo:hi], t[lo:hi]) at the rows only (its formulas, _gradient_rows)
+        d = dep.t[lo + 1:hi] - dep.t[lo:hi - 1]
+        return _gradient_rows(dep.col(1)[lo:hi, None], d, rows.start - lo, rows.stop - lo, bool((d == d[0]).all()))[:, 0]
 
     def _gps(self, lay: Layout, t0: float, t1: float) -> None:
         g = self.buffers["gps"]
@@ -957,7 +959,8 @@ class Navigator:
         self._cov_p = cov
         self.causal_s[k] = np.sqrt(np.maximum(np.diag(cov), 0.0)) if cov is not None else np.nan
         if k:
-            self._distance += float(np.hypot(*(self.causal_p[k, :2] - self.causal_p[k - 1, :2])))
+            p, q = self.causal_p[k], self.causal_p[k - 1]
+            self._distance += float(np.hypot(float(p[0] - q[0]), float(p[1] - q[1])))
         self._gate_residuals(items, t_k)
         s = int(self._state[k])
         if s >= 0:

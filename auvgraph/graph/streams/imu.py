@@ -162,10 +162,13 @@ def emit(book, layout, pre: Preintegration, t_imu: np.ndarray, f_clean: np.ndarr
         in_gap = (counts[split.start[1:]] - counts[split.start[:-1]] > 0).tolist()
     else:
         in_gap = [False] * (len(t_kf) - 1)
-    kept = np.flatnonzero(split.dt > 1e-9)
-    made = imu.preintegrate_intervals([pre.gap_params if g else pre.params for g in in_gap],
-                                      gtsam.imuBias.ConstantBias(), f_seg[kept], w_seg[kept], split.dt[kept],
-                                      np.searchsorted(kept, split.start))
+    params = [pre.gap_params if g else pre.params for g in in_gap]
+    if np.all(split.dt > 1e-9):   # (the common case: no keyframe on a sample time)
+        made = imu.preintegrate_intervals(params, gtsam.imuBias.ConstantBias(), f_seg, w_seg, split.dt, split.start)
+    else:
+        kept = np.flatnonzero(split.dt > 1e-9)
+        made = imu.preintegrate_intervals(params, gtsam.imuBias.ConstantBias(), f_seg[kept], w_seg[kept],
+                                          split.dt[kept], np.searchsorted(kept, split.start))
     bias_of = layout.bias_of_kf[k0:k1 + 1].tolist()   # of these keyframes only (online: one interval)
     t_next = layout.t_kf[k0 + 1:k1 + 1].tolist()
     for i, pim in enumerate(made):

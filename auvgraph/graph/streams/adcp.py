@@ -38,21 +38,22 @@ def groups(layout, t: np.ndarray, rng: np.ndarray, u: np.ndarray, valid: np.ndar
     if not ok.any():
         return None
     t, u, rng = t[ok], u[ok], rng[ok]
-    order = np.argsort(t, kind="stable")
-    t, u, rng = t[order], u[order], rng[order]
+    if np.any(t[1:] < t[:-1]):   # (in time order already, as the navigator's rows: the stable sort keeps them)
+        order = np.argsort(t, kind="stable")
+        t, u, rng = t[order], u[order], rng[order]
     new_ping = t[1:] - t[:-1] > PING_GAP_S
     ping = np.zeros(t.size, np.int64)
     np.cumsum(new_ping, out=ping[1:])
     locked = np.zeros(t.size, bool)
     if dvl_t is not None and dvl_t.size:
-        j = np.clip(np.searchsorted(dvl_t, t), 1, dvl_t.size - 1)
+        j = np.minimum(np.maximum(np.searchsorted(dvl_t, t), 1), dvl_t.size - 1)   # (np.clip's numbers)
         locked = np.minimum(np.abs(dvl_t[j] - t), np.abs(dvl_t[j - 1] - t)) <= 1.0
     if config.adcp_ping_interval_s > 0 or (config.adcp_ping_interval_locked_s > 0 and locked.any()):
         # thin the pings, each head separately (up and down see different layers):
         # ADCP rows dominate the QR elimination cost on long missions (4.4x on bluewater-500)
         head = (rng > 0).astype(int)
         interval = np.where(locked, config.adcp_ping_interval_locked_s, config.adcp_ping_interval_s)
-        ping_t0 = t[np.flatnonzero(np.r_[True, new_ping])]   # each ping's first time (t is sorted)
+        ping_t0 = t[np.flatnonzero(np.concatenate(([True], new_ping)))]   # each ping's first time (t is sorted)
         thin = interval > 0
         slot = np.where(thin, np.floor((ping_t0[ping] - t_kf[0]) / np.where(thin, interval, 1.0)), -1 - ping)
         key = (slot.astype(np.int64) * 2 + head) * 2 + locked.astype(int)

@@ -226,3 +226,18 @@ def test_the_live_residual_gate_counts_follow_the_window(spiky):
         c[0] += 1
         c[1] += d2 > CHI2_95[FACTOR_DOF[kind]]
     assert {k: v for k, v in nav._gated_count.items() if v[0]} == want
+
+
+def test_the_stale_rpm_limit_is_the_checks_or_ten_median_intervals():
+    """The shortcut (no interval reaches a tenth of the check's limit) gives the rule's number."""
+    from auvgraph.graph.assembly import FaultChecks
+    from auvgraph.graph.streams import controls
+
+    checks = FaultChecks()
+    rng = np.random.default_rng(6)
+    for scale in (0.01, 0.1, 0.19, 0.2, 0.21, 0.5, 3.0):
+        for _ in range(20):
+            t = np.cumsum(rng.exponential(scale, int(rng.integers(2, 300))))
+            want = max(checks.controls_stale_s, 10.0 * float(np.median(np.diff(t))))
+            assert controls.stale_limit(t, checks) == want
+    assert controls.stale_limit(np.array([1.0]), checks) == checks.controls_stale_s

@@ -1488,8 +1488,11 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
         dots = np.empty((n - first, 3))
         lo = max(first, h)
         if n - h > lo:
-            dots[lo - first:n - h - first] = (np.lib.stride_tricks.sliding_window_view(rates[lo - h:], window, axis=0)
-                                              @ _SAVGOL[key])
+            # sliding_window_view(rates[lo - h:], window, axis=0), the same view without its checks
+            x = rates[lo - h:]
+            view = np.lib.stride_tricks.as_strided(x, shape=(len(x) - window + 1, 3, window),
+                                                   strides=(x.strides[0], x.strides[1], x.strides[0]), writeable=False)
+            dots[lo - first:n - h - first] = view @ _SAVGOL[key]
         spaced = bool((d == d[0]).all())
         if lo > first:
             dots[:lo - first] = _gradient_rows(rates, d, first, lo, spaced)

@@ -60,7 +60,10 @@ def age(t_controls: np.ndarray, t: np.ndarray) -> np.ndarray:
 def stale_limit(t_controls: np.ndarray, checks) -> float:
     """The age beyond which the RPM is stale (s): the check's or 10 median intervals of the log."""
     if len(t_controls) > 1:
-        return max(checks.controls_stale_s, 10.0 * median_of(np.diff(t_controls)))
+        d = np.diff(t_controls)
+        if 10.0 * d.max() <= checks.controls_stale_s:
+            return checks.controls_stale_s   # (no interval, so not the median either, reaches a tenth of it)
+        return max(checks.controls_stale_s, 10.0 * median_of(d))
     return checks.controls_stale_s
 
 

@@ -241,3 +241,27 @@ def test_the_stale_rpm_limit_is_the_checks_or_ten_median_intervals():
             want = max(checks.controls_stale_s, 10.0 * float(np.median(np.diff(t))))
             assert controls.stale_limit(t, checks) == want
     assert controls.stale_limit(np.array([1.0]), checks) == checks.controls_stale_s
+
+
+def test_a_buffer_trimmed_during_a_commit_keeps_the_rows_it_sees():
+    """Trimming (fixed lag) moves the first row; the rows visible to the keyframe being
+    committed stay those it saw, less the trimmed ones (a second keyframe committed by
+    the same row sees no row beyond the trigger), and the rows survive growth and compaction."""
+    buf = navigator._Buffer(2)
+    for i in range(1000):
+        buf.append(np.array([float(i), 10.0 * i]))
+    buf.vis = 900                       # the rows up to the trigger
+    buf.trim_before(500.0)
+    assert buf.offset == 498 and buf.m == 402
+    np.testing.assert_array_equal(buf.t, np.arange(498.0, 900.0))
+    buf.vis = None
+    for i in range(1000, 5000):         # through compactions and growth
+        buf.append(np.array([float(i), 10.0 * i]))
+        if i % 97 == 0:
+            buf.trim_before(i - 300.0)
+    buf.insert(np.array([4999.5, -1.0]))
+    buf.append(np.array([5000.0, 0.0]))
+    t = buf.t
+    assert np.all(np.diff(t) > 0) and t[-3:].tolist() == [4999.0, 4999.5, 5000.0]
+    np.testing.assert_array_equal(buf.col(1)[:-3], 10.0 * t[:-3])
+    assert buf.offset + buf.n == 5002 and t[0] == buf.offset

@@ -169,6 +169,8 @@ class _Buffer:
             self._start += i
             self.n -= i
             self.offset += i
+            if self.vis is not None:   # (trimmed during a commit: the rows it sees, less those trimmed)
+                self.vis -= i
 
 
 @dataclass

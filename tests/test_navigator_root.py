@@ -95,3 +95,26 @@ def test_pings_after_an_epoch_change_leave_the_old_layers_below(runs):
 def test_the_ordering_changes_the_cost_not_the_estimate(runs):
     (_, ordered), (_, default) = runs
     assert np.max(np.abs(ordered - default)) < 1e-9
+
+
+def test_a_restart_keeps_both_heads_last_layers_at_the_root():
+    """A handover restarts the engine with ``_root_keys`` at the root: at t = 39.5 s the heads
+    last pinged 4 and 3.5 s ago (past the 3 s of ``root_layers_s``), and their next pings would
+    re-eliminate the paths up to those layers (bluewater-1h: 77-86 variables against 63-66
+    in the two updates after a handover), so the current epoch's layers seen within
+    ``hold_s`` are in the root too; the previous epoch's are not."""
+    smoother = _Smoother(isam2_params(relinearize=False), None, "isam2", root_layers_s=3.0)
+    rng = np.random.default_rng(3)
+    made: dict = {}
+    K = 80
+    for k in range(K):
+        graph, values = _keyframe(k, made, rng)
+        smoother.update(graph, values, {key: k * DT for key in graph.keyVector()})
+    held = set(smoother.engine.calculateEstimate().keys())
+    root = smoother._root_keys(held)
+    e = _epoch(K - 1)
+    heads = {made[(e, j)] for head in HEADS for j in head}
+    assert heads <= root
+    assert not heads <= set(smoother.layer_touch)       # the 3 s of layers alone miss them
+    assert not any(key == made.get((e - 1, j)) for key in root for j in range(OWN + 12))
+    assert V(K - 1) in root

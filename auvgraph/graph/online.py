@@ -473,8 +473,17 @@ class _Smoother:
         them anywhere, and the next updates re-eliminated the paths from them to the root:
         bluewater-1h, 30 s lag, first 1200 s, the two updates after each of the first five
         handovers re-eliminated 64-145 variables (6-26 ms CPU; ~46 and ~2.5 ms otherwise),
-        with this root 27-85 (1.8-8.8 ms). The estimate is the same (to 1e-9 m)."""
-        return {key for key in set(self.last_keys) | set(self.layer_touch) if key in kept}
+        with this root 27-85 (1.8-8.8 ms). The estimate is the same (to 1e-9 m).
+        The layers of the current epoch seen in the last ``hold_s`` (both ADCP heads' last
+        pings, not only the last ``root_layers_s``) are in it as well: the whole hour, the
+        first and second updates after a handover re-eliminated 77-86 variables with the
+        3 s of layers (5.7-10.3 ms CPU for the update, 11-15 ms for the keyframe) and
+        63-66 with these (4.5 ms, 8.5-9.4 ms), and the 30 s fixed lag's p99 went
+        12.33 -> 10.87 ms CPU (quiet host, one run each)."""
+        t_now = max(self.layer_seen.values(), default=-np.inf)
+        seen = {key for key, t in self.layer_seen.items() if t >= t_now - self.hold_s
+                and (key >> 56 != _C_CHAR or (key & _INDEX_MASK) // EPOCH_STRIDE >= self.layer_epoch)}
+        return {key for key in set(self.last_keys) | set(self.layer_touch) | seen if key in kept}
 
     @staticmethod
     def _restart_ordering(root: set) -> gtsam.ISAM2UpdateParams:

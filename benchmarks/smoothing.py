@@ -13,8 +13,8 @@ less (the same work, whatever the other processes do), and the ratio of those
   command line runs it (graph, DVL false-lock pre-pass on its sub-graph, solve,
   sigmas), write the result directory (target ≤ 10 s, issue 18; it was 20 s).
   ``phases``: the same path split into load / build (the one graph) / false-lock
-  pre-pass (with the rebuild where it rejects pings) / solve (Gauss–Newton) /
-  marginal sigmas (one pass over the Bayes tree) / residual report / verdict /
+  pre-pass (with the rebuild where it rejects pings) / solve (Gauss–Newton) / the
+  calibration test (and the re-solve where it holds parameters) / marginal sigmas (one pass over the Bayes tree) / residual report / verdict /
   write, and what the split leaves unaccounted against the end-to-end run.
 * ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
   with the pipeline's own solver (auvgraph.graph.batch): Gauss–Newton, each
@@ -123,12 +123,18 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     mark()
     sol = batch_solver.solve_batch(problem.graph, problem.initial)
     mark()
+    values = sol.values
+    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
+    # the calibration test and, where it holds parameters, the re-solve (as smoother._solve_batch)
+    test = smoother.calibration_test(problem, values, tree)
+    if test is not None and test["held"]:
+        values = batch_solver.solve_batch(smoother.calibration_held_graph(problem, test["held"]), values,
+                                          check="cholesky").values
+    mark()
     # the earlier solver (QR at every iteration), timed beside it and left out of the total
     q0, qc0 = time.perf_counter(), time.process_time()
     qr_only = batch_solver.solve_batch(problem.graph, problem.initial, **_QR_ONLY)
     qr_only_s, qr_only_cpu_s = time.perf_counter() - q0, time.process_time() - qc0
-    values = sol.values
-    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
     # the currents the pipeline reports (C + T with the depth-uniform current), as smoother._solve_batch
@@ -146,8 +152,8 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     mark()
     write_result(result, out_dir)
     mark()
-    names = ("load_s", "build_s", "false_lock_prepass_s", "solve_s", "sigmas_s", "residuals_s", "verdict_s",
-             "write_s")
+    names = ("load_s", "build_s", "false_lock_prepass_s", "solve_s", "calibration_test_s", "sigmas_s",
+             "residuals_s", "verdict_s", "write_s")
     phases = {n: t[i + 1] - t[i] for i, n in enumerate(names)}
     phases["cpu"] = {n: c[i + 1] - c[i] for i, n in enumerate(names)}
     # the QR-only solve ran between the solve's and the sigmas' marks: not part of the path

@@ -174,8 +174,7 @@ def time_runs(times: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
     t = np.sort(np.asarray(times, dtype=float))
     if t.size == 0:
         return []
-    run = run_labels(t, max_gap)
-    cut = np.flatnonzero(np.diff(run))
-    starts, stops = np.r_[0, cut + 1], np.r_[cut, t.size - 1]
-    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops)]
+    cut = np.flatnonzero(t[1:] - t[:-1] > max_gap).tolist()   # a new run after each of these
+    tl = t.tolist()   # (plain floats: this runs per keyframe onboard, a few rows at a time)
+    return list(zip([tl[0]] + [tl[i + 1] for i in cut], [tl[i] for i in cut] + [tl[-1]]))
 

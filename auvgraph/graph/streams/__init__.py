@@ -144,11 +144,7 @@ def median_of(x: np.ndarray) -> float:
 
 
 def runs(times: np.ndarray, mask: np.ndarray, max_gap: float) -> list[tuple[float, float]]:
-    """(t0, t1) of the runs of ``mask`` true, runs closer than ``max_gap`` merged
-    (:func:`auvgraph.graph.keyframes.time_runs` of those times, the same runs)."""
-    t = np.sort(np.asarray(np.asarray(times)[np.asarray(mask, bool)], dtype=float))
-    if t.size == 0:
-        return []
-    cut = np.flatnonzero(t[1:] - t[:-1] > max_gap).tolist()   # a new run after each of these
-    tl = t.tolist()
-    return list(zip([tl[0]] + [tl[i + 1] for i in cut], [tl[i] for i in cut] + [tl[-1]]))
+    """(t0, t1) of the runs of ``mask`` true, runs closer than ``max_gap`` merged."""
+    from auvgraph.graph.keyframes import time_runs
+
+    return time_runs(np.asarray(times)[np.asarray(mask, bool)], max_gap)

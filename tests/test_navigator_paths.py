@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from auvgraph.graph import navigator
-from auvgraph.graph.keyframes import split_imu, time_runs
+from auvgraph.graph.keyframes import run_labels, split_imu, time_runs
 from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import median_of, runs
 
@@ -55,7 +55,11 @@ def test_gaps_and_runs_are_the_general_ones():
         t = np.sort(rng.uniform(0.0, 20.0, n))
         assert np.array_equal(imu_stream.gaps(t, 0.1), np.r_[np.diff(t) > 0.1, False])
         mask = rng.random(n) < 0.3
-        assert runs(t, mask, 1.0) == time_runs(t[mask], 1.0)
+        # the runs by their labels (a new run after each gap > 1 s), first and last time of each
+        tm = t[mask]
+        label = run_labels(tm, 1.0)
+        expected = [(float(tm[label == r][0]), float(tm[label == r][-1])) for r in np.unique(label)]
+        assert runs(t, mask, 1.0) == time_runs(tm, 1.0) == expected
 
 
 def _inputs_reference(imu_rows, att_rows, ctl_rows, t_from):
@@ -74,11 +78,8 @@ def _inputs_reference(imu_rows, att_rows, ctl_rows, t_from):
     if np.abs(np.diff(t) - dt).max() < 1e-6 * dt and window <= len(t):
         h = window // 2
         dots = np.gradient(rates, t, axis=0)
-        # the navigator's coefficients where it holds them (it keeps those of the first dt of a
-        # rounded key), so that both filters are the same
-        coeffs = navigator._SAVGOL.get((window, round(dt, 12)))
-        if coeffs is None:
-            coeffs = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
+        # the navigator's filter: made for the spacing rounded to 1e-12 s (whatever ran before)
+        coeffs = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=round(dt, 12), use="dot")
         dots[h:len(t) - h] = np.lib.stride_tricks.sliding_window_view(rates, window, axis=0) @ coeffs
     else:
         dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])

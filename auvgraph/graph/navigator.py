@@ -495,19 +495,14 @@ class Navigator:
             depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
         else:   # no stuck reading so far: every reading is kept
             depth_k = float(np.interp(t_k, dt_, dd_))
-        if math.isfinite(depth_k) and cfg.layer_thickness_m > 0:   # current_layers.layer_of_depth of one depth
-            layer = max(math.floor(max(depth_k, 0.0) / cfg.layer_thickness_m), 0)
-        else:
-            layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
+        layer = int(current_layers.layer_of_depth(np.array([max(depth_k, 0.0)]), cfg.layer_thickness_m)[0])
         epoch = layer_epoch_step(self.epoch_state, t_k, layer, cfg.layer_revisit_gap_s, cfg.layer_epoch_max_s)
         bias = int(np.floor((t_k - self._t0) / cfg.bias_block_s)) if cfg.bias_block_s > 0 else k
         self._t_kf[k], self._depth[k], self._epoch[k], self._bias[k] = t_k, depth_k, epoch, bias
         if self.common is not None:
-            # CommonCurrent.block of one time
-            self._common[k] = math.floor((t_k - self.common.t0) / cfg.common_current_block_s + 1e-9)
-        if self.calibration_key is not None:   # controls_stream.calibration_blocks of [t_0, t_k]
-            block_s = cfg.model_calibration_block_s
-            self._calib[k] = math.floor((t_k - self._t0) / block_s) if block_s > 0 else 0
+            self._common[k] = int(self.common.block(t_k))
+        if self.calibration_key is not None:
+            self._calib[k] = int(controls_stream.calibration_blocks(np.array([self._t0, t_k]), cfg)[1])
         self._layer[k] = layer
         self._state[k] = -1
         self.K = k + 1
@@ -915,7 +910,7 @@ class Navigator:
         sc = ctl.between(-np.inf, t_k)
         tc = ctl.t[max(sc.stop - 2000, 0):sc.stop]
         limit = controls_stream.stale_limit(tc, self.checks)
-        stale = (float(t_k - tc[-1]) if len(tc) else np.inf) > limit   # controls_stream.age of the latest row
+        stale = controls_stream.age(tc[-1:], np.array([t_k]))[0] > limit
         self._condition("controls_stale", finite and stale, "controls", t_k,
                         controls_stream.stale_reason(limit) if finite and stale else "")
         fast = False
@@ -1484,7 +1479,9 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
         if key not in _SAVGOL:
             from scipy.signal import savgol_coeffs
 
-            _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=dt, use="dot")
+            # made for the key's own spacing, not the first dt that rounds to it: the same
+            # coefficients whatever ran before in the process (deterministic)
+            _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=key[1], use="dot")
         h = window // 2
         # the filter on the rows [h, n - h), np.gradient's differences on the rest (from `first` on)
         dots = np.empty((n - first, 3))

@@ -74,7 +74,7 @@ def vector_threshold(k: float, d: int) -> float:
     GTSAM's robust noise model weighs the norm of the whole whitened error, so a scalar
     constant on a 3-vector would down-weight 61 % of perfect inliers (Huber 1.345: the norm
     of a 3-D standard normal exceeds it that often) where it means to down-weight 18 %;
-    k_d is 1.856 for d = 2 and 2.203 for d = 3 at Huber's 1.345 (bisection on the χ²
+    k_d is 1.856 for d = 2 and 2.216 for d = 3 at Huber's 1.345 (bisection on the χ²
     distribution function, cached)."""
     if d <= 1:
         return float(k)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import rotations_at
 
 LEVELS = ("ok", "suspect", "failed")
@@ -325,22 +326,27 @@ def _sigma_checks(traj, pos: np.ndarray, config: VerdictConfig) -> list[dict]:
     return out
 
 
-def anchor_checks(mission, result, config: VerdictConfig = DEFAULT, gps_max_depth_m: float = 0.5,
-                  dvl_sigma: float = 0.004, dvl_sigma_fraction: float = 2e-3) -> list[dict]:
-    """The trajectory against the GPS fixes and the DVL bottom track it spans (the baselines)."""
+def anchor_checks(mission, result, config: VerdictConfig = DEFAULT, sensors=None) -> list[dict]:
+    """The trajectory against the GPS fixes and the DVL bottom track it spans (the baselines).
+
+    ``sensors``: the :class:`auvgraph.graph.config.GraphConfig` whose GPS depth limit and
+    σ and DVL σ the fixes and pings are judged with (default: the graph's for this mission,
+    ``GraphConfig.from_mission``, so a mission's own sensor σ applies here as in the graph)."""
     out: list[dict] = []
     traj = result.trajectory
     if len(traj) < 2:
         return out
+    if sensors is None:
+        sensors = GraphConfig.from_mission(mission)
     t = traj.t
     if mission.has("gps") and len(mission.gps):
         g = mission.gps
         inside = (g.t >= t[0]) & (g.t <= t[-1])
         if mission.has("depth") and len(mission.depth):
-            inside &= np.interp(g.t, mission.depth.t, mission.depth["depth"]) <= gps_max_depth_m
+            inside &= np.interp(g.t, mission.depth.t, mission.depth["depth"]) <= sensors.gps_max_depth_m
         if inside.sum() >= config.gate_min_count:
             est = np.column_stack([np.interp(g.t[inside], t, traj[c]) for c in ("north", "east")])
-            sig = np.where(g["sigma"][inside] > 0, g["sigma"][inside], 3.0)
+            sig = np.where(g["sigma"][inside] > 0, g["sigma"][inside], sensors.gps_sigma_default)
             d2 = np.sum((est - np.column_stack([g["north"][inside], g["east"][inside]])) ** 2, axis=1) / sig ** 2
             out.extend(_gate("gps", d2, CHI2_95[2], config, "fixes", "the trajectory", worst="suspect"))
     if mission.has("dvl") and len(mission.dvl) and mission.has("attitude"):
@@ -352,8 +358,7 @@ def anchor_checks(mission, result, config: VerdictConfig = DEFAULT, gps_max_dept
             R = rotations_at(att.t, att["roll"], att["pitch"], att["yaw"], d.t[ok])
             v_ned = np.einsum("kij,kj->ki", R, vb[ok])[:, :2]
             est = np.column_stack([np.interp(d.t[ok], t, traj[c]) for c in ("vn", "ve")])
-            s = np.hypot(dvl_sigma, dvl_sigma_fraction * np.linalg.norm(vb[ok], axis=1))   # as GraphConfig.dvl_sigma_body
-            s = np.hypot(s, config.anchor_velocity_sigma)
+            s = np.hypot(sensors.dvl_sigma_body(vb[ok])[:, 0], config.anchor_velocity_sigma)
             d2 = np.sum((est - v_ned) ** 2, axis=1) / s ** 2
             out.extend(_gate("dvl", d2, CHI2_95[2], config, "bottom-track pings", "the trajectory's velocity",
                              worst="suspect"))

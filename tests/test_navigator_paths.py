@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from auvgraph.graph import navigator
+from auvgraph.graph import keyframes, navigator
 from auvgraph.graph.keyframes import run_labels, split_imu, time_runs
 from auvgraph.graph.streams import imu as imu_stream
 from auvgraph.graph.streams import median_of, runs
@@ -30,7 +30,7 @@ def test_median_of_is_numpys_median():
     assert np.isnan(median_of(np.zeros(0)))
 
 
-def test_one_interval_split_is_split_imu():
+def test_one_interval_split_is_the_general_split():
     rng = np.random.default_rng(1)
     cases = 0
     for trial in range(2000):
@@ -41,7 +41,7 @@ def test_one_interval_split_is_split_imu():
         t1 = t[int(rng.integers(len(t)))] if trial % 5 == 0 else t0 + rng.uniform(0.005, 0.3)
         if t1 <= t0:
             continue
-        a, b = split_imu(t, np.array([t0, t1])), imu_stream._split_one(t, t0, t1)
+        a, b = keyframes._split_general(t, np.array([t0, t1])), split_imu(t, np.array([t0, t1]))
         for name in ("sample", "dt", "start"):
             x, y = getattr(a, name), getattr(b, name)
             assert x.dtype == y.dtype and np.array_equal(x, y), (trial, name)

@@ -141,9 +141,17 @@ def split_imu(t_imu: np.ndarray, t_kf: np.ndarray) -> ImuSplit:
     """Cut the IMU timeline at the keyframe times (vectorised, see module docstring).
 
     Sample i is held from t_i to t_{i+1}; the last sample is held to the last
-    keyframe. Keyframes before the first sample use the first sample.
+    keyframe. Keyframes before the first sample use the first sample. One interval
+    (two keyframes, as the streaming navigator asks at every keyframe) is cut without
+    the union of the two time lines (``t_imu`` increasing): the same segments.
     """
     t_imu = np.asarray(t_imu, dtype=float)
+    if len(t_kf) == 2:
+        return _split_one(t_imu, float(t_kf[0]), float(t_kf[1]))
+    return _split_general(t_imu, t_kf)
+
+
+def _split_general(t_imu: np.ndarray, t_kf: np.ndarray) -> ImuSplit:
     edges = np.union1d(t_imu, t_kf)
     edges = edges[(edges >= t_kf[0]) & (edges <= t_kf[-1])]
     seg_t0, seg_t1 = edges[:-1], edges[1:]
@@ -152,6 +160,17 @@ def split_imu(t_imu: np.ndarray, t_kf: np.ndarray) -> ImuSplit:
     interval = np.searchsorted(t_kf, seg_t0, side="right") - 1
     start = np.searchsorted(interval, np.arange(len(t_kf)), side="left")
     return ImuSplit(sample=sample, dt=dt, start=start)
+
+
+def _split_one(t_imu: np.ndarray, t0: float, t1: float) -> ImuSplit:
+    """:func:`split_imu` of the one interval [t0, t1]: t0, the samples strictly inside, t1."""
+    i = int(np.searchsorted(t_imu, t0, side="right"))
+    j = max(int(np.searchsorted(t_imu, t1, side="left")), i)
+    edges = np.empty(j - i + 2)
+    edges[0], edges[1:-1], edges[-1] = t0, t_imu[i:j], t1
+    sample = np.arange(i - 1, j)
+    sample[0] = min(max(i - 1, 0), len(t_imu) - 1)
+    return ImuSplit(sample=sample, dt=edges[1:] - edges[:-1], start=np.array([0, j - i + 1]))
 
 
 def depth_rate(t: np.ndarray, depth: np.ndarray) -> np.ndarray:

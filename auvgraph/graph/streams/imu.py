@@ -23,7 +23,7 @@ import dataclasses
 import gtsam
 import numpy as np
 
-from auvgraph.graph.keyframes import ImuSplit, rotations_at, split_imu
+from auvgraph.graph.keyframes import rotations_at, split_imu
 from auvgraph.graph.streams import median_of, runs
 from factors import imu
 from factors.keys import B, V, X
@@ -109,19 +109,6 @@ def gap_bridge(attitude, t0: np.ndarray, dt: np.ndarray, gravity: float) -> tupl
     return f, w
 
 
-def _split_one(t_imu: np.ndarray, t0: float, t1: float) -> ImuSplit:
-    """``split_imu(t_imu, [t0, t1])`` of one keyframe interval (the streaming navigator's), the same
-    segments without the union of the two time lines: t0, the samples strictly inside, t1
-    (``t_imu`` increasing, as the IMU buffer is)."""
-    i = int(np.searchsorted(t_imu, t0, side="right"))
-    j = max(int(np.searchsorted(t_imu, t1, side="left")), i)
-    edges = np.empty(j - i + 2)
-    edges[0], edges[1:-1], edges[-1] = t0, t_imu[i:j], t1
-    sample = np.arange(i - 1, j)
-    sample[0] = min(max(i - 1, 0), len(t_imu) - 1)
-    return ImuSplit(sample=sample, dt=edges[1:] - edges[:-1], start=np.array([0, j - i + 1]))
-
-
 class Preintegration:
     """The preintegration parameters of the graph (normal and gap-bridging noise)."""
 
@@ -148,7 +135,7 @@ def emit(book, layout, pre: Preintegration, t_imu: np.ndarray, f_clean: np.ndarr
     on; each sample is held until the next (zero-order hold, :func:`split_imu`).
     """
     t_kf = layout.t_kf[k0:k1 + 1]
-    split = split_imu(t_imu, t_kf) if k1 > k0 + 1 else _split_one(t_imu, t_kf[0], t_kf[-1])
+    split = split_imu(t_imu, t_kf)
     f_seg, w_seg = f_clean[split.sample], w_raw[split.sample]
     gap_seg = gap_after[split.sample]
     # zero-length segments (a keyframe on a sample time) carry nothing; an interval is a gap

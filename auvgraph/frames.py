@@ -49,8 +49,10 @@ def interpolate_euler(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, ya
     Yaw is unwrapped before interpolating, so a logged jump of ±2π (a heading that
     wraps) does not sweep through every heading in between; the result is unwrapped.
     """
-    return np.column_stack([np.interp(t, t_att, roll), np.interp(t, t_att, pitch),
-                            np.interp(t, t_att, np.unwrap(yaw))])
+    yaw = np.asarray(yaw, dtype=float)
+    if not np.all(np.abs(yaw[1:] - yaw[:-1]) < np.pi):
+        yaw = np.unwrap(yaw)   # (np.unwrap changes nothing, to the bit, when no step reaches π)
+    return np.column_stack([np.interp(t, t_att, roll), np.interp(t, t_att, pitch), np.interp(t, t_att, yaw)])
 
 
 def rotation_nb_from_euler(euler: np.ndarray) -> np.ndarray:

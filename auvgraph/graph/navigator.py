@@ -1461,6 +1461,7 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
     rows: the derivative of a sample needs the samples 0.125 s after it, inside the latency.
     Only the samples from ``t_from`` on are computed (the rows before are the filter's).
     """
+    from auvgraph.frames import interpolate_euler, wrap_angle
     from auvgraph.model import hydrodynamics as hd
 
     t = imu_rows[:, 0]
@@ -1500,12 +1501,9 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
     else:
         dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])[first:]
     tt = t[first:]
-    ta, yaw = att_rows[:, 0], att_rows[:, 3]
-    if not np.all(np.abs(yaw[1:] - yaw[:-1]) < np.pi):
-        yaw = np.unwrap(yaw)   # (np.unwrap changes nothing when no step reaches π)
-    rpm = ctl_rows[:, 1][np.clip(np.searchsorted(ctl_rows[:, 0], tt, side="right") - 1, 0, len(ctl_rows) - 1)]
-    return hd.ModelInputs(t=tt, rpm=rpm, roll=np.interp(tt, ta, att_rows[:, 1]), pitch=np.interp(tt, ta, att_rows[:, 2]),
-                          yaw=np.pi - np.mod(np.pi - np.interp(tt, ta, yaw), 2.0 * np.pi),
+    euler = interpolate_euler(att_rows[:, 0], att_rows[:, 1], att_rows[:, 2], att_rows[:, 3], tt)
+    return hd.ModelInputs(t=tt, rpm=hd.hold_previous(ctl_rows[:, 0], ctl_rows[:, 1], tt),
+                          roll=euler[:, 0], pitch=euler[:, 1], yaw=wrap_angle(euler[:, 2]),
                           p=rates[first:, 0], q=rates[first:, 1], r=rates[first:, 2],
                           p_dot=dots[:, 0], q_dot=dots[:, 1], r_dot=dots[:, 2])
 

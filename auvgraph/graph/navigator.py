@@ -256,6 +256,7 @@ class Navigator:
         self.calibration_key: int | None = None   # A(0) once started with a model (see _start)
         self._last_estimate: Estimate | None = None
         self._gate_run: tuple | None = None   # the IMU gate's last run (see _gate)
+        self._stuck_rows: set[int] = set()    # depth rows (counted from the first ever) found stuck
         self._surface_seen: tuple | None = None   # (what it saw, the surface current) of _surface_current
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
@@ -490,7 +491,7 @@ class Navigator:
         d_rows = dep.between(t_prev if k else t_k - 0.5 / cfg.keyframe_rate_hz - 1e-9, t_k)
         d_ok = self._depth_checks(d_rows, t_k)
         dt_, dd_ = dep.t, dep.col(1)
-        if getattr(self, "_stuck_rows", None):
+        if self._stuck_rows:
             keep = self._depth_keep(dep.m)
             depth_k = float(np.interp(t_k, dt_[keep], dd_[keep])) if keep.any() else float(np.interp(t_k, dt_, dd_))
         else:   # no stuck reading so far: every reading is kept
@@ -684,7 +685,7 @@ class Navigator:
 
     def _depth_keep(self, n: int) -> np.ndarray:
         keep = np.ones(n, bool)
-        for i in getattr(self, "_stuck_rows", ()):
+        for i in self._stuck_rows:
             j = i - self.buffers["depth"].offset
             if 0 <= j < n:
                 keep[j] = False
@@ -712,8 +713,6 @@ class Navigator:
                                         causal=True)
         mine = stuck[rows.start - lo:]
         if mine.any():
-            if not hasattr(self, "_stuck_rows"):
-                self._stuck_rows = set()
             idx = np.arange(rows.start, rows.stop)[mine]
             self._stuck_rows.update(int(i + dep.offset) for i in idx)
             self._condition("depth_stuck", True, "depth", float(dep.t[idx[0]]), depth_stream.stuck_reason(self.checks),

@@ -138,6 +138,16 @@ def test_estimate_at_any_moment_and_the_smoothed_solution(descent):
     assert est is not None and est.keyframe == nav.K - 1
     assert np.all(np.isfinite(est.position)) and np.all(np.isfinite(np.diag(est.velocity_cov)))
     assert est.status in ("ok", "suspect")
+    # the profile so far: every layer state of the current epoch with its 1-σ, shallowest first,
+    # the vehicle's own layer among them with the estimate's current and covariance
+    assert est.profile and all(len(entry) == 5 for entry in est.profile)
+    depths = [entry[0] for entry in est.profile]
+    assert depths == sorted(depths)
+    sig = np.array([entry[3:] for entry in est.profile])
+    assert np.all(np.isfinite(sig)) and np.all(sig > 0)
+    own = [entry for entry in est.profile if np.allclose(entry[1:3], est.current[:2])]
+    assert len(own) == 1
+    np.testing.assert_allclose(own[0][3:], np.sqrt(np.diag(est.current_cov)[:2]))
     for t, name, values in rows[len(rows) // 2:]:
         nav.push(name, t, values)
     result = nav.finish(mission)

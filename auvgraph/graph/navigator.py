@@ -184,7 +184,9 @@ class Estimate:
     velocity_cov: np.ndarray
     current: np.ndarray                     # (3,) NED water velocity at the vehicle's layer
     current_cov: np.ndarray
-    profile: list = field(default_factory=list)  # [(depth, cn, ce, sigma_cn, sigma_ce)] of the layers in use
+    # [(depth, cn, ce, sigma_cn, sigma_ce)] per layer state of the current epoch (NED m/s, m/s 1-σ),
+    # shallowest first
+    profile: list = field(default_factory=list)
     status: str = "ok"                      # ok / suspect / failed: the live health verdict (Navigator.health)
     reasons: list = field(default_factory=list)  # its reasons, verdict records {"code", "level", "message", ...}
     keyframe: int = -1
@@ -257,6 +259,7 @@ class Navigator:
         self._last_estimate: Estimate | None = None
         self._gate_run: tuple | None = None   # the IMU gate's last run (see _gate)
         self._stuck_rows: set[int] = set()    # depth rows (counted from the first ever) found stuck
+        self._cov_p: np.ndarray | None = None  # the newest keyframe's NED position covariance, if computed
         self._surface_seen: tuple | None = None   # (what it saw, the surface current) of _surface_current
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
@@ -1135,24 +1138,45 @@ class Navigator:
             return None
         return self._plus_common(c, None, int(self._common[k]))[0]
 
-    def _plus_common(self, c, cov, b: int):
-        """A layer current C (and its covariance, or None) made the current there, C + T(b).
-
-        T(b) is the smoother's if it holds block ``b``, else its last estimate seen; the
-        covariance adds T's marginal (iSAM2 gives single-key marginals, so the C–T
-        correlation is left out, docs/design.md). Without T, ``c`` and ``cov`` unchanged."""
-        c = np.asarray(c, dtype=float)
+    def _common_at(self, b: int, with_cov: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """T(b)'s current, the same at every depth (zeros without T), and its marginal covariance
+        (None unless ``with_cov`` and the smoother holds block ``b``). T(b) is the smoother's if
+        it holds the block, else its last estimate seen."""
         if self.common is None:
-            return c, cov
+            return np.zeros(3), None
         engine = self.smoother.engine
         held = engine.valueExists(T(b))
         t = np.asarray(engine.calculateEstimateVector(T(b))) if held else self.common_seen.get(b, np.zeros(6))
-        if cov is not None and held and np.all(np.isfinite(cov)):
+        cov = None
+        if with_cov and held:
             try:
-                cov = cov + np.asarray(engine.marginalCovariance(T(b)))[:3, :3]
+                cov = np.asarray(engine.marginalCovariance(T(b)))[:3, :3]
             except (RuntimeError, ValueError, IndexError):
                 pass
-        return c + t[:3], cov
+        return t[:3], cov
+
+    def _plus_common(self, c, cov, b: int, common: tuple | None = None):
+        """A layer current C (and its covariance, or None) made the current there, C + T(b).
+
+        The covariance adds T's marginal (iSAM2 gives single-key marginals, so the C–T
+        correlation is left out, docs/design.md). ``common``: :meth:`_common_at` of ``b``
+        when already read. Without T, ``c`` and ``cov`` unchanged."""
+        c = np.asarray(c, dtype=float)
+        if self.common is None:
+            return c, cov
+        t, cov_t = common if common is not None else self._common_at(b, cov is not None)
+        if cov is not None and cov_t is not None and np.all(np.isfinite(cov)):
+            cov = cov + cov_t
+        return c + t, cov
+
+    def _layer_current(self, key: int, b: int, common: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The current of layer state ``key`` with T(b) (:meth:`_plus_common`) and its covariance
+        (NaN where the smoother cannot give the marginal)."""
+        try:
+            cov = np.asarray(self.smoother.engine.marginalCovariance(key))
+        except RuntimeError:
+            cov = np.full((3, 3), np.nan)
+        return self._plus_common(self.smoother.engine.calculateEstimateVector(key), cov, b, common)
 
     def _judge_health(self, k: int, t_k: float) -> None:
         from auvgraph.graph.verdict import LEVELS as levels
@@ -1229,21 +1253,18 @@ class Navigator:
         c, Pc = np.full(3, np.nan), nan3
         profile = []
         if s >= 0:
-            try:
-                Pc = np.asarray(est.marginalCovariance(C(s)))
-            except RuntimeError:
-                pass
             b = int(self._common[k])
-            c, Pc = self._plus_common(est.calculateEstimateVector(C(s)), Pc, b)
-            t_now = c - est.calculateEstimateVector(C(s))   # T(b), the same at every depth
+            common = self._common_at(b)
+            c, Pc = self._layer_current(C(s), b, common)
             e = int(self._epoch[k])
             for (ee, j), st in sorted(self.layers.state_of.items()):
                 if ee == e and est.valueExists(C(st)):
-                    cj = est.calculateEstimateVector(C(st)) + t_now
+                    cj, Pj = (c, Pc) if st == s else self._layer_current(C(st), b, common)
+                    sig = np.sqrt(np.maximum(np.diag(Pj)[:2], 0.0))
                     profile.append((float(current_layers.layer_centre_depth(np.array([j]),
                                                                             self.config.layer_thickness_m)[0]),
-                                    float(cj[0]), float(cj[1])))
-        Pp = self._cov_p if getattr(self, "_cov_p", None) is not None else nan3
+                                    float(cj[0]), float(cj[1]), float(sig[0]), float(sig[1])))
+        Pp = self._cov_p if self._cov_p is not None else nan3
         from auvgraph.graph.verdict import LEVELS as levels
 
         status = levels[int(self.status_level[k])]

@@ -148,6 +148,8 @@ def test_estimate_at_any_moment_and_the_smoothed_solution(descent):
     own = [entry for entry in est.profile if np.allclose(entry[1:3], est.current[:2])]
     assert len(own) == 1
     np.testing.assert_allclose(own[0][3:], np.sqrt(np.diag(est.current_cov)[:2]))
+    quick = nav.estimate(profile=False)   # what follow reads
+    assert quick.profile == [] and np.array_equal(quick.current, est.current)
     for t, name, values in rows[len(rows) // 2:]:
         nav.push(name, t, values)
     result = nav.finish(mission)

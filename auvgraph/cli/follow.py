@@ -241,7 +241,7 @@ def _append_live(nav, live, written: int, viewer) -> int:
 
     if nav.K <= written:
         return written
-    est = nav.estimate()
+    est = nav.estimate(profile=False)   # the live file and the viewer take the vehicle's layer only
     for k in range(written, nav.K):
         p, v, s = nav.causal_p[k], nav.causal_v[k], nav.causal_s[k]
         c = est.current if (est is not None and k == nav.K - 1) else [float("nan")] * 3

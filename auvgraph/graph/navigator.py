@@ -1238,8 +1238,11 @@ class Navigator:
         return out
 
     # ---- output ---------------------------------------------------------------------
-    def estimate(self) -> Estimate | None:
-        """The causal estimate at the newest keyframe (None before the first)."""
+    def estimate(self, profile: bool = True) -> Estimate | None:
+        """The causal estimate at the newest keyframe (None before the first).
+
+        ``profile`` False: without the current epoch's profile (its per-layer marginals are
+        most of the call's cost, see docs/online.md)."""
         if not self._started or self.K == 0:
             return None
         k = self.K - 1
@@ -1251,17 +1254,17 @@ class Navigator:
             Pv = nan3
         s = int(self._state[k])
         c, Pc = np.full(3, np.nan), nan3
-        profile = []
+        layers = []
         if s >= 0:
             b = int(self._common[k])
             common = self._common_at(b)
             c, Pc = self._layer_current(C(s), b, common)
             e = int(self._epoch[k])
-            for (ee, j), st in sorted(self.layers.state_of.items()):
+            for (ee, j), st in (sorted(self.layers.state_of.items()) if profile else ()):
                 if ee == e and est.valueExists(C(st)):
                     cj, Pj = (c, Pc) if st == s else self._layer_current(C(st), b, common)
                     sig = np.sqrt(np.maximum(np.diag(Pj)[:2], 0.0))
-                    profile.append((float(current_layers.layer_centre_depth(np.array([j]),
+                    layers.append((float(current_layers.layer_centre_depth(np.array([j]),
                                                                             self.config.layer_thickness_m)[0]),
                                     float(cj[0]), float(cj[1]), float(sig[0]), float(sig[1])))
         Pp = self._cov_p if self._cov_p is not None else nan3
@@ -1269,7 +1272,7 @@ class Navigator:
 
         status = levels[int(self.status_level[k])]
         return Estimate(t=float(self._t_kf[k]), position=self.causal_p[k].copy(), velocity=self.causal_v[k].copy(),
-                        position_cov=Pp, velocity_cov=Pv, current=np.asarray(c), current_cov=Pc, profile=profile,
+                        position_cov=Pp, velocity_cov=Pv, current=np.asarray(c), current_cov=Pc, profile=layers,
                         status=status, reasons=list(self.health_reasons), keyframe=k)
 
     def truth_metrics(self, mission: Mission) -> dict:

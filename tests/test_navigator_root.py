@@ -118,3 +118,38 @@ def test_a_restart_keeps_both_heads_last_layers_at_the_root():
     assert not heads <= set(smoother.layer_touch)       # the 3 s of layers alone miss them
     assert not any(key == made.get((e - 1, j)) for key in root for j in range(OWN + 12))
     assert V(K - 1) in root
+
+
+def _run_window(epoch_restart: bool, K: int = 200, lag_s: float = 10.0, period_s: float = 40.0):
+    """The toy through the fixed lag (handover engine), driven as ``OnlineStep.step`` drives it."""
+    smoother = _Smoother(isam2_params(relinearize=False), lag_s, "handover", period_s, root_layers_s=3.0,
+                         epoch_restart=epoch_restart)
+    rng = np.random.default_rng(3)
+    made: dict = {}
+    touch: dict = {}
+    handovers, estimates = [], []
+    for k in range(K):
+        graph, values = _keyframe(k, made, rng)
+        stamps = {key: k * DT for key in graph.keyVector()}
+        touch.update(stamps)
+        if smoother.due(k * DT):
+            smoother.handover(k * DT, touch)
+            handovers.append(k)
+        smoother.update(graph, values, stamps)
+        estimates.append(smoother.engine.calculateEstimateVector(V(k)))
+    return handovers, np.array(estimates)
+
+
+def test_the_fixed_lag_restarts_a_ping_cycle_after_an_epoch_change(runs):
+    """Epochs change at 30, 60 and 90 s (keyframes 60, 120, 180); with ``epoch_restart`` the
+    window restarts ``hold_s`` (6 s) later, at keyframes 72, 132 and 192, instead of every
+    lag + period = 50 s (keyframes 100 and 180). Either way each causal estimate is the full
+    smoother's (``runs``, the same 200 keyframes): in this linear toy the handover's marginal
+    prior is exact."""
+    (_, full), _ = runs
+    handovers, after = _run_window(True)
+    assert handovers == [72, 132, 192]
+    periodic, before = _run_window(False)
+    assert periodic == [100, 180]
+    assert np.max(np.abs(after - full)) < 1e-9
+    assert np.max(np.abs(before - full)) < 1e-9

@@ -332,11 +332,26 @@ class _Smoother:
     have no successor yet wait in the last group for ``hold_s`` (:data:`EPOCH_HOLD_S`,
     about a ping cycle), so that the walks of the other head's first ping find them
     at the root. The figures are in docs/online.md, "What sets the p99".
+
+    The fixed lag (``handover``, ``epoch_restart``) restarts its window ``hold_s``
+    after an epoch change, when the window then spans at least lag + period / 2
+    (otherwise at the period, as always), and until that restart no layer is forced
+    into the last group. What the change leaves in a running tree: the new layers at
+    the root, the old ones below it eliminated one by one, a staircase of
+    single-layer cliques (each old layer linked to the next by the smoothness and to
+    its successor by the walk), each with ~29 root variables as its separator
+    (bluewater-1h: 14-22 cliques of ~100 columns). The first ping of each ADCP head
+    (their walks) and a late DVL velocity on the keyframe of the change re-eliminated
+    that staircase three times, 6-12 ms an update. Ordered by COLAMD alone those
+    updates take 3-4 ms; putting the new layers back at the root is then paid inside
+    the restart, which builds the tree anew with them there (:meth:`_root_keys`).
+    The estimate does not depend on when the window restarts (the marginal prior is
+    exact at its linearisation point); the figures are in docs/online.md.
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",
                  period_s: float = 0.0, root_layers_s: float = ROOT_LAYERS_S,
-                 reweigh_passes: int = REWEIGH_PASSES) -> None:
+                 reweigh_passes: int = REWEIGH_PASSES, epoch_restart: bool = True) -> None:
         self.params = params
         self.root_layers_s = float(root_layers_s)
         self.layer_touch: dict[int, float] = {}       # current-layer key -> last time a factor touched it
@@ -344,6 +359,8 @@ class _Smoother:
         self.layer_seen: dict[int, float] = {}        # layer key -> last touch, over the last hold_s
         self.waiting: set[int] = set()                # old-epoch layers in use at the change, without successor
         self.epoch_t0 = 0.0                           # time of the newest epoch's first update
+        self.epoch_restart = bool(epoch_restart) and engine == "handover"
+        self.restart_at: float | None = None          # the restart due then, after an epoch change
         self.hold_s = EPOCH_HOLD_S
         self.reweigh_passes = int(reweigh_passes) if engine != "gtsam" else 0
         self.reweigh: list[list] = []                 # [engine factor index, robust factor, weight held, passes left]
@@ -438,6 +455,9 @@ class _Smoother:
                             if t >= t_now - self.hold_s and (key & _INDEX_MASK) // EPOCH_STRIDE < newest}
             self.epoch_t0 = t_now
             self.layer_epoch = newest
+            if (self.epoch_restart and self.t_start is not None
+                    and t_now + self.hold_s - self.t_start >= self.lag_s + 0.5 * self.period_s):
+                self.restart_at = t_now + self.hold_s
         for key in keys:
             ch = key >> 56
             if ch == _C_CHAR and (key & _INDEX_MASK) // EPOCH_STRIDE < newest:
@@ -461,6 +481,12 @@ class _Smoother:
                     groups.insert2(key, 1)
         if len(self.layer_seen) > 64:
             self.layer_seen = {key: t for key, t in self.layer_seen.items() if t >= t_now - self.hold_s}
+        if self.restart_at is not None:
+            # until the restart: no layer forced to the root (COLAMD orders the two epochs' ladder)
+            groups = gtsam.KeyGroupMap()
+            for key in keys:
+                if key >> 56 != _C_CHAR:
+                    groups.insert2(key, 1)
         params.constrainedKeys = groups
         return params
 
@@ -496,11 +522,14 @@ class _Smoother:
         return params
 
     def due(self, t_k: float) -> bool:
-        """Handover: has the engine's window grown to lag + period?"""
+        """Handover: has the engine's window grown to lag + period, or is the restart after an
+        epoch change due (see the class docstring)?"""
         if self.kind != "handover":
             return False
         if self.t_start is None:
             self.t_start = t_k
+        if self.restart_at is not None and t_k >= self.restart_at:
+            return True
         return t_k - self.t_start >= self.lag_s + self.period_s
 
     def handover(self, t_k: float, last_touch: dict) -> None:
@@ -567,6 +596,7 @@ class _Smoother:
         index = self.last_result.getNewFactorsIndices()
         self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
         self.t_start = t_keep
+        self.restart_at = None
         self.handovers += 1
         release_freed_memory()
 

@@ -345,8 +345,9 @@ class _Smoother:
     that staircase three times, 6-12 ms an update. Ordered by COLAMD alone those
     updates take 3-4 ms; putting the new layers back at the root is then paid inside
     the restart, which builds the tree anew with them there (:meth:`_root_keys`).
-    The estimate does not depend on when the window restarts (the marginal prior is
-    exact at its linearisation point); the figures are in docs/online.md.
+    When the window restarts changes the estimate only through the point the marginal
+    prior is linearised at (exact there): tamar-m6's fixed-lag end moved by 2.7 cm; the
+    figures are in docs/online.md.
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",

@@ -35,13 +35,14 @@ whether it stays within 10 % of the batch's (a few minutes).
 Each run is a fresh interpreter (its memory figures are its own). Run:
 ``python -m benchmarks online`` (bluewater-1h, before and after), ``python -m
 benchmarks.online [--survey] [--no-baseline] [--baseline REV] [--until SECONDS]
-[--mission DIR] [--missions]``.
+[--mission DIR] [--repeat N] [--missions]``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -228,7 +229,10 @@ def _peaks(r: dict) -> str:
 
 
 def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: float = 0.0,
-         mission_dir: Path | None = None) -> dict:
+         mission_dir: Path | None = None, repeat: int = 1) -> dict:
+    """``repeat``: the before/after pairs of both modes that many times, alternating (the p99 moves
+    by about a millisecond between runs of the same code on a shared host); ``out[mode]`` is the
+    first run, ``out["repeats"]`` every run's CPU median / p99 / max."""
     out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
     lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
              "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | load |", "|---|---|---|---|---|---|---|"]
@@ -238,18 +242,31 @@ def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: flo
         before_root = None
         if baseline:  # a revision, or a directory holding the package as it was
             before_root = Path(baseline) if Path(baseline).is_dir() else export(baseline, tmp / "before")
-        for mode, lag in (("isam2", None), ("fixed_lag", LAG_S)):
-            # before and after back to back, so that both see the same machine
-            if before_root is not None:
-                out.setdefault("before", {})[mode] = r = run(before_root, mission, lag, until_s)
-                lines.append(_row(f"{SCENARIO} {mode}, before ({baseline})", r))
-            out[mode] = r = run(ROOT, mission, lag, until_s)
-            lines.append(_row(f"{SCENARIO} {mode}", r))
+        for i in range(max(int(repeat), 1)):
+            for mode, lag in (("isam2", None), ("fixed_lag", LAG_S)):
+                # before and after back to back, so that both see the same machine
+                for label, root in (("before", before_root), ("after", ROOT)):
+                    if root is None:
+                        continue
+                    r = run(root, mission, lag, until_s)
+                    if i == 0:
+                        if label == "before":
+                            out.setdefault("before", {})[mode] = r
+                        else:
+                            out[mode] = r
+                    out.setdefault("repeats", {}).setdefault(f"{mode} {label}", []).append(
+                        [r["cpu_median_ms"], r["cpu_p99_ms"], r["cpu_max_ms"]])
+                    name = f"{SCENARIO} {mode}" + (f", before ({baseline})" if label == "before" else "")
+                    lines.append(_row(name + (f", run {i + 1}" if repeat > 1 else ""), r))
         if survey:
             day = _simulated("survey-8h", tmp)
             out["survey_8h_fixed_lag"] = r = run(ROOT, day, LAG_S)
             lines.append(_row("survey-8h fixed_lag", r))
     print("\n".join(lines))
+    for name, runs in out.get("repeats", {}).items() if repeat > 1 else ():
+        p99 = sorted(r[1] for r in runs)
+        print(f"{name}: CPU p99 over {len(p99)} runs " + ", ".join(f"{x:.2f}" for x in p99)
+              + f" ms (median {statistics.median(p99):.2f})")
     return out
 
 
@@ -259,7 +276,9 @@ if __name__ == "__main__":
                                                  else BASELINE_REV)
     until = float(argv[argv.index("--until") + 1]) if "--until" in argv else 0.0
     given = Path(argv[argv.index("--mission") + 1]) if "--mission" in argv else None  # bluewater-1h written before
+    repeat = int(argv[argv.index("--repeat") + 1]) if "--repeat" in argv else 1
     if "--missions" in argv:
         print(json.dumps(mission_table(rev), indent=2))
     else:
-        print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given), indent=2))
+        print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given, repeat=repeat),
+                         indent=2))

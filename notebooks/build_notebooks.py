@@ -638,10 +638,8 @@ ONLINE = [
     (`graph-online`) and by the batch solution (`graph`), each with its ±2σ band, and the
     truth (thesis Figure 5.6 style).
 
-    Not shown: how the current estimate evolved from update to update. The online solver
-    (`auvgraph.graph.online.solve_online`) records the causal pose, velocity and sigma at each
-    keyframe but keeps only the final current estimate (`OnlineSolution.final_current`), so
-    the profile at intermediate update times is not available from the package yet.
+    How the estimate evolved from update to update is in the next cell: the streaming
+    navigator's `estimate().profile` at three moments of the mission.
     """),
     code("""
     fig = current_profile_figure(mission, [online, batch])
@@ -652,6 +650,44 @@ ONLINE = [
     current_gap = np.linalg.norm(online_cur[i_online] - batch_cur[i_batch], axis=1)
     print(f"{len(online.currents)} layers online, {len(batch.currents)} batch; largest |iSAM2 − batch| "
           f"current difference over the {len(shared)} shared layers: {current_gap.max():.4f} m/s")
+    """),
+    md("""
+    ### The profile as the vehicle knew it
+
+    `auvgraph.graph.navigator.Navigator` takes the mission's rows one at a time, as a
+    vehicle would (`push`), and `estimate()` gives at any moment the position, velocity,
+    the current at the vehicle's layer and the profile so far: each layer state of the
+    current layer epoch (a new one every `layer_epoch_max_s`, 120 s) with its 1-σ. Below,
+    the north current of that profile at three moments, with its ±2σ band.
+    """),
+    code("""
+    from auvgraph.graph.navigator import Navigator, mission_rows
+
+    nav = Navigator(model, GraphConfig.from_mission(mission, online_options, model),
+                    manifest=mission.manifest, options=online_options)
+    rows = list(mission_rows(mission))
+    moments = list(np.quantile([t for t, _, _ in rows], [0.4, 0.7, 0.95]))
+    snapshots = []
+    for t, name, values in rows:
+        if moments and t >= moments[0]:
+            moments.pop(0)
+            snapshots.append(nav.estimate())
+        nav.push(name, t, values)
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for i, est in enumerate(snapshots):
+        if est is None or not est.profile:   # before the first keyframe, or out of every layer
+            continue
+        depth, cn, _, sigma_cn, _ = np.array(est.profile).T
+        ax.plot(cn, depth, color=f"C{i}", label=f"t = {est.t:.0f} s ({len(depth)} layers)")
+        ax.fill_betweenx(depth, cn - 2 * sigma_cn, cn + 2 * sigma_cn, color=f"C{i}", alpha=0.2)
+        print(f"t = {est.t:6.0f} s: {len(depth)} layers {depth.min():.0f}–{depth.max():.0f} m, "
+              f"σ north median {np.median(sigma_cn):.3f} m/s, status {est.status}")
+    ax.invert_yaxis()
+    ax.set_xlabel("north current (m/s)")
+    ax.set_ylabel("depth (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     """),
     md("""
     ## Bounded memory: the fixed-lag variant
@@ -707,8 +743,8 @@ ONLINE = [
       from batch — all printed above from the arrays.
     - The distribution of per-update latency on this machine, and the fixed-lag variant's
       latency and errors beside it.
-    - The final online current profile against batch and the truth; the profile at
-      intermediate update times is not exposed by the package (see that section).
+    - The final online current profile against batch and the truth, and the profile the
+      streaming navigator held at three moments of the mission, with its σ.
 
     The command line equivalent: `auvgraph smooth MISSION --out RESULT --online` writes
     `causal.csv` beside `trajectory.csv`.

@@ -1213,25 +1213,21 @@ class Navigator:
             if j not in best or self._usage.get(st, 0) > self._usage.get(best[j], 0):
                 best[j], pos[j] = st, i
         out = []
+        nan3 = np.full((3, 3), np.nan)
         for j in sorted(best):
             key = C(best[j])
-            if engine.valueExists(key):
-                c = np.asarray(engine.calculateEstimateVector(key))
-                cov = np.full((3, 3), np.nan)
-                if sigmas:
-                    try:
-                        cov = np.asarray(engine.marginalCovariance(key))
-                    except RuntimeError:
-                        pass
+            i = pos[j]
+            b = int(self._common[(self.layers.step[i] + self.layers.last_use(i)) // 2])  # T mid-use
+            if engine.valueExists(key) and sigmas:
+                c, cov = self._layer_current(key, b)
+            elif engine.valueExists(key):
+                c, cov = self._plus_common(engine.calculateEstimateVector(key), None, b)
             elif key in self.left_currents:
                 c, cov = self.left_currents[key]
+                c, cov = self._plus_common(c, cov if sigmas else None, b)
             else:
                 continue
-            if self.common is not None:   # the layer's current is C + T at the middle of the state's use
-                i = pos[j]
-                b = int(self._common[(self.layers.step[i] + self.layers.last_use(i)) // 2])
-                c, cov = self._plus_common(c, cov if sigmas else None, b)
-                cov = np.full((3, 3), np.nan) if cov is None else cov
+            cov = nan3 if cov is None else cov
             sig = np.sqrt(np.maximum(np.diag(cov)[:2], 0.0)) if np.all(np.isfinite(cov)) else np.full(2, np.nan)
             depth = float(current_layers.layer_centre_depth(np.array([j]), self.config.layer_thickness_m)[0])
             out.append((depth, float(c[0]), float(c[1]), float(sig[0]), float(sig[1])))

@@ -383,3 +383,47 @@ def test_the_navigators_few_attitude_rotations_equal_the_vectorised_slerp():
     assert worst < 1e-14
     many = np.linspace(0.5, 4.5, nav_module._FEW_ROTATIONS + 5)
     np.testing.assert_array_equal(lay.rotations(many), rotations_at(t, roll, pitch, yaw, many))
+
+
+def test_the_fixed_lag_restarts_after_each_layer_epoch(descent, monkeypatch):
+    """Layer epochs every 15 s (5 s lag, a handover period of 10 s): the window restarts
+    ``EPOCH_HOLD_S`` after each change instead of at the period, and the estimates stay those of
+    the periodic handovers up to the marginal's linearisation point (≤ 2 cm here), with every
+    layer of currents.csv within 3 σ of the truth."""
+    import dataclasses
+
+    from auvgraph.graph import navigator, online
+
+    mission, truth, mv = descent
+    monkeypatch.setattr(navigator, "HANDOVER_PERIOD_S", 10.0)
+    config = dataclasses.replace(_config(mission), layer_epoch_max_s=15.0)
+    class Periodic(online._Smoother):   # the handovers at the period only, as before
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **{**kwargs, "epoch_restart": False})
+
+    runs = {}
+    for restart in (True, False):
+        if not restart:
+            monkeypatch.setattr(online, "_Smoother", Periodic)
+        nav = Navigator(None, config, model_velocity_body=mv, lag_s=5.0)
+        for t, name, values in mission_rows(mission):
+            nav.push(name, t, values)
+        runs[restart] = (nav, nav.finish(mission))
+    nav, result = runs[True]
+    t_kf = nav._t_kf[:nav.K]
+    changes = t_kf[1:][np.diff(nav._epoch[:nav.K]) > 0]
+    restarts = t_kf[np.asarray(nav.step.handover_at)]
+    assert len(changes) >= 3
+    # a restart a hold after each change (within a keyframe; the first change, 15 s in, also
+    # meets the period's own handover), none in between: the period waits for it
+    for c in changes[changes + online.EPOCH_HOLD_S <= t_kf[-1]]:   # the mission may end first
+        assert np.any(np.abs(restarts - c - online.EPOCH_HOLD_S) <= 0.5 + 1e-9)
+    assert len(restarts) <= len(changes) + 1
+    periodic = t_kf[np.asarray(runs[False][0].step.handover_at)]
+    assert not np.array_equal(restarts, periodic)
+    causal = {r: np.asarray(runs[r][0].causal_p[:nav.K]) for r in runs}
+    assert np.max(np.abs(causal[True] - causal[False])) < 0.02
+    cur = result.currents
+    c_true = truth["current"](cur["depth"])
+    for i, c in enumerate(("cn", "ce")):
+        assert np.all(np.abs(cur[c] - c_true[:, i]) < 3.0 * cur[f"sigma_{c}"])

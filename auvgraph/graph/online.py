@@ -336,7 +336,8 @@ class _Smoother:
     The fixed lag (``handover``, ``epoch_restart``) restarts its window ``hold_s``
     after an epoch change, when the window then spans at least lag + period / 2
     (otherwise at the period, as always), and until that restart no layer is forced
-    into the last group. What the change leaves in a running tree: the new layers at
+    into the last group; a handover the period would make meanwhile waits for it (the
+    window then spans at most lag + period + ``hold_s``). What the change leaves in a running tree: the new layers at
     the root, the old ones below it eliminated one by one, a staircase of
     single-layer cliques (each old layer linked to the next by the smoothness and to
     its successor by the walk), each with ~29 root variables as its separator
@@ -529,8 +530,8 @@ class _Smoother:
             return False
         if self.t_start is None:
             self.t_start = t_k
-        if self.restart_at is not None and t_k >= self.restart_at:
-            return True
+        if self.restart_at is not None:   # an epoch change's restart: the period waits for it
+            return t_k >= self.restart_at
         return t_k - self.t_start >= self.lag_s + self.period_s
 
     def handover(self, t_k: float, last_touch: dict) -> None:

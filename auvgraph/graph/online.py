@@ -333,22 +333,22 @@ class _Smoother:
     about a ping cycle), so that the walks of the other head's first ping find them
     at the root. The figures are in docs/online.md, "What sets the p99".
 
-    The fixed lag (``handover``, ``epoch_restart``) restarts its window ``hold_s``
-    after an epoch change, when the window then spans at least lag + period / 2
-    (otherwise at the period, as always), and until that restart no layer is forced
-    into the last group; a handover the period would make meanwhile waits for it (the
-    window then spans at most lag + period + ``hold_s``). What the change leaves in a running tree: the new layers at
-    the root, the old ones below it eliminated one by one, a staircase of
-    single-layer cliques (each old layer linked to the next by the smoothness and to
+    The fixed lag (``handover``, ``epoch_restart``) restarts its window ``hold_s`` after
+    an epoch change, when the window then spans at least lag + period / 2 (otherwise at
+    the period, as always), and until that restart no layer is forced into the last
+    group; a handover the period would make meanwhile waits for it (the window then
+    spans at most lag + period + ``hold_s``). What the change leaves in a running tree:
+    the new layers at the root, the old ones below it eliminated one by one, a staircase
+    of single-layer cliques (each old layer linked to the next by the smoothness and to
     its successor by the walk), each with ~29 root variables as its separator
     (bluewater-1h: 14-22 cliques of ~100 columns). The first ping of each ADCP head
     (their walks) and a late DVL velocity on the keyframe of the change re-eliminated
-    that staircase three times, 6-12 ms an update. Ordered by COLAMD alone those
-    updates take 3-4 ms; putting the new layers back at the root is then paid inside
-    the restart, which builds the tree anew with them there (:meth:`_root_keys`).
-    When the window restarts changes the estimate only through the point the marginal
-    prior is linearised at (exact there): tamar-m6's fixed-lag end moved by 2.7 cm; the
-    figures are in docs/online.md.
+    that staircase three times, 6-12 ms an update. Ordered by COLAMD alone those updates
+    take 3-4 ms; putting the new layers back at the root is then paid inside the
+    restart, which builds the tree anew with them there (:meth:`_root_keys`). When the
+    window restarts changes the estimate only through the point the marginal prior is
+    linearised at (exact there): tamar-m6's fixed-lag end moved by 2.7 cm; the figures
+    are in docs/online.md.
     """
 
     def __init__(self, params: gtsam.ISAM2Params, lag_s: float | None, engine: str = "isam2",

@@ -224,8 +224,7 @@ def between_fix_error(mission, result, gap_s: float = 10.0) -> dict:
     ``distance_m``, ``t`` (of the worst error) and ``per_interval`` (pct of each)."""
     gps_t = np.asarray(mission.gps.t, dtype=float)
     truth = mission.truth
-    tt = np.asarray(truth.t, dtype=float)
-    tn, te = np.asarray(truth["north"], dtype=float), np.asarray(truth["east"], dtype=float)
+    truth_ne = truth.as_array("north", "east")
     traj = result.trajectory
     est = traj.as_array("north", "east")
     out = []
@@ -235,9 +234,8 @@ def between_fix_error(mission, result, gap_s: float = 10.0) -> dict:
         if not inside.any():
             continue
         t = traj.t[inside]
-        err = np.hypot(est[inside, 0] - np.interp(t, tt, tn), est[inside, 1] - np.interp(t, tt, te))
-        on = (tt >= a) & (tt <= b)
-        dist = float(np.sum(np.hypot(np.diff(tn[on]), np.diff(te[on]))))
+        err = np.linalg.norm(est[inside] - _interp_columns(truth, ("north", "east"), t), axis=1)
+        dist = path_length(truth_ne[(truth.t >= a) & (truth.t <= b)])   # horizontal, over the truth's samples
         i = int(np.argmax(err))
         out.append({"pct": 100.0 * float(err[i]) / dist, "error_m": float(err[i]), "distance_m": dist,
                     "t": float(t[i])})

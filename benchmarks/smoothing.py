@@ -123,13 +123,10 @@ def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, obj
     mark()
     sol = batch_solver.solve_batch(problem.graph, problem.initial)
     mark()
-    values = sol.values
-    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
-    # the calibration test and, where it holds parameters, the re-solve (as smoother._solve_batch)
-    test = smoother.calibration_test(problem, values, tree)
-    if test is not None and test["held"]:
-        values = batch_solver.solve_batch(smoother.calibration_held_graph(problem, test["held"]), values,
-                                          check="cholesky").values
+    tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, sol.values)
+    # the calibration test and, where it holds parameters, the re-solve (the pipeline's own step)
+    # (``sol`` stays the free solve: its iterations are what the bare GTSAM solve repeats)
+    values = smoother.hold_unsupported_calibration(mission, problem, sol, tree)[0].values
     mark()
     # the earlier solver (QR at every iteration), timed beside it and left out of the total
     q0, qc0 = time.perf_counter(), time.process_time()

@@ -471,16 +471,8 @@ def _solve_batch(mission, problem: GraphProblem, start: gtsam.Values | None = No
     sol = _optimise(mission, problem.graph, problem.initial if start is None else start)
     values = sol.values
     tree = sol.tree if sol.tree is not None else batch_solver.bayes_tree(problem.graph, values)
-    test = calibration_test(problem, values, tree)
-    if test is not None and test["held"]:
-        # The track re-solved from the free solution with the unsupported parameters held at the
-        # identified model (two Cholesky steps: bluewater-1h 5 -> 7 iterations, +0.7 CPU s).
-        # The covariances stay the free solve's (QR): they keep what the data leave uncertain
-        # about the model, which a held parameter does not remove.
-        held = _optimise(mission, calibration_held_graph(problem, test["held"]), values, check="cholesky")
-        values = held.values
-        sol = dataclasses.replace(sol, values=values, iterations=sol.iterations + held.iterations,
-                                  final_error=held.final_error, converged=held.converged)
+    sol, test = hold_unsupported_calibration(mission, problem, sol, tree)
+    values = sol.values
     pos_cov = batch_solver.position_covariances(tree, values, problem.n_keyframes)
     reported = reported_layer_states(problem)
     cur_cov = batch_solver.vector_covariances(tree, reported_current_keys(problem, reported))
@@ -597,7 +589,7 @@ def calibration_test(problem: GraphProblem, values: gtsam.Values, tree, hold: bo
     identified model. Estimating it anyway costs: where the model is right, a surge scale
     or a sway offset that one turn cannot tell from a drifting accelerometer bias wanders
     by its σ and the track with it (docs/model.md, "The model calibrated on the
-    mission"). Returns ``{"estimate", "sigma", "z", "held"}`` (held: parameter indices; none
+    mission"). Returns ``{"key", "estimate", "sigma", "z", "held"}`` (held: parameter indices; none
     with ``hold`` False, the test off or a σ not finite), or None when the graph has no calibration."""
     key = problem.calibration_key
     if key is None:
@@ -611,7 +603,24 @@ def calibration_test(problem: GraphProblem, values: gtsam.Values, tree, hold: bo
     z = np.divide(a, sig, out=np.full(3, np.nan), where=sig > 0)
     min_z = problem.config.model_calibration_min_z
     held = [] if not hold or min_z is None or not np.all(np.isfinite(z)) else [int(i) for i in np.flatnonzero(np.abs(z) < min_z)]
-    return {"estimate": a, "sigma": sig, "z": z, "held": held}
+    return {"key": key, "estimate": a, "sigma": sig, "z": z, "held": held}
+
+
+def hold_unsupported_calibration(mission, problem: GraphProblem, sol, tree) -> tuple:
+    """The batch solution ``sol`` after the calibration test (:func:`calibration_test`):
+    ``(solution, test)``.
+
+    Where the test holds parameters, the track is re-solved from the free solution with them
+    held at the identified model (:func:`calibration_held_graph`; two Cholesky steps on
+    bluewater-1h: 5 -> 7 iterations, +0.7 CPU s). The covariances stay the free solve's
+    (``tree``, QR): they keep what the data leave uncertain about the model, which a held
+    parameter does not remove."""
+    test = calibration_test(problem, sol.values, tree)
+    if test is None or not test["held"]:
+        return sol, test
+    held = _optimise(mission, calibration_held_graph(problem, test["held"]), sol.values, check="cholesky")
+    return dataclasses.replace(sol, values=held.values, iterations=sol.iterations + held.iterations,
+                               final_error=held.final_error, converged=held.converged), test
 
 
 def calibration_held_graph(problem: GraphProblem, held) -> gtsam.NonlinearFactorGraph:
@@ -645,7 +654,7 @@ def _report_calibration(summary: dict, problem: GraphProblem, values: gtsam.Valu
     sig, prior = test["sigma"], np.asarray(problem.config.model_calibration_sigma, dtype=float)
     observed = [bool(np.isfinite(s) and s < CALIBRATION_OBSERVED_RATIO * p) for s, p in zip(sig, prior)]
     shift = np.array([1.0, 0.0, 0.0])   # the surge as a scale 1 + k_u
-    used = np.asarray(values.atVector(A(int(_calibration_blocks(problem)[-1]))), dtype=float) + shift
+    used = np.asarray(values.atVector(test["key"]), dtype=float) + shift
     summary["model_calibration"] = {
         name: {"value": float(u), "estimate": float(e), "sigma": float(sg) if np.isfinite(sg) else None,
                "z": float(z) if np.isfinite(z) else None, "held": i in test["held"],

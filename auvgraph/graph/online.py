@@ -269,6 +269,11 @@ def _layer_of_key(key: int) -> int:
     return int(gtsam.Symbol(key).index()) % EPOCH_STRIDE
 
 
+def _epoch_of_key(key: int) -> int:
+    """The layer epoch of a layer-state key C(epoch · EPOCH_STRIDE + layer) (from its index bits)."""
+    return (key & _INDEX_MASK) // EPOCH_STRIDE
+
+
 def _regroup_adcp(items: list, problem: GraphProblem) -> list:
     """Replace the ADCP bin factors among ``items`` (factor, type, time) by layer chains per ping."""
     bins = [it for it in items if it[1] == "adcp"]
@@ -451,44 +456,41 @@ class _Smoother:
         newest = self.layer_epoch
         for key in keys:
             if key >> 56 == _C_CHAR:   # a Symbol's character is its key's top 8 bits
-                newest = max(newest, (key & _INDEX_MASK) // EPOCH_STRIDE)
+                newest = max(newest, _epoch_of_key(key))
         if newest > self.layer_epoch:
             self.waiting = {key for key, t in self.layer_seen.items()
-                            if t >= t_now - self.hold_s and (key & _INDEX_MASK) // EPOCH_STRIDE < newest}
+                            if t >= t_now - self.hold_s and _epoch_of_key(key) < newest}
             self.epoch_t0 = t_now
             self.layer_epoch = newest
             if (self.epoch_restart and self.t_start is not None
                     and t_now + self.hold_s - self.t_start >= self.lag_s + 0.5 * self.period_s):
                 self.restart_at = t_now + self.hold_s
+        # until an epoch change's restart only the update's own variables other than layers are
+        # forced to the root (COLAMD orders the two epochs' ladder; see the class docstring)
+        free = self.restart_at is not None
         for key in keys:
             ch = key >> 56
-            if ch == _C_CHAR and (key & _INDEX_MASK) // EPOCH_STRIDE < newest:
+            if ch == _C_CHAR and _epoch_of_key(key) < newest:
                 self.waiting.discard(key)   # the far end of its successor's time walk: eliminated first
                 continue
-            groups.insert2(key, 1)
+            if not (free and ch == _C_CHAR):
+                groups.insert2(key, 1)
             if ch == _C_CHAR or ch == _T_CHAR:   # layers and the depth-uniform current: hubs
                 self.layer_touch[key] = t_now
                 self.layer_seen[key] = t_now
         for key, t in list(self.layer_touch.items()):
-            if t < t_now - self.root_layers_s or (key >> 56 == _C_CHAR
-                                                  and (key & _INDEX_MASK) // EPOCH_STRIDE < newest):
+            if t < t_now - self.root_layers_s or (key >> 56 == _C_CHAR and _epoch_of_key(key) < newest):
                 del self.layer_touch[key]
-            elif self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
+            elif not free and self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
                 groups.insert2(key, 1)
         if self.waiting:
             if t_now - self.epoch_t0 > self.hold_s:
                 self.waiting = set()
-            for key in self.waiting:
+            for key in self.waiting if not free else ():
                 if self.engine.valueExists(key):
                     groups.insert2(key, 1)
         if len(self.layer_seen) > 64:
             self.layer_seen = {key: t for key, t in self.layer_seen.items() if t >= t_now - self.hold_s}
-        if self.restart_at is not None:
-            # until the restart: no layer forced to the root (COLAMD orders the two epochs' ladder)
-            groups = gtsam.KeyGroupMap()
-            for key in keys:
-                if key >> 56 != _C_CHAR:
-                    groups.insert2(key, 1)
         params.constrainedKeys = groups
         return params
 
@@ -510,7 +512,7 @@ class _Smoother:
         12.33 -> 10.87 ms CPU (quiet host, one run each)."""
         t_now = max(self.layer_seen.values(), default=-np.inf)
         seen = {key for key, t in self.layer_seen.items() if t >= t_now - self.hold_s
-                and (key >> 56 != _C_CHAR or (key & _INDEX_MASK) // EPOCH_STRIDE >= self.layer_epoch)}
+                and (key >> 56 != _C_CHAR or _epoch_of_key(key) >= self.layer_epoch)}
         return {key for key in set(self.last_keys) | set(self.layer_touch) | seen if key in kept}
 
     @staticmethod

@@ -466,23 +466,24 @@ ONLINE = [
     md("""
     # Online smoothing with iSAM2: what the vehicle knew, and when
 
-    `auvgraph smooth --online` feeds the factor graph to iSAM2 one keyframe at a time: at
-    keyframe k it adds exactly the factors whose measurements would have arrived onboard by
-    then, updates, and records the estimate of the current state. That **causal** estimate
-    is what a vehicle could have used for navigation at t_k; the estimate after the last
-    update is the **smoothed** one, which should come close to the batch solution of the
-    same graph (how close is measured below). This notebook shows
+    `auvgraph smooth --online` pushes the mission's rows, in the order a logger writes them,
+    into the streaming navigator (`auvgraph.graph.navigator.Navigator`). At each keyframe it
+    assembles the factors of the rows that have arrived (each stream's handler with its
+    causal checks), runs one iSAM2 update and records the estimate of the current state. That
+    **causal** estimate is what a vehicle could have used for navigation at t_k. When the rows
+    end, `finish()` gives the **smoothed** solution: with full iSAM2 the batch smoother on
+    every row received, so it is the batch solution of the mission. This notebook shows
 
-    - what each update adds to the graph,
+    - what each keyframe adds to the graph,
     - the causal and the smoothed position error over time against the truth, with the
       bottom-lock moment marked,
-    - the per-update latency,
-    - the current profile estimated online, against batch and the truth, and
+    - the per-keyframe cost,
+    - the current profile: in hindsight, and as the navigator held it at three moments, and
     - the fixed-lag (bounded-memory) variant.
 
     """ + SETUP_NOTE + """ Small: the shipped `tamar-m5` mission (Table 5.2 mean flow 0.71 m/s);
     otherwise a simulated `bluewater-500` descent (a 500 m water column, well over a thousand
-    keyframes: the online solve then takes minutes, not seconds).
+    keyframes: the runs then take minutes, not seconds).
     """),
     code("""
     import os
@@ -492,9 +493,9 @@ ONLINE = [
     import numpy as np
     from IPython.display import Markdown, display
 
-    from auvgraph.graph.assembly import build_graph
     from auvgraph.graph.config import GraphConfig
-    from auvgraph.graph.smoother import solve_problem
+    from auvgraph.graph.navigator import Navigator, mission_rows, run_mission
+    from auvgraph.graph.smoother import solve
     from auvgraph.io.mission import load_mission
     from auvgraph.methods import SmoothOptions
     from auvgraph.model.modelfile import gavia_baseline
@@ -510,29 +511,32 @@ ONLINE = [
     print(f"duration {mission.imu.t[-1]:.0f} s, {len(mission.imu)} IMU samples")
     """),
     md("""
-    ## The graph, and what each update adds
+    ## The rows, and what each keyframe adds
 
-    `build_graph` assembles the whole problem once: every factor carries the keyframe
-    index at which its measurement is available onboard (`factor_step`). The batch smoother
-    uses all of them at once; iSAM2 receives them step by step. Below: how many factors of
+    `run_mission` pushes every row of the mission through a navigator in time order and
+    returns the navigator and its `finish()` result. Each factor the navigator made carries
+    the keyframe at which its rows were there (`nav.book.steps`). Below: how many factors of
     each kind iSAM2 has received by each keyframe (a flat line: none of that kind arrives).
     """),
     code("""
     model = gavia_baseline()
     online_options = SmoothOptions(online=True)
-    problem = build_graph(mission, model, GraphConfig.from_mission(mission, online_options, model))
-    kinds = np.asarray(problem.factor_type)
-    steps = np.asarray(problem.factor_step)
-    K = problem.n_keyframes
-    print(f"{K} keyframes, {len(kinds)} factors, {len(problem.layer_states)} current-layer states")
+    start = time.perf_counter()
+    nav, online = run_mission(mission, model, online_options)
+    online_s = time.perf_counter() - start
+    causal = online.extra_tables["causal.csv"]
+    kinds = np.asarray(nav.book.types)
+    steps = np.asarray(nav.book.steps)
+    K = nav.K
+    print(f"{K} keyframes, {len(kinds)} factors, {len(nav.layers.states)} current-layer states")
 
     names, counts = np.unique(kinds, return_counts=True)
     print("factors by kind:", ", ".join(f"{name} {count}" for name, count in zip(names, counts)))
 
     fig, ax = plt.subplots(figsize=(9, 3.5))
     for kind in ("imu", "model_velocity", "depth", "gps", "water_track", "adcp", "dvl"):
-        count = np.cumsum(np.bincount(steps[kinds == kind], minlength=K))
-        ax.step(problem.t_kf, count, where="post", label=f"{kind} ({count[-1]})")
+        count = np.cumsum(np.bincount(steps[kinds == kind], minlength=K)[:K])
+        ax.step(causal.t, count, where="post", label=f"{kind} ({count[-1]})")
     ax.set_yscale("symlog", linthresh=1)
     ax.set_xlabel("keyframe time (s)")
     ax.set_ylabel("measurement factors\\ngiven to iSAM2 so far")
@@ -541,27 +545,24 @@ ONLINE = [
     fig.tight_layout()
     """),
     md("""
-    ## Solve: online (iSAM2) and batch
+    ## The onboard result, and the batch one
 
-    `solve_problem` solves the built graph: incrementally with `SmoothOptions(online=True)`,
-    in one Levenberg–Marquardt batch otherwise. The online result carries the causal
-    estimate in `extra_tables["causal.csv"]` (the same columns as `trajectory.csv`) and the
-    per-update latency in `summary["update_latency_ms"]` and `diagnostics["latency_ms"]`.
+    The navigator's result carries the causal estimate in `extra_tables["causal.csv"]` (the
+    same columns as `trajectory.csv`, with the causal sigmas), the per-keyframe cost in
+    `summary["update_latency_ms"]` and `diagnostics["latency_ms"]`, and the onboard
+    decisions (rejections, each with the time it was decided) in `summary["rejected"]`.
+    `solve` without `online` is the batch smoother (`auvgraph smooth`).
     """),
     code("""
     start = time.perf_counter()
-    online = solve_problem(mission, problem, online_options)
-    online_s = time.perf_counter() - start
-    start = time.perf_counter()
-    batch = solve_problem(mission, problem, SmoothOptions())
+    batch = solve(mission, model, SmoothOptions())
     batch_s = time.perf_counter() - start
 
-    causal = online.extra_tables["causal.csv"]
     smoothed = online.trajectory
     gap = np.linalg.norm(smoothed.as_array("north", "east", "down") - batch.trajectory.as_array("north", "east", "down"),
                          axis=1)
-    print(f"online (iSAM2): {online_s:.2f} s for {K} updates; batch: {batch_s:.2f} s")
-    print(f"final iSAM2 estimate vs batch: largest position difference {gap.max():.3f} m")
+    print(f"navigator: {online_s:.2f} s for {K} keyframes (every row pushed one at a time); batch: {batch_s:.2f} s")
+    print(f"smoothed (finish()) vs batch: largest position difference {gap.max():.3f} m")
     print("summary:", {k: online.summary[k] for k in ("update_latency_ms", "bottom_lock_t",
                                                       "causal_error_at_bottom_lock_m",
                                                       "causal_sigma_at_bottom_lock_m") if k in online.summary})
@@ -569,13 +570,13 @@ ONLINE = [
     md("""
     ## Causal vs smoothed vs truth
 
-    The horizontal position error of the causal estimate (what iSAM2 knew right after update
-    k), of the smoothed estimate (after the last update) and of the batch solution, with the
-    causal estimate's own 2σ radius. Between the last GPS fix and bottom lock nothing
-    observes the position over ground: the causal estimate rests on the IMU, the vehicle
-    model, the water track and the ADCP's current layers. At bottom lock the DVL observes
-    the velocity over ground, and the smoother carries that information back through the
-    descent (the current layers the vehicle passed are re-estimated).
+    The horizontal position error of the causal estimate (what iSAM2 knew right after
+    keyframe k), of the smoothed estimate and of the batch solution, with the causal
+    estimate's own 2σ radius. Between the last GPS fix and bottom lock nothing observes the
+    position over ground: the causal estimate rests on the IMU, the vehicle model, the water
+    track and the ADCP's current layers. At bottom lock the DVL observes the velocity over
+    ground, and the smoother carries that information back through the descent (the current
+    layers the vehicle passed are re-estimated).
     """),
     code("""
     truth = mission.truth
@@ -593,7 +594,7 @@ ONLINE = [
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.fill_between(causal.t, 0, causal_2sigma, color="C1", alpha=0.15, label="causal 2σ radius")
     ax.plot(causal.t, err_causal, color="C1", label="causal (iSAM2 at t_k)")
-    ax.plot(smoothed.t, err_smoothed, color="C0", label="smoothed (iSAM2 after the last update)")
+    ax.plot(smoothed.t, err_smoothed, color="C0", label="smoothed (finish())")
     ax.plot(batch.trajectory.t, err_batch, color="C2", ls=":", label="batch")
     if mission.has("gps"):
         ax.plot(mission.gps.t, np.zeros(len(mission.gps)), "|", color="goldenrod", ms=10, label="GPS fixes")
@@ -606,50 +607,44 @@ ONLINE = [
     fig.tight_layout()
     """),
     md("""
-    ## Per-update latency
+    ## Per-keyframe cost
 
-    Wall time of each update step (adding the step's factors, the iSAM2 update, reading the
-    new state and its marginal covariance). Measured on this machine while it runs: the
-    numbers depend on the load.
+    Wall time of each keyframe's commit: the stream handlers' assembly and checks, the
+    model's step, the prediction, the iSAM2 update and the read-out of the new state.
+    Measured on this machine while it runs: the numbers depend on the load
+    (`python -m benchmarks.online` measures them on a whole hour).
     """),
     code("""
     latency = online.diagnostics["latency_ms"]
     fig, (ax_hist, ax_time) = plt.subplots(1, 2, figsize=(10, 3.5))
     ax_hist.hist(latency, bins=40, color="C0")
-    ax_hist.set_xlabel("update latency (ms)")
-    ax_hist.set_ylabel("updates")
-    ax_time.plot(problem.t_kf, latency, ".", ms=3)
+    ax_hist.set_xlabel("keyframe cost (ms)")
+    ax_hist.set_ylabel("keyframes")
+    ax_time.plot(causal.t, latency, ".", ms=3)
     if t_lock is not None:
         ax_time.axvline(t_lock, color="C3", ls="--", label="bottom lock")
         ax_time.legend(fontsize=8)
     ax_time.set_xlabel("keyframe time (s)")
-    ax_time.set_ylabel("latency (ms)")
+    ax_time.set_ylabel("cost (ms)")
     for ax in (ax_hist, ax_time):
         ax.grid(alpha=0.3)
     fig.tight_layout()
     stats = online.summary["update_latency_ms"]
-    print(f"latency over {len(latency)} updates: median {stats['median']:.1f} ms, p99 {stats['p99']:.1f} ms, "
+    print(f"cost over {len(latency)} keyframes: median {stats['median']:.1f} ms, p99 {stats['p99']:.1f} ms, "
           f"max {stats['max']:.1f} ms")
     """),
     md("""
     ## The current profile
 
-    The current of each visited layer as estimated by iSAM2 after the last update
-    (`graph-online`) and by the batch solution (`graph`), each with its ±2σ band, and the
-    truth (thesis Figure 5.6 style).
-
-    How the estimate evolved from update to update is in the next cell: the streaming
-    navigator's `estimate().profile` at three moments of the mission.
+    The current of each visited layer in hindsight (the batch solution, `graph`) with its
+    ±2σ band, and the truth (thesis Figure 5.6 style). How the estimate evolved while the
+    vehicle descended is in the next cell: the navigator's `estimate().profile` at three
+    moments of the mission.
     """),
     code("""
-    fig = current_profile_figure(mission, [online, batch])
-    online_cur = online.currents.as_array("cn", "ce")
-    batch_cur = batch.currents.as_array("cn", "ce")
-    shared, i_online, i_batch = np.intersect1d(online.currents["depth"], batch.currents["depth"],
-                                               return_indices=True)
-    current_gap = np.linalg.norm(online_cur[i_online] - batch_cur[i_batch], axis=1)
-    print(f"{len(online.currents)} layers online, {len(batch.currents)} batch; largest |iSAM2 − batch| "
-          f"current difference over the {len(shared)} shared layers: {current_gap.max():.4f} m/s")
+    fig = current_profile_figure(mission, [batch])
+    print(f"{len(batch.currents)} layers; largest 2σ of the north current "
+          f"{2 * np.nanmax(batch.currents['sigma_cn']):.3f} m/s")
     """),
     md("""
     ### The profile as the vehicle knew it
@@ -661,8 +656,6 @@ ONLINE = [
     the north current of that profile at three moments, with its ±2σ band.
     """),
     code("""
-    from auvgraph.graph.navigator import Navigator, mission_rows
-
     nav = Navigator(model, GraphConfig.from_mission(mission, online_options, model),
                     manifest=mission.manifest, options=online_options)
     rows = list(mission_rows(mission))
@@ -692,25 +685,24 @@ ONLINE = [
     md("""
     ## Bounded memory: the fixed-lag variant
 
-    `SmoothOptions(online=True, fixed_lag_s=...)` (`auvgraph smooth --online` with a lag)
-    marginalises variables older than the lag, so the update cost stops growing with the
-    mission; a keyframe's "final" estimate is then its estimate when it leaves the window.
-    The same built graph, with a 10 s window:
+    `SmoothOptions(online=True, fixed_lag_s=...)` (`auvgraph smooth --online --fixed-lag`)
+    marginalises what is older than the lag, so the cost per keyframe stops growing with the
+    mission; a keyframe's smoothed estimate is then its estimate when it leaves the window.
+    The same rows, with a 10 s window:
     """),
     code("""
     LAG_S = 10.0
     start = time.perf_counter()
-    lagged = solve_problem(mission, problem, SmoothOptions(online=True, fixed_lag_s=LAG_S))
+    nav_lag, lagged = run_mission(mission, model, SmoothOptions(online=True, fixed_lag_s=LAG_S), lag_s=LAG_S)
     lagged_s = time.perf_counter() - start
     err_lag_causal = horizontal_error(lagged.extra_tables["causal.csv"])
     err_lag_final = horizontal_error(lagged.trajectory)
     lag_stats = lagged.summary["update_latency_ms"]
-    print(f"fixed lag {LAG_S:g} s: {lagged_s:.2f} s in all; latency median {lag_stats['median']:.1f} ms, "
+    print(f"fixed lag {LAG_S:g} s: {lagged_s:.2f} s in all; cost median {lag_stats['median']:.1f} ms, "
           f"max {lag_stats['max']:.1f} ms (full iSAM2: {stats['median']:.1f} / {stats['max']:.1f} ms)")
-    print(f"factors dropped (would touch a variable already marginalised): "
-          f"{lagged.summary['dropped_factors_fixed_lag']}")
+    print(f"factors dropped (would touch a variable already marginalised): {nav_lag.step.dropped}")
     print(f"largest horizontal error: causal {err_lag_causal.max():.2f} m, on leaving the window "
-          f"{err_lag_final.max():.2f} m (full iSAM2 smoothed: {err_smoothed.max():.2f} m)")
+          f"{err_lag_final.max():.2f} m (batch: {err_batch.max():.2f} m)")
     """),
     md("""
     ## What the numbers say
@@ -727,27 +719,27 @@ ONLINE = [
     lines.append(f"- Largest horizontal error over the mission: causal {err_causal.max():.2f} m, smoothed "
                  f"{err_smoothed.max():.2f} m, batch {err_batch.max():.2f} m.")
     inside = float(np.mean(err_causal <= causal_2sigma))
-    lines.append(f"- The causal error stayed within its 2σ radius at {100 * inside:.0f} % of the updates.")
-    lines.append(f"- The final iSAM2 estimate differs from batch by at most {gap.max():.3f} m.")
-    lines.append(f"- Update latency: median {stats['median']:.1f} ms, max {stats['max']:.1f} ms over {K} updates "
-                 f"({problem.t_kf[-1] - problem.t_kf[0]:.0f} s of mission).")
+    lines.append(f"- The causal error stayed within its 2σ radius at {100 * inside:.0f} % of the keyframes.")
+    lines.append(f"- The smoothed solution differs from batch by at most {gap.max():.3f} m.")
+    lines.append(f"- Cost per keyframe: median {stats['median']:.1f} ms, max {stats['max']:.1f} ms over {K} keyframes "
+                 f"({causal.t[-1] - causal.t[0]:.0f} s of mission).")
     display(Markdown("\\n".join(lines)))
     """),
     md("""
     ## What you saw
 
-    - The factors that reach iSAM2 at each update: IMU and model-velocity factors at every
+    - The factors that reach iSAM2 at each keyframe: IMU and model-velocity factors at every
       keyframe, GPS only at the surface, DVL bottom track only after bottom lock.
     - The causal error (what the vehicle knew at each moment) beside the smoothed and batch
-      errors, with the bottom-lock moment marked, and how far the final iSAM2 estimate is
-      from batch — all printed above from the arrays.
-    - The distribution of per-update latency on this machine, and the fixed-lag variant's
-      latency and errors beside it.
-    - The final online current profile against batch and the truth, and the profile the
-      streaming navigator held at three moments of the mission, with its σ.
+      errors, with the bottom-lock moment marked — all printed above from the arrays.
+    - The distribution of the per-keyframe cost on this machine, and the fixed-lag variant's
+      cost and errors beside it.
+    - The batch current profile against the truth, and the profile the streaming navigator
+      held at three moments of the mission, with its σ.
 
     The command line equivalent: `auvgraph smooth MISSION --out RESULT --online` writes
-    `causal.csv` beside `trajectory.csv`.
+    `causal.csv` beside `trajectory.csv`; `auvgraph follow` runs the same navigator on a log
+    as it is written.
     """),
 ]
 

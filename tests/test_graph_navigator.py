@@ -154,6 +154,11 @@ def test_estimate_at_any_moment_and_the_smoothed_solution(descent):
         nav.push(name, t, values)
     result = nav.finish(mission)
     assert len(result.extra_tables["causal.csv"]) == nav.K
+    assert result.summary["method"] == "graph-online"
+    lat = result.summary["update_latency_ms"]
+    assert 0 < lat["median"] <= lat["p99"] <= lat["max"]
+    # the causal error at bottom lock is within 3 of its own sigma
+    assert result.summary["causal_error_at_bottom_lock_m"] <= 3 * result.summary["causal_sigma_at_bottom_lock_m"]
     # the smoothed solution is the batch smoother's on the same rows, and within 3 σ of the truth
     from auvgraph.graph.smoother import solve_problem
 

@@ -74,17 +74,12 @@ def test_fixed_lag_runs_with_a_bounded_window(problem_and_truth):
     assert np.allclose(fl.causal_position[early], full.causal_position[early], atol=1e-3)
 
 
-def test_online_result_has_causal_table_and_latency_summary(problem_and_truth):
+def test_solve_problem_refuses_online_on_a_graph_built_from_the_whole_mission(problem_and_truth):
+    """The graph has seen the whole mission, so it has no causal estimate: the onboard
+    solution is the streaming navigator's (solve with online, tests/test_graph_navigator.py)."""
     mission, problem, _ = problem_and_truth
-    result = solve_problem(mission, problem, SmoothOptions(online=True))
-    assert result.summary["method"] == "graph-online"
-    lat = result.summary["update_latency_ms"]
-    assert lat["median"] <= lat["p99"] <= lat["max"]
-    causal = result.extra_tables["causal.csv"]
-    assert len(causal) == problem.n_keyframes
-    assert "causal_error_at_bottom_lock_m" in result.summary
-    # the causal error at bottom lock is within 3 of its own sigma
-    assert result.summary["causal_error_at_bottom_lock_m"] <= 3 * result.summary["causal_sigma_at_bottom_lock_m"]
+    with pytest.raises(ValueError, match="no causal estimate.*SmoothOptions\\(online=True\\)"):
+        solve_problem(mission, problem, SmoothOptions(online=True))
 
 
 # --- ADCP pings as layer chains, thresholds, and surviving a bad update ----------------

@@ -4,9 +4,11 @@ One step per keyframe, :class:`OnlineStep` (screening, stamps, handover, update 
 recovery, the causal read-out), shared by the two drivers: the streaming navigator
 (:class:`auvgraph.graph.navigator.Navigator`, which assembles each keyframe from
 the rows that have arrived; ``smooth --online`` and ``auvgraph follow`` run it) and
-:func:`solve_online`, which feeds an already built batch graph (``solve_problem``
-with ``online``, the update-only figures of benchmarks/smoothing.py, the tests of
-this module's machinery). The rest of this docstring describes that machinery.
+:func:`solve_online`, which feeds an already built batch graph: a graph built from
+the whole mission, so its causal estimate is not the onboard one (the DVL
+pre-pass, the surface current and the IMU gate have seen the future); it is the
+bench of this module's machinery, for its tests and experiments. The rest of this
+docstring describes that machinery.
 
 At keyframe k the update adds exactly the factors that would have arrived
 onboard by then (``GraphProblem.factor_step == k``) and the variables first seen

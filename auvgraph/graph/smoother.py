@@ -1,16 +1,15 @@
 """``--method graph``: the factor-graph smoother end to end, ``solve(mission, model, options)``.
 
-Builds the graph (:mod:`auvgraph.graph.assembly`), solves it in batch (LM, QR) or
-online (iSAM2 / fixed-lag, ``options.online``), and turns the estimate into an
-:class:`auvgraph.io.results.Result`: the trajectory at the keyframe times with 1-σ
-NED position sigmas, the current profile of the visited layers, a summary and
-the diagnostics listed in docs/design.md.
+Builds the graph (:mod:`auvgraph.graph.assembly`), solves it in batch, and turns
+the estimate into an :class:`auvgraph.io.results.Result`: the trajectory at the
+keyframe times with 1-σ NED position sigmas, the current profile of the visited
+layers, a summary and the diagnostics listed in docs/design.md.
 
-Online (``options.online``): ``trajectory.csv`` is the estimate at the end (full
-iSAM2: after the final relinearisation, with marginal sigmas of the whole graph;
-fixed lag: each keyframe's estimate when it left the window, with its causal
-sigma, a conservative bound), ``causal.csv`` what the vehicle knew at each
-keyframe time.
+Online (``options.online``): the mission's rows go through the streaming navigator
+(:mod:`auvgraph.graph.navigator`), the one online path. ``causal.csv`` is what the
+vehicle knew at each keyframe time; ``trajectory.csv`` the smoothed solution (full
+iSAM2: this module's batch solve of every row received; fixed lag: each keyframe's
+estimate when it left the window, with its causal sigma, a conservative bound).
 """
 
 from __future__ import annotations
@@ -25,7 +24,6 @@ from auvgraph.errors import InsufficientDataError
 from auvgraph.events import bottom_lock_time
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph import false_lock, verdict
-from auvgraph.graph import online as online_solver
 from auvgraph.graph.assembly import (
     FaultChecks,
     GraphProblem,
@@ -429,12 +427,17 @@ def _variable_in(message: str) -> str:
 
 
 def solve_problem(mission, problem: GraphProblem, options=None, start: gtsam.Values | None = None) -> Result:
-    """Solve an already built graph (batch, or online if ``options.online``) into a Result.
+    """Solve an already built graph in batch into a Result.
 
-    ``start`` (batch): the initial values of the solve in place of ``problem.initial``
-    (:func:`start_values`: the false-lock pre-pass solution where it has one)."""
+    ``start``: the initial values of the solve in place of ``problem.initial``
+    (:func:`start_values`: the false-lock pre-pass solution where it has one).
+    A graph built from the whole mission has seen all of it, so it has no causal
+    estimate: ``options.online`` is refused; the onboard solution is :func:`solve`
+    with ``online`` (the streaming navigator, :mod:`auvgraph.graph.navigator`)."""
     if options is not None and getattr(options, "online", False):
-        return _solve_online(mission, problem, options)
+        raise ValueError("solve_problem solves a graph built from the whole mission, which has no causal estimate: "
+                         "for the onboard solution use solve(mission, model, SmoothOptions(online=True)) "
+                         "or auvgraph.graph.navigator.Navigator")
     return _solve_batch(mission, problem, start)
 
 
@@ -513,55 +516,6 @@ def _with_verdict(mission, problem: GraphProblem, result: Result, residuals: dic
         summary["model_check"] = check.record
     verdict.apply(summary, reasons)
     return result
-
-
-def _solve_online(mission, problem: GraphProblem, options) -> Result:
-    lag = getattr(options, "fixed_lag_s", None)
-    sol = online_solver.solve_online(problem, lag_s=lag)
-    K = problem.n_keyframes
-    values = sol.final_values
-    if lag is None:
-        tree = batch_solver.bayes_tree(problem.graph, values)
-        pos_cov = batch_solver.position_covariances(tree, values, K)
-        cur_cov = batch_solver.vector_covariances(tree, reported_current_keys(problem, reported_layer_states(problem)))
-        residuals, downweighted = residual_report(problem, values)
-        final_error = float(problem.graph.error(values))
-    else:
-        # the window only: report the causal sigmas for the trajectory
-        pos_cov = np.zeros((K, 3, 3))
-        pos_cov[:, [0, 1, 2], [0, 1, 2]] = sol.causal_sigma ** 2
-        cur_cov = np.full((len(reported_layer_states(problem)), 3, 3), np.nan)
-        residuals, downweighted, final_error = {}, [], float("nan")
-    # factors the online smoother left out: non-finite at the prediction, or of an
-    # update that threw (docs/reliability.md)
-    rejected = _load_notes(mission) + problem.rejected + list(sol.rejected) + downweighted
-    summary = _summary(problem, "graph-online", rejected)
-    if lag is None:
-        _note_missing_sigmas(summary, pos_cov, cur_cov)
-        _report_calibration(summary, problem, values, tree)
-    lat = sol.latency_ms
-    summary.update({
-        "iterations": sol.extra_updates, "final_graph_error": final_error,
-        "update_latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-                              "max": float(lat.max())},
-        "fixed_lag_s": lag, "dropped_factors_fixed_lag": sol.dropped_factors,
-    })
-    truth_metrics = causal_truth_metrics(mission, problem.t_kf, sol.causal_position, sol.causal_sigma)
-    summary.update(truth_metrics)
-    cur = {s: v for s, v in sol.final_current.items()}
-    if problem.report_keys and lag is None:
-        cur.update(reported_currents(problem, values))
-    currents = current_table(problem, cur, reported_layer_states(problem), cur_cov)
-    causal = trajectory_table(problem.t_kf, sol.causal_position, sol.causal_velocity, None,
-                              sigma=sol.causal_sigma, name="causal")
-    diagnostics = {"position_cov": pos_cov, "imu_outliers_t": problem.imu_outliers_t,
-                   "residuals": residuals, "rejected": rejected, "latency_ms": lat, "problem": problem}
-    result = Result(trajectory=trajectory_table(problem.t_kf, sol.final_position, sol.final_velocity, pos_cov),
-                    currents=currents, summary=summary, extra_tables={"causal.csv": causal},
-                    diagnostics=diagnostics)
-    initial_error = float(problem.graph.error(problem.initial)) if lag is None else None
-    return _with_verdict(mission, problem, result, residuals, initial_error,
-                         final_error if lag is None else None, [])
 
 
 def _load_notes(mission) -> list[dict]:

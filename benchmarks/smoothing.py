@@ -34,11 +34,12 @@ less (the same work, whatever the other processes do), and the ratio of those
   (relative tolerance 1e-7, the earlier reference) is kept as ``lm_s``.
 * ``thesis``: the thesis pipeline (``--method thesis``) on the same mission, its
   time and final error beside ours.
-* ``isam2`` / ``fixed_lag``: per-keyframe update latency median / p99 / max (ms)
-  over the whole hour (target p99 ≤ 10 ms), the real-time factor (mission seconds
-  per wall-clock second), and the resident memory at 10 % and at 100 % of the
-  hour (fixed lag: growth within 10 %). Each runs in its own subprocess (graph
-  built there, then fed keyframe by keyframe), so its memory figures are its own.
+* ``isam2`` / ``fixed_lag``: the streaming navigator over the whole hour, as
+  ``python -m benchmarks.online`` measures it (:func:`benchmarks.online.run`: every
+  row pushed in arrival order; per keyframe its whole commit, assembly and checks
+  included, in wall and thread-CPU ms, median / p99 / max, target p99 ≤ 10 ms; CPU at
+  real time; resident memory at 10 % and at the end, fixed lag growth within 10 %),
+  each in its own interpreter.
 
 Run: ``python -m benchmarks smoothing`` or ``python -m benchmarks.smoothing``
 (``--batch-only``: the batch figures alone, without the thesis and online runs).
@@ -46,9 +47,7 @@ Run: ``python -m benchmarks smoothing`` or ``python -m benchmarks.smoothing``
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -60,7 +59,6 @@ import numpy as np
 from auvgraph.graph import batch as batch_solver
 from auvgraph.graph.assembly import build_graph
 from auvgraph.graph.config import GraphConfig
-from auvgraph.graph.online import solve_online
 from auvgraph.graph.smoother import reported_layer_states, residual_report
 from auvgraph.io.mission import load_mission, write_mission
 from auvgraph.io.results import write_result
@@ -73,10 +71,6 @@ _QR_ONLY = {"cholesky": False} if "cholesky" in batch_solver.solve_batch.__code_
 REPEATS = 2  # end to end and bare solves: the best of this many, side by side
 TARGETS = {"end_to_end_s": 10.0, "end_to_end_over_bare": 1.3, "online_p99_ms": 10.0,
            "fixed_lag_rss_growth_pct": 10.0}
-
-
-def _latency(ms: np.ndarray) -> dict:
-    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
 
 
 def _final_error_pct(mission, result):
@@ -238,47 +232,13 @@ def _bare(problem, iterations: tuple[int, int, int]) -> dict:
 
 
 def _online(mission_dir: Path, lag_s: float | None) -> dict:
-    """One online run in a fresh subprocess, so that its resident memory is its own."""
-    args = [sys.executable, "-m", "benchmarks.smoothing", "--online", str(mission_dir), str(lag_s or 0.0)]
-    done = subprocess.run(args, capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    """The streaming navigator over the hour, per keyframe everything included
+    (:func:`benchmarks.online.run`, in its own interpreter)."""
+    from benchmarks import online
 
-
-def online_run(mission_dir: str, lag_s: float | None) -> dict:
-    """In this process: build the graph of the mission, feed it keyframe by keyframe."""
-    model = gavia_baseline()
-    options = SmoothOptions()
-    mission = load_mission(mission_dir)
-    problem = build_graph(mission, model, GraphConfig.from_mission(mission, options, model))
-    span = float(problem.t_kf[-1] - problem.t_kf[0])
-    rss_before = _rss_now_mb()
-    t0 = time.perf_counter()
-    sol = solve_online(problem, lag_s=lag_s, sigma_every=0, memory_every=50)
-    wall = time.perf_counter() - t0
-    rss = sol.rss_mb
-    sampled = np.flatnonzero(np.isfinite(rss))
-    early = sampled[np.searchsorted(sampled, len(rss) // 10)]
-    late = sampled[-1]
-    lat = sol.latency_ms
-    out = {**_latency(lat), "target_p99_ms": TARGETS["online_p99_ms"],
-           "real_time_factor": span / wall, "wall_s": wall, "keyframes": problem.n_keyframes,
-           "lag_s": lag_s, "adcp": sol.adcp, "rejected": len(sol.rejected),
-           "rss_before_online_mb": rss_before, "rss_at_10pct_mb": float(rss[early]),
-           "rss_at_end_mb": float(rss[late]),
-           "rss_growth_10pct_to_end_mb": float(rss[late] - rss[early]),
-           "rss_growth_pct": float(100.0 * (rss[late] - rss[early]) / rss[early])}
-    if sol.handover_keyframes:
-        rest = np.ones(lat.size, bool)
-        rest[sol.handover_keyframes] = False
-        out.update({"handovers": len(sol.handover_keyframes),
-                    "handover_latency_ms_max": float(lat[sol.handover_keyframes].max()),
-                    "p99_ms_without_handovers": float(np.percentile(lat[rest], 99))})
+    out = online.run(online.ROOT, mission_dir, lag_s)
+    out["target_p99_ms"] = TARGETS["online_p99_ms"]
     return out
-
-
-def _rss_now_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
 
 
 def main(fixed_lag_s: float = 30.0, batch_only: bool = False) -> dict:
@@ -329,7 +289,4 @@ def main(fixed_lag_s: float = 30.0, batch_only: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 4 and sys.argv[1] == "--online":
-        print(json.dumps(online_run(sys.argv[2], float(sys.argv[3]) or None)))
-    else:
-        main(batch_only="--batch-only" in sys.argv[1:])
+    main(batch_only="--batch-only" in sys.argv[1:])

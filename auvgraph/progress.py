@@ -28,11 +28,16 @@ def enabled() -> bool:
 
 
 class Progress:
-    """A one-line progress bar on stderr, redrawn at most 10 times a second."""
+    """A one-line progress bar on stderr, redrawn at most 10 times a second.
 
-    def __init__(self, label: str, total: int | None = None):
+    Without a ``total``, a count of ``unit`` and the elapsed time, and the ``detail`` of
+    the last :meth:`update`; :meth:`note` prints a whole line above the bar."""
+
+    def __init__(self, label: str, total: int | None = None, unit: str = "done"):
         self.label = label
         self.total = total
+        self.unit = unit
+        self.detail = ""
         self.done = 0
         self._last = 0.0
         self._start = time.perf_counter()
@@ -46,9 +51,19 @@ class Progress:
         self.done += n
         self._draw()
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, detail: str | None = None) -> None:
         self.done = done
+        if detail is not None:
+            self.detail = detail
         self._draw()
+
+    def note(self, message: str) -> None:
+        """``message`` on its own line of stderr, the bar (when on) redrawn below it."""
+        if self._on:
+            sys.stderr.write("\r\x1b[K")   # the bar's line cleared first
+        sys.stderr.write(message + "\n")
+        sys.stderr.flush()
+        self._draw(force=True)
 
     def _draw(self, force: bool = False) -> None:
         if not self._on:
@@ -63,7 +78,9 @@ class Progress:
             bar = "#" * int(30 * frac)
             text = f"\r{self.label:<14} [{bar:<30}] {100 * frac:5.1f}%  {elapsed:6.1f}s"
         else:
-            text = f"\r{self.label:<14} {self.done} done  {elapsed:6.1f}s"
+            text = f"\r{self.label:<14} {self.done} {self.unit}  {elapsed:6.1f}s"
+            if self.detail:
+                text += f"  {self.detail}\x1b[K"
         sys.stderr.write(text)
         sys.stderr.flush()
 

@@ -101,6 +101,32 @@ def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monk
     assert (tmp_path / "r" / "live.csv").is_file()
 
 
+def test_follow_reports_each_change_of_the_live_status_when_it_happens(tmp_path, capsys):
+    """The RPM log stops half-way: the keyframe whose live verdict turns suspect is announced on
+    stderr with the reason, at the time live.csv's status column changes."""
+    import json
+    import shutil
+
+    mission = tmp_path / "m1"
+    shutil.copytree(MISSION, mission)
+    lines = (mission / "controls.csv").read_text().splitlines(keepends=True)
+    (mission / "controls.csv").write_text("".join(lines[: len(lines) // 2]))
+    manifest = json.loads((mission / "mission.json").read_text())
+    manifest["log"] = {"complete": True}
+    (mission / "mission.json").write_text(json.dumps(manifest))
+    assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / "r"), "--poll", "0.05",
+                 "--wait", "5"]) == 0
+    err = capsys.readouterr().err
+    changes = [line for line in err.splitlines() if "live status" in line]
+    assert changes and "live status suspect: " in changes[0] and "controls (RPM) log stale" in changes[0]
+    t_announced = float(changes[0].split("t = ")[1].split(" s:")[0])
+    status = np.loadtxt(tmp_path / "r" / "live.csv", delimiter=",", skiprows=1, usecols=(0, 12), dtype=str)
+    first_suspect = float(status[np.flatnonzero(status[:, 1] != "ok")[0], 0])
+    assert t_announced == pytest.approx(first_suspect, abs=0.05)
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert any("live status suspect" in note for note in summary["follow"]["notes"])
+
+
 def _free_port() -> int:
     import socket
 

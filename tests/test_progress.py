@@ -44,3 +44,22 @@ def test_silent_when_not_a_terminal_or_quiet(monkeypatch):
     finally:
         progress.set_quiet(False)
     assert tty.getvalue() == ""
+
+
+def test_a_count_with_its_detail_and_a_note_above_the_bar(monkeypatch):
+    err = _Tty()
+    monkeypatch.setattr(progress.sys, "stderr", err)
+    progress.set_quiet(False)
+    with progress.Progress("follow", unit="keyframes") as bar:
+        bar.update(12, "t = 6.0 s, status ok")
+        bar.note("auvgraph follow: t = 6.0 s: live status suspect")
+    text = err.getvalue()
+    assert "12 keyframes" in text and "t = 6.0 s, status ok" in text
+    # the note is a line of its own: the bar's line cleared before it, the bar redrawn after it
+    assert "\r\x1b[Kauvgraph follow: t = 6.0 s: live status suspect\n\rfollow" in text
+    plain = io.StringIO()   # not a terminal: the note alone, no bar
+    monkeypatch.setattr(progress.sys, "stderr", plain)
+    with progress.Progress("follow", unit="keyframes") as bar:
+        bar.update(3, "t = 1.0 s, status ok")
+        bar.note("a note")
+    assert plain.getvalue() == "a note\n"

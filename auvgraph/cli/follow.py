@@ -16,9 +16,11 @@ When ``mission.json`` says ``"log": {"complete": true}`` (``auvgraph replay``
 writes it), or on SIGINT / SIGTERM, or after ``--idle-timeout`` seconds without a
 new row, the rest is read, the smoothed result is computed
 (:meth:`Navigator.finish`) and written into RESULT atomically (trajectory,
-currents, summary, causal.csv and live.csv). ``--rerun`` also streams the live
-estimate to a Rerun viewer on 127.0.0.1 (``--rerun-url``; :class:`LiveRecording` lists
-what it logs).
+currents, summary, causal.csv and live.csv as it was written). Each change of the
+live verdict (:attr:`Navigator.status_changes`) is said on stderr when its keyframe
+is committed, and on a terminal a status line shows the newest keyframe.
+``--rerun`` also streams the live estimate to a Rerun viewer on 127.0.0.1
+(``--rerun-url``; :class:`LiveRecording` lists what it logs).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import time
 from pathlib import Path
 
 from auvgraph.cli.smooth import EXIT_FAILED_SOLUTION
+from auvgraph.progress import Progress
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -118,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from auvgraph.graph.config import GraphConfig
     from auvgraph.graph.navigator import INPUT_STREAMS, Navigator
     from auvgraph.io.results import write_result
-    from auvgraph.io.tables import STREAM_COLUMNS, Manifest, Table
+    from auvgraph.io.tables import STREAM_COLUMNS, Manifest
     from auvgraph.methods import SmoothOptions
     from auvgraph.model.modelfile import gavia_baseline, load_model
 
@@ -148,10 +151,11 @@ def run(args: argparse.Namespace) -> int:
         config = GraphConfig()
     nav = Navigator(model, config, lag_s=args.fixed_lag, manifest=manifest, options=options)
     notes: list[str] = []
+    bar = Progress("follow", unit="keyframes")   # on a terminal: the newest keyframe's time and status
 
     def report(msg: str) -> None:
         notes.append(msg)
-        print(f"auvgraph follow: {msg}", file=sys.stderr)
+        bar.note(f"auvgraph follow: {msg}")
 
     stop = {"now": False}
 
@@ -169,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     written = 0
     last_row = time.monotonic()
     order = {s: i for i, s in enumerate(INPUT_STREAMS)}
+    bar.__enter__()
     try:
         while True:
             doc = _manifest(manifest_path) or doc
@@ -194,14 +199,15 @@ def run(args: argparse.Namespace) -> int:
                 nav.push(stream, t, vals)
             if rows:
                 last_row = time.monotonic()
-            written = _append_live(nav, live, written, viewer)
+            written = _append_live(nav, live, written, viewer, report, bar)
             idle = args.idle_timeout is not None and time.monotonic() - last_row > args.idle_timeout
             if (complete and not rows) or stop["now"] or idle:
                 break
             time.sleep(args.poll)
         result = nav.finish()
-        written = _append_live(nav, live, written, viewer)
+        written = _append_live(nav, live, written, viewer, report, bar)
     finally:
+        bar.__exit__(None, None, None)
         live.close()
         if viewer is not None:
             viewer.close()
@@ -211,12 +217,7 @@ def run(args: argparse.Namespace) -> int:
     result.summary["follow"] = {"restarts": {s: t.restarts for s, t in tails.items() if t.restarts},
                                 "bad_lines": {s: t.bad_lines for s, t in tails.items() if t.bad_lines},
                                 "notes": notes, "interrupted": bool(stop["now"])}
-    import numpy as np
-
-    live_rows = np.loadtxt(live_path, delimiter=",", skiprows=1, usecols=range(len(LIVE_COLUMNS) - 1), ndmin=2)
-    result.extra_tables["live.csv"] = Table.from_arrays(
-        "live", **{c: live_rows[:, i] for i, c in enumerate(LIVE_COLUMNS[:-1])})
-    write_result(result, out, overwrite=True)
+    write_result(result, out, overwrite=True, copies={"live.csv": live_path})   # the onboard record as written
     status = result.summary.get("status", "ok")
     print(f"follow: {nav.K} keyframes; smoothed result written to {out} ({status})")
     if status != "ok":
@@ -235,8 +236,9 @@ def _manifest(path: Path) -> dict:
         return {}  # being replaced right now: read again at the next poll
 
 
-def _append_live(nav, live, written: int, viewer) -> int:
-    """One line per keyframe committed since the last call (and the same keyframes to the viewer)."""
+def _append_live(nav, live, written: int, viewer, report=None, bar=None) -> int:
+    """One line per keyframe committed since the last call (and the same keyframes to the viewer);
+    each change of the live verdict among them to ``report``, the newest keyframe to ``bar``."""
     from auvgraph.graph.verdict import LEVELS
 
     if nav.K <= written:
@@ -250,8 +252,24 @@ def _append_live(nav, live, written: int, viewer) -> int:
         live.write(",".join(map(float.__repr__, cells)) + f",{status}\n")
     live.flush()
     if viewer is not None:
-        viewer.log(nav, written, est)
+        viewer.log(nav, written)
+    if report is not None:
+        for k, level, text in status_changes(nav, written):
+            if k > 0 or level > 0:   # (a run that stays ok reports nothing)
+                report(f"t = {float(nav._t_kf[k]):.1f} s: live status {text}")
+    if bar is not None:
+        k = nav.K - 1
+        bar.update(nav.K, f"t = {float(nav._t_kf[k]):.1f} s, status {LEVELS[int(nav.status_level[k])]}")
     return nav.K
+
+
+def status_changes(nav, first: int) -> list[tuple[int, int, str]]:
+    """(keyframe, level, text) of the live verdict's changes (:attr:`Navigator.status_changes`) at
+    keyframes ``first`` on: the level, and the sentence of its first reason."""
+    from auvgraph.graph.verdict import LEVELS
+
+    return [(k, level, LEVELS[level] + (f": {reasons[0]['message']}" if reasons else ""))
+            for k, level, reasons in nav.status_changes if k >= first]
 
 
 class LiveRecording:
@@ -260,8 +278,8 @@ class LiveRecording:
     Entities (NED, metres, timeline ``mission_time``): ``world`` RIGHT_HAND_Z_DOWN (static);
     ``world/live/position`` Points3D, one row per keyframe (the causal position);
     ``world/live/sigma`` Scalars, the horizontal 1-σ (m) where computed; ``world/live/status``
-    TextLog, the live verdict each time it changes (level INFO / WARN / ERROR for ok /
-    suspect / failed, the worst reason's sentence).
+    TextLog, the live verdict at the first keyframe and each time it changes (level INFO /
+    WARN / ERROR for ok / suspect / failed, with the sentence of its first reason).
     """
 
     LEVEL = {0: "INFO", 1: "WARN", 2: "ERROR"}
@@ -270,25 +288,21 @@ class LiveRecording:
         import rerun as rr
 
         self.rr, self.rec = rr, rec
-        self.status = -1
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
 
-    def log(self, nav, first: int, est=None) -> None:
+    def log(self, nav, first: int) -> None:
         import numpy as np
 
         rr, rec = self.rr, self.rec
+        changes = {k: (level, text) for k, level, text in status_changes(nav, first)}
         for k in range(first, nav.K):
             rec.set_time("mission_time", duration=float(nav._t_kf[k]))
             rec.log("world/live/position", rr.Points3D([nav.causal_p[k]]))
             sig = nav.causal_s[k, :2]
             if np.all(np.isfinite(sig)):
                 rec.log("world/live/sigma", rr.Scalars([float(np.hypot(*sig))]))
-            level = int(nav.status_level[k])
-            if level != self.status:
-                self.status = level
-                worst = [r for r in (est.reasons if est is not None and k == nav.K - 1 else [])
-                         if r.get("level") != "ok"]
-                text = ("ok", "suspect", "failed")[level] + (f": {worst[0]['message']}" if worst else "")
+            if k in changes:
+                level, text = changes[k]
                 rec.log("world/live/status", rr.TextLog(text, level=self.LEVEL[level]))
 
     def close(self) -> None:

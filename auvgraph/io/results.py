@@ -64,19 +64,23 @@ def write_result(
     *,
     recording: Callable[[Path], None] | None = None,
     overwrite: bool = False,
+    copies: dict[str, Path] | None = None,
 ) -> Path:
     """Write ``result`` to the directory ``out`` atomically.
 
     The files are written into a temporary directory beside ``out`` and renamed
     into place at the end; on any exception (including KeyboardInterrupt) the
     temporary directory is removed and ``out`` is untouched. ``recording``, if
-    given, is called with the path of ``recording.rrd`` to write. An existing
+    given, is called with the path of ``recording.rrd`` to write. ``copies`` maps a
+    file name to a file copied into the result byte for byte (``follow``'s live.csv
+    as it was written during the run, its status column included). An existing
     ``out`` is replaced only with ``overwrite=True``.
     """
     out = Path(out)
     _check_columns(result.trajectory, TRAJECTORY_COLUMNS, "trajectory")
     _check_columns(result.currents, CURRENT_COLUMNS, "currents")
-    for fname in result.extra_tables:
+    copies = dict(copies or {})
+    for fname in [*result.extra_tables, *copies]:
         if Path(fname).name != fname or fname in _RESERVED_FILES or not fname.endswith(".csv"):
             raise ValueError(f"extra table file name {fname!r} must be a plain new *.csv name")
     summary = {"format": RESULT_FORMAT, **{k: v for k, v in result.summary.items() if k != "format"}}
@@ -85,6 +89,8 @@ def write_result(
         (tmp / "currents.csv").write_text(format_csv(result.currents, CURRENT_COLUMNS), encoding="utf-8")
         for fname, table in result.extra_tables.items():
             (tmp / fname).write_text(format_csv(table), encoding="utf-8")
+        for fname, source in copies.items():
+            (tmp / fname).write_bytes(Path(source).read_bytes())
         if recording is not None:
             recording(tmp / "recording.rrd")
         (tmp / "summary.json").write_text(json.dumps(jsonable(summary), indent=2, sort_keys=False) + "\n", encoding="utf-8")

@@ -173,46 +173,45 @@ def run(args: argparse.Namespace) -> int:
     written = 0
     last_row = time.monotonic()
     order = {s: i for i, s in enumerate(INPUT_STREAMS)}
-    bar.__enter__()
-    try:
-        while True:
-            doc = _manifest(manifest_path) or doc
-            complete = bool((doc.get("log") or {}).get("complete", False))
-            for stream, fname in (doc.get("streams") or {}).items():
-                if stream in INPUT_STREAMS and stream not in tails:
-                    tails[stream] = _Tail(args.mission / fname, stream)
-            rows = []
-            for stream, tail in tails.items():
-                cols = STREAM_COLUMNS[stream]
-                for cells in tail.read(report):
-                    try:
-                        idx = [tail.header.index(c) for c in cols]
-                        vals = [float(cells[i]) for i in idx]
-                    except (ValueError, IndexError):
-                        tail.bad_lines += 1
-                        if tail.bad_lines <= 3:
-                            report(f"{tail.path.name}: a line that does not parse was skipped: {','.join(cells)[:80]!r}")
-                        continue
-                    rows.append((vals[0], order[stream], stream, vals[1:]))
-            rows.sort(key=lambda r: (r[0], r[1]))
-            for t, _, stream, vals in rows:
-                nav.push(stream, t, vals)
-            if rows:
-                last_row = time.monotonic()
+    with bar:   # (closed before the last lines are printed)
+        try:
+            while True:
+                doc = _manifest(manifest_path) or doc
+                complete = bool((doc.get("log") or {}).get("complete", False))
+                for stream, fname in (doc.get("streams") or {}).items():
+                    if stream in INPUT_STREAMS and stream not in tails:
+                        tails[stream] = _Tail(args.mission / fname, stream)
+                rows = []
+                for stream, tail in tails.items():
+                    cols = STREAM_COLUMNS[stream]
+                    for cells in tail.read(report):
+                        try:
+                            idx = [tail.header.index(c) for c in cols]
+                            vals = [float(cells[i]) for i in idx]
+                        except (ValueError, IndexError):
+                            tail.bad_lines += 1
+                            if tail.bad_lines <= 3:
+                                report(f"{tail.path.name}: a line that does not parse was skipped: {','.join(cells)[:80]!r}")
+                            continue
+                        rows.append((vals[0], order[stream], stream, vals[1:]))
+                rows.sort(key=lambda r: (r[0], r[1]))
+                for t, _, stream, vals in rows:
+                    nav.push(stream, t, vals)
+                if rows:
+                    last_row = time.monotonic()
+                written = _append_live(nav, live, written, viewer, report, bar)
+                idle = args.idle_timeout is not None and time.monotonic() - last_row > args.idle_timeout
+                if (complete and not rows) or stop["now"] or idle:
+                    break
+                time.sleep(args.poll)
+            result = nav.finish()
             written = _append_live(nav, live, written, viewer, report, bar)
-            idle = args.idle_timeout is not None and time.monotonic() - last_row > args.idle_timeout
-            if (complete and not rows) or stop["now"] or idle:
-                break
-            time.sleep(args.poll)
-        result = nav.finish()
-        written = _append_live(nav, live, written, viewer, report, bar)
-    finally:
-        bar.__exit__(None, None, None)
-        live.close()
-        if viewer is not None:
-            viewer.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+        finally:
+            live.close()
+            if viewer is not None:
+                viewer.close()
+            for s, h in old.items():
+                signal.signal(s, h)
     result.summary["mission"] = manifest.name
     result.summary["follow"] = {"restarts": {s: t.restarts for s, t in tails.items() if t.restarts},
                                 "bad_lines": {s: t.bad_lines for s, t in tails.items() if t.bad_lines},
@@ -268,7 +267,7 @@ def status_changes(nav, first: int) -> list[tuple[int, int, str]]:
     keyframes ``first`` on: the level, and the sentence of its first reason."""
     from auvgraph.graph.verdict import LEVELS
 
-    return [(k, level, LEVELS[level] + (f": {reasons[0]['message']}" if reasons else ""))
+    return [(k, level, LEVELS[level] + (f": {reasons[0]['message'].removeprefix('live: ')}" if reasons else ""))
             for k, level, reasons in nav.status_changes if k >= first]
 
 

@@ -182,7 +182,21 @@ def prepass_factors(problem: GraphProblem, k1: int, k0: int = 0) -> np.ndarray:
     return idx
 
 
-def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
+def boundary_priors(problem: GraphProblem) -> dict:
+    """The one-key priors of the long-lived variables (bias, layer state, T block, calibration),
+    by key: what a window that starts later keeps of them (:func:`prepass_problem`). One pass over
+    the graph's factor types, so the pre-pass makes it once for all its windows, not per window
+    (an 8 h day: 546 052 factors, eight windows)."""
+    priors = {}
+    for i in np.flatnonzero(np.isin(np.asarray(problem.factor_type), _BOUNDARY_PRIORS)).tolist():
+        f = problem.graph.at(i)
+        keys = f.keys()
+        if len(keys) == 1:
+            priors[int(keys[0])] = f
+    return priors
+
+
+def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None, priors: dict | None = None
                     ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The pre-pass sub-graph of keyframes ``k0``..``k1`` (:func:`prepass_factors`) and its
     initial values (the built ones).
@@ -193,7 +207,8 @@ def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
     keeps its own prior or, where it has none of its own (a bias or T block linked to
     the previous one), the first one's (the sensor's specification; T starting
     afresh). The window's initial positions are shifted to pass through its first
-    GPS fix (``mission``), as the built ones pass through the mission's first."""
+    GPS fix (``mission``), as the built ones pass through the mission's first.
+    ``priors``: :func:`boundary_priors` of ``problem`` (made here when not given)."""
     graph = gtsam.NonlinearFactorGraph()
     for i in prepass_factors(problem, k1, k0).tolist():
         graph.add(problem.graph.at(i))
@@ -201,13 +216,8 @@ def prepass_problem(problem: GraphProblem, k1: int, k0: int = 0, mission=None
     values = problem.initial.extract(used.tolist())   # the window's keys only (a copy of the day's is O(day))
     if k0 <= 0:
         return graph, values
-    types = np.asarray(problem.factor_type)
-    priors = {}
-    for i in np.flatnonzero(np.isin(types, _BOUNDARY_PRIORS)).tolist():
-        f = problem.graph.at(i)
-        keys = f.keys()
-        if len(keys) == 1:
-            priors[int(keys[0])] = f
+    if priors is None:
+        priors = boundary_priors(problem)
     first_bias = next((f for k, f in priors.items() if gtsam.Symbol(k).chr() == ord("b")), None)
     cfg = problem.config
     for key in used.tolist():
@@ -310,8 +320,9 @@ def false_lock_prepass(mission, problem: GraphProblem, checks: FaultChecks = Fau
     bounds = []
     solution = gtsam.Values()
     n_factors = iterations = 0
+    priors = boundary_priors(problem) if len(windows) > 1 else None
     for k0, k1 in windows:
-        graph, initial = prepass_problem(problem, k1, k0, mission)
+        graph, initial = prepass_problem(problem, k1, k0, mission, priors)
         # The prediction only has to be good to a fraction of its own sigma: a looser stop, and the
         # point where Cholesky stops checked by one more Cholesky elimination, not QR (whose tree the
         # main solve's sigmas need; here ~6x a Cholesky one, for marginals that agree to 5e-7 relative)

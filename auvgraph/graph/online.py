@@ -84,7 +84,6 @@ attitude, current-layer priors), which always determine the new variables.
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -125,7 +124,6 @@ class OnlineSolution:
     final_current: dict = field(default_factory=dict)  # layer state -> (3,) estimate
     incremental_position: np.ndarray | None = None  # (K,3) before the final relinearisation step
     rejected: list[dict] = field(default_factory=list)  # {"stream", "t0", "t1", "reason"} per left-out factor group
-    rss_mb: np.ndarray | None = None  # (K,) resident memory after update k (NaN where not sampled)
     adcp: str = "bins"
     handover_keyframes: list[int] = field(default_factory=list)  # fixed lag "handover": where it restarted
 
@@ -295,15 +293,6 @@ def _regroup_adcp(items: list, problem: GraphProblem) -> list:
         if it is not None:
             ping.append(it)
     return out
-
-
-def _rss_mb() -> float:
-    """Resident set size of this process (MiB), from /proc/self/statm; NaN elsewhere."""
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
-    except (OSError, ValueError, IndexError):
-        return float("nan")
 
 
 class _Smoother:
@@ -835,7 +824,7 @@ class OnlineStep:
 def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every: int = 1,
                  final_iterations: int = 5, relinearize_threshold: float | dict | None = None,
                  final_relinearize: bool = True, adcp: str | None = None, relinearize_skip: int = 1,
-                 memory_every: int = 0, wildfire_threshold: float | None = None,
+                 wildfire_threshold: float | None = None,
                  fixed_lag_engine: str = "handover", handover_period_s: float = 120.0,
                  relinearize: bool = True, root_layers_s: float = ROOT_LAYERS_S,
                  partial_check: bool = True, reweigh_passes: int = REWEIGH_PASSES) -> OnlineSolution:
@@ -871,8 +860,6 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     The fixed lag accepts "bins" only: GTSAM 4.3.0's IncrementalFixedLagSmoother
     throws "Asking to remove variables from the variable index that are not
     unused" when it marginalises a chain of current states (bluewater-1h, ~200 s).
-    ``memory_every``: sample the resident memory every that many keyframes (0:
-    never), outside the timed latency.
 
     Fixed lag (``lag_s``): ``fixed_lag_engine`` "handover" (default) runs a plain
     iSAM2 and, every ``handover_period_s``, restarts it on the last ``lag_s``
@@ -919,7 +906,6 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
     final_p = np.full((K, 3), np.nan)
     final_v = np.full((K, 3), np.nan)
     latency = np.zeros(K)
-    rss = np.full(K, np.nan) if memory_every else None
     prev_nav: gtsam.NavState | None = None
     prev_bias = gtsam.imuBias.ConstantBias()
     current_guess: dict[int, np.ndarray] = {}
@@ -955,8 +941,6 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
                 final_v[oldest_kept] = est.calculateEstimateVector(V(oldest_kept))
                 oldest_kept += 1
         latency[k] = 1e3 * (time.perf_counter() - start)
-        if memory_every and k % memory_every == 0:
-            rss[k] = _rss_mb()
     rejected, dropped, handover_at, last_touch = step.rejected, step.dropped, step.handover_at, step.last_touch
 
     extra = 0
@@ -994,7 +978,7 @@ def solve_online(problem: GraphProblem, lag_s: float | None = None, sigma_every:
                           final_values=values, final_position=final_p, final_velocity=final_v,
                           latency_ms=latency, dropped_factors=dropped, lag_s=lag_s,
                           extra_updates=extra, final_current=currents, incremental_position=incremental_p,
-                          rejected=rejected, rss_mb=rss, adcp=adcp, handover_keyframes=handover_at)
+                          rejected=rejected, adcp=adcp, handover_keyframes=handover_at)
 
 
 def _record_left(smoother: _Smoother, oldest_kept: int, k_end: int, final_p: np.ndarray,

@@ -264,10 +264,13 @@ def _append_live(nav, live, written: int, viewer, report=None, bar=None) -> int:
 
 def status_changes(nav, first: int) -> list[tuple[int, int, str]]:
     """(keyframe, level, text) of the live verdict's changes (:attr:`Navigator.status_changes`) at
-    keyframes ``first`` on: the level, and the sentence of its first reason."""
-    from auvgraph.graph.verdict import LEVELS
+    keyframes ``first`` on; the text is the verdict's :func:`~auvgraph.graph.verdict.headline`
+    (without the navigator's "live: " before each sentence)."""
+    from auvgraph.graph.verdict import LEVELS, headline
 
-    return [(k, level, LEVELS[level] + (f": {reasons[0]['message'].removeprefix('live: ')}" if reasons else ""))
+    return [(k, level, headline({"status": LEVELS[level],
+                                 "reasons": [{**r, "message": r["message"].removeprefix("live: ")} for r in reasons]},
+                                more_in=None))
             for k, level, reasons in nav.status_changes if k >= first]
 
 
@@ -278,7 +281,7 @@ class LiveRecording:
     ``world/live/position`` Points3D, one row per keyframe (the causal position);
     ``world/live/sigma`` Scalars, the horizontal 1-σ (m) where computed; ``world/live/status``
     TextLog, the live verdict at the first keyframe and each time it changes (level INFO /
-    WARN / ERROR for ok / suspect / failed, with the sentence of its first reason).
+    WARN / ERROR for ok / suspect / failed, with its headline: the first reason's sentence).
     """
 
     LEVEL = {0: "INFO", 1: "WARN", 2: "ERROR"}

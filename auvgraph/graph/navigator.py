@@ -234,7 +234,7 @@ class Navigator:
         self.latency_ms = np.empty(cap)     # wall time of each keyframe's commit
         self.status_level = np.zeros(cap, dtype=np.int8)   # the live verdict at each keyframe (index in verdict.LEVELS)
         self.health_reasons: list[dict] = []         # its reasons at the newest keyframe
-        # (keyframe, level, reasons at that level) at the first keyframe and wherever the level changes
+        # (keyframe, level, its reasons) at the first keyframe and wherever the level changes
         self.status_changes: list[tuple[int, int, list[dict]]] = []
         self._speed_hist = np.zeros(SPEED_BINS, dtype=np.int64)   # valid DVL / water-track speeds received
         self._gps_speed = 0.0               # the fastest surface GPS run so far (verdict.gps_run_speed's rule)
@@ -1188,7 +1188,7 @@ class Navigator:
         level = levels.index(status_of(self.health_reasons))
         self.status_level[k] = level
         if k == 0 or level != self.status_level[k - 1]:
-            self.status_changes.append((k, level, [r for r in self.health_reasons if r.get("level") == levels[level]]))
+            self.status_changes.append((k, level, list(self.health_reasons)))
 
     def _record_left(self, k: int) -> None:
         sm = self.smoother

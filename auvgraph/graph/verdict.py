@@ -193,14 +193,16 @@ def apply(summary: dict, reasons: list[dict]) -> dict:
     return summary
 
 
-def headline(summary: dict) -> str:
-    """One line: the status and the worst reason's sentence (for stderr and evaluate)."""
+def headline(summary: dict, more_in: str | None = "summary.json") -> str:
+    """One line: the status and the worst reason's sentence (for stderr and evaluate); the
+    count of the other reasons at that level, and where they are (``more_in``, or nowhere)."""
     status = summary.get("status", "ok")
     worst = [r for r in summary.get("reasons", []) if r.get("level") == status]
     if not worst:
         return status
     more = len(worst) - 1
-    return f"{status}: {worst[0]['message']}" + (f" (+{more} more in summary.json)" if more else "")
+    where = f" in {more_in}" if more_in else ""
+    return f"{status}: {worst[0]['message']}" + (f" (+{more} more{where})" if more else "")
 
 
 # --- the mission's envelope --------------------------------------------------------------------

@@ -513,16 +513,28 @@ ONLINE = [
     md("""
     ## The rows, and what each keyframe adds
 
-    `run_mission` pushes every row of the mission through a navigator in time order and
-    returns the navigator and its `finish()` result. Each factor the navigator made carries
-    the keyframe at which its rows were there (`nav.book.steps`). Below: how many factors of
-    each kind iSAM2 has received by each keyframe (a flat line: none of that kind arrives).
+    The mission's rows are pushed into a navigator one at a time, in a logger's order
+    (`mission_rows`), as `run_mission` does; on the way, `estimate()` is kept at three
+    moments (the profile section below plots them). `finish()` then gives the smoothed
+    result. Each factor the navigator made carries the keyframe at which its rows were
+    there (`nav.book.steps`). Below: how many factors of each kind iSAM2 has received by
+    each keyframe (a flat line: none of that kind arrives).
     """),
     code("""
     model = gavia_baseline()
     online_options = SmoothOptions(online=True)
+    nav = Navigator(model, GraphConfig.from_mission(mission, online_options, model),
+                    manifest=mission.manifest, options=online_options)
+    rows = list(mission_rows(mission))
+    moments = list(np.quantile([t for t, _, _ in rows], [0.4, 0.7, 0.95]))
+    snapshots = []   # the navigator's estimate at those moments
     start = time.perf_counter()
-    nav, online = run_mission(mission, model, online_options)
+    for t, name, values in rows:
+        if moments and t >= moments[0]:
+            moments.pop(0)
+            snapshots.append(nav.estimate())
+        nav.push(name, t, values)
+    online = nav.finish(mission)
     online_s = time.perf_counter() - start
     causal = online.extra_tables["causal.csv"]
     kinds = np.asarray(nav.book.types)
@@ -653,20 +665,10 @@ ONLINE = [
     vehicle would (`push`), and `estimate()` gives at any moment the position, velocity,
     the current at the vehicle's layer and the profile so far: each layer state of the
     current layer epoch (a new one every `layer_epoch_max_s`, 120 s) with its 1-σ. Below,
-    the north current of that profile at three moments, with its ±2σ band.
+    the north current of that profile at the three moments kept during the run above, with
+    its ±2σ band.
     """),
     code("""
-    nav = Navigator(model, GraphConfig.from_mission(mission, online_options, model),
-                    manifest=mission.manifest, options=online_options)
-    rows = list(mission_rows(mission))
-    moments = list(np.quantile([t for t, _, _ in rows], [0.4, 0.7, 0.95]))
-    snapshots = []
-    for t, name, values in rows:
-        if moments and t >= moments[0]:
-            moments.pop(0)
-            snapshots.append(nav.estimate())
-        nav.push(name, t, values)
-
     fig, ax = plt.subplots(figsize=(5, 5))
     for i, est in enumerate(snapshots):
         if est is None or not est.profile:   # before the first keyframe, or out of every layer

@@ -320,7 +320,7 @@ def false_lock_prepass(mission, problem: GraphProblem, checks: FaultChecks = Fau
     bounds = []
     solution = gtsam.Values()
     n_factors = iterations = 0
-    priors = boundary_priors(problem) if len(windows) > 1 else None
+    priors = boundary_priors(problem) if any(k0 > 0 for k0, _ in windows) else None   # (only those need it)
     for k0, k1 in windows:
         graph, initial = prepass_problem(problem, k1, k0, mission, priors)
         # The prediction only has to be good to a fraction of its own sigma: a looser stop, and the

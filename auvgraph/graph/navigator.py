@@ -1171,13 +1171,16 @@ class Navigator:
             cov = cov + cov_t
         return c + t, cov
 
-    def _layer_current(self, key: int, b: int, common: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _layer_current(self, key: int, b: int, common: tuple | None = None,
+                       with_cov: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The current of layer state ``key`` with T(b) (:meth:`_plus_common`) and its covariance
-        (NaN where the smoother cannot give the marginal)."""
-        try:
-            cov = np.asarray(self.smoother.engine.marginalCovariance(key))
-        except RuntimeError:
-            cov = np.full((3, 3), np.nan)
+        (NaN where the smoother cannot give the marginal; None unless ``with_cov``)."""
+        cov = None
+        if with_cov:
+            try:
+                cov = np.asarray(self.smoother.engine.marginalCovariance(key))
+            except RuntimeError:
+                cov = np.full((3, 3), np.nan)
         return self._plus_common(self.smoother.engine.calculateEstimateVector(key), cov, b, common)
 
     def _judge_health(self, k: int, t_k: float) -> None:
@@ -1223,10 +1226,8 @@ class Navigator:
             key = C(best[j])
             i = pos[j]
             b = int(self._common[(self.layers.step[i] + self.layers.last_use(i)) // 2])  # T mid-use
-            if engine.valueExists(key) and sigmas:
-                c, cov = self._layer_current(key, b)
-            elif engine.valueExists(key):
-                c, cov = self._plus_common(engine.calculateEstimateVector(key), None, b)
+            if engine.valueExists(key):
+                c, cov = self._layer_current(key, b, with_cov=sigmas)
             elif key in self.left_currents:
                 c, cov = self.left_currents[key]
                 c, cov = self._plus_common(c, cov if sigmas else None, b)

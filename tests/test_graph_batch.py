@@ -142,6 +142,50 @@ def test_one_pass_marginals_equal_the_bayes_tree_per_key(solved):
         assert np.allclose(cov[key], ref, rtol=1e-6, atol=1e-9 * np.abs(ref).max())
 
 
+def _cliques(tree, keys):
+    """Each clique's conditional once, by its first frontal key."""
+    out = {}
+    for key in keys:
+        cond = tree[key].conditional()
+        out.setdefault(int(cond.firstFrontalKey()), cond)
+    return out
+
+
+def test_the_qr_tree_keeps_gtsam_s_conditionals_in_their_own_rows(solved):
+    """qr_tree copies each clique's conditional out of GTSAM's stacked matrix: the same R, S and d
+    in every clique, so the same step and marginals as GTSAM's EliminateQR on the same ordering."""
+    problem, gn, _ = solved
+    linear = problem.graph.linearize(gn.values)
+    ordering = problem.graph.orderingCOLAMD()
+    ours = batch_solver.qr_tree(linear, ordering)
+    gtsams = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+    keys = list(gn.values.keys())
+    a, b = _cliques(ours, keys), _cliques(gtsams, keys)
+    assert a.keys() == b.keys() and len(a) > 10
+    for first, cond in a.items():
+        ref = b[first]
+        assert list(cond.keys()) == list(ref.keys()) and cond.R().shape == ref.R().shape
+        assert np.array_equal(cond.augmentedJacobian(), ref.augmentedJacobian())
+    assert np.array_equal(ours.optimize().vector(), gtsams.optimize().vector())
+    key = X(problem.n_keyframes - 1)
+    assert np.array_equal(ours.marginalCovariance(key), gtsams.marginalCovariance(key))
+
+
+def test_the_qr_tree_keeps_a_constrained_conditional_as_gtsam_made_it():
+    """A hard constraint (σ = 0) gives a conditional with a constrained noise model, which the copy
+    into unit-weighted rows would lose: qr_tree keeps GTSAM's own."""
+    linear = gtsam.GaussianFactorGraph()
+    linear.add(gtsam.JacobianFactor(1, np.eye(2), np.array([1.0, 2.0]), gtsam.noiseModel.Constrained.All(2)))
+    linear.add(gtsam.JacobianFactor(1, -np.eye(2), 2, np.eye(2), np.array([0.5, -0.5]),
+                                    gtsam.noiseModel.Isotropic.Sigma(2, 0.1)))
+    tree = batch_solver.qr_tree(linear)
+    delta = tree.optimize()
+    assert np.allclose(delta.at(1), [1.0, 2.0]) and np.allclose(delta.at(2), [1.5, 1.5])
+    # the constrained variable has no variance (unit-weighted rows would give it 1)
+    assert np.allclose(tree.marginalCovariance(1), 0.0, atol=1e-12)
+    assert np.allclose(tree.marginalCovariance(2), 0.01 * np.eye(2))
+
+
 def test_covariances_from_the_solver_tree_match_a_fresh_linearisation(solved):
     """The kept tree is linearised one (sub-2 cm) step before the returned values."""
     problem, gn, _ = solved

@@ -221,10 +221,44 @@ def _colamd(linear: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
 
 
 def qr_tree(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering | None = None) -> gtsam.GaussianBayesTree:
-    """Multifrontal QR elimination (COLAMD unless ``ordering`` is given)."""
+    """Multifrontal QR elimination (COLAMD unless ``ordering`` is given), each clique's conditional
+    kept in its own rows only.
+
+    GTSAM's ``EliminateQR`` stacks every factor of a clique into one matrix, triangularises it and
+    hands the conditional a copy of the whole stack, of which it uses the frontal rows. The tree
+    then holds about ten times what its conditionals are (bluewater-1h: 0.47 GB resident for
+    0.038 GB of R, S and d). :func:`_compact_qr` copies each conditional's rows into one of their
+    own size as it is made, so the stack is freed with the clique's marginal: 0.07 GB, the same
+    elimination time (1.64 s against 1.66 s), and the same step and marginals to the bit."""
+    eliminate = _compact_qr(_key_dims(linear))
     if ordering is None:
-        return linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, gtsam.EliminateQR)
-    return linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+        return linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, eliminate)
+    return linear.eliminateMultifrontal(ordering, eliminate)
+
+
+def _key_dims(linear: gtsam.GaussianFactorGraph) -> dict[int, int]:
+    """The dimension of every variable of a linear graph."""
+    gradient = linear.gradientAtZero()
+    return {int(k): int(gradient.dim(k)) for k in linear.keyVector()}
+
+
+def _compact_qr(dims: dict[int, int]):
+    """GTSAM's QR elimination of one clique, its conditional copied into a block matrix of its own rows
+    (see :func:`qr_tree`). A conditional whose noise model is not the unit one (a constrained
+    factor) is kept as GTSAM made it."""
+    unit = gtsam.noiseModel.Unit
+
+    def eliminate(factors: gtsam.GaussianFactorGraph, keys: gtsam.Ordering):
+        conditional, marginal = gtsam.EliminateQR(factors, keys)
+        model = conditional.get_model()
+        if model is not None and not isinstance(model, unit):
+            return conditional, marginal
+        frontal_and_separator = conditional.keys()
+        block = gtsam.VerticalBlockMatrix([dims[k] for k in frontal_and_separator],
+                                          conditional.augmentedJacobian(), True)
+        return gtsam.GaussianConditional(frontal_and_separator, keys.size(), block), marginal
+
+    return eliminate
 
 
 def cholesky_tree(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering) -> gtsam.GaussianBayesTree | None:

@@ -229,7 +229,9 @@ def qr_tree(linear: gtsam.GaussianFactorGraph, ordering: gtsam.Ordering | None =
     then holds about ten times what its conditionals are (bluewater-1h: 0.47 GB resident for
     0.038 GB of R, S and d). :func:`_compact_qr` copies each conditional's rows into one of their
     own size as it is made, so the stack is freed with the clique's marginal: 0.07 GB, the same
-    elimination time (1.64 s against 1.66 s), and the same step and marginals to the bit."""
+    step and marginals to the bit, about 5 % more CPU where the memory is already mapped (the Python
+    call per clique), and much less time on a long day, whose tree would need new pages (the 8 h
+    survey's QR check: 33.7 -> 16.7 s, docs/performance.md)."""
     eliminate = _compact_qr(_key_dims(linear))
     if ordering is None:
         return linear.eliminateMultifrontal(gtsam.Ordering.OrderingType.COLAMD, eliminate)

@@ -127,6 +127,28 @@ def test_follow_reports_each_change_of_the_live_status_when_it_happens(tmp_path,
     assert any("live status suspect" in note for note in summary["follow"]["notes"])
 
 
+def test_follow_says_when_its_memory_grows_with_the_log(tmp_path, capsys):
+    """Without --fixed-lag the navigator keeps every keyframe: follow says so at the start (stderr and
+    summary.follow.notes); with --fixed-lag it does not."""
+    import json
+    import shutil
+
+    from auvgraph.cli.follow import FULL_ISAM2_NOTE
+
+    mission = tmp_path / "m1"
+    shutil.copytree(MISSION, mission)
+    manifest = json.loads((mission / "mission.json").read_text())
+    manifest["log"] = {"complete": True}
+    (mission / "mission.json").write_text(json.dumps(manifest))
+    for name, extra in (("full", []), ("lag", ["--fixed-lag", "10"])):
+        assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / name), "--poll", "0.05",
+                     "--wait", "5", *extra]) == 0
+        err = capsys.readouterr().err
+        notes = json.loads((tmp_path / name / "summary.json").read_text())["follow"]["notes"]
+        said = "memory grows with the log" in err
+        assert said == (name == "full") and (FULL_ISAM2_NOTE in notes) == (name == "full")
+
+
 def _free_port() -> int:
     import socket
 

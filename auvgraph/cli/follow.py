@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="result directory (live.csv during the run)")
     p.add_argument("--model", type=Path, default=None, help="model JSON; default: the Gavia baseline")
     p.add_argument("--fixed-lag", type=float, default=None, metavar="SECONDS",
-                   help="bounded-memory fixed-lag navigator of this window")
+                   help="bounded-memory fixed-lag navigator of this window (default: the full iSAM2, "
+                        "whose memory grows with the log)")
     p.add_argument("--poll", type=float, default=0.1, help="seconds between reads (default 0.1)")
     p.add_argument("--idle-timeout", type=float, default=None, metavar="SECONDS",
                    help="finish after this long without a new row (default: wait for the log to complete)")
@@ -65,6 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 RERUN_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_COLUMNS = ("t", "north", "east", "down", "vn", "ve", "vd", "sigma_north", "sigma_east", "sigma_down",
                 "cn", "ce", "status")
+#: Said at the start of a run without ``--fixed-lag`` (docs/online.md, "Which mode onboard").
+FULL_ISAM2_NOTE = ("full iSAM2: every keyframe is kept, so memory grows with the log (bluewater-1h: 1.6 GB "
+                   "at the end of its hour); --fixed-lag 30 keeps it flat")
 
 
 class _Tail:
@@ -156,6 +160,9 @@ def run(args: argparse.Namespace) -> int:
     def report(msg: str) -> None:
         notes.append(msg)
         bar.note(f"auvgraph follow: {msg}")
+
+    if args.fixed_lag is None:
+        report(FULL_ISAM2_NOTE)
 
     stop = {"now": False}
 

@@ -67,8 +67,8 @@ RERUN_URL = "rerun+http://127.0.0.1:9876/proxy"
 LIVE_COLUMNS = ("t", "north", "east", "down", "vn", "ve", "vd", "sigma_north", "sigma_east", "sigma_down",
                 "cn", "ce", "status")
 #: Said at the start of a run without ``--fixed-lag`` (docs/online.md, "Which mode onboard").
-FULL_ISAM2_NOTE = ("full iSAM2: every keyframe is kept, so memory grows with the log (bluewater-1h: 1.6 GB "
-                   "at the end of its hour); --fixed-lag 30 keeps it flat")
+FULL_ISAM2_NOTE = ("full iSAM2: every keyframe is kept, so memory grows with the log (docs/online.md, "
+                   "\"Which mode onboard\"); --fixed-lag 30 keeps it flat")
 
 
 class _Tail:

@@ -9,10 +9,22 @@ that need consistent truth should use the simulator.
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+
+def pytest_configure(config):
+    """Ctrl-C reaches the children the tests interrupt, however the suite was started.
+
+    A shell starts a background job with SIGINT ignored, and an ignored signal stays ignored
+    across exec: the tests that send SIGINT to a child (an interrupted ``smooth``, the Rerun
+    server) then waited out their timeouts. With a handler in this process instead, each child
+    starts with SIGINT at its default, as under a terminal."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 TINY_MISSION_STREAMS = (
     "imu", "attitude", "controls", "depth", "gps", "dvl",

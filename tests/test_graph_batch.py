@@ -151,7 +151,7 @@ def _cliques(tree, keys):
     return out
 
 
-def test_the_qr_tree_keeps_gtsam_s_conditionals_in_their_own_rows(solved):
+def test_the_qr_tree_has_gtsam_s_conditionals_step_and_marginals(solved):
     """qr_tree copies each clique's conditional out of GTSAM's stacked matrix: the same R, S and d
     in every clique, so the same step and marginals as GTSAM's EliminateQR on the same ordering."""
     problem, gn, _ = solved
@@ -169,6 +169,23 @@ def test_the_qr_tree_keeps_gtsam_s_conditionals_in_their_own_rows(solved):
     assert np.array_equal(ours.optimize().vector(), gtsams.optimize().vector())
     key = X(problem.n_keyframes - 1)
     assert np.array_equal(ours.marginalCovariance(key), gtsams.marginalCovariance(key))
+
+
+def test_the_qr_tree_keeps_only_each_conditional_s_own_rows():
+    """A clique stacked from 40 three-row factors: GTSAM's conditional carries the whole 120-row
+    stack (it shows in its serialised size), the one qr_tree keeps only its 6 rows."""
+    rng = np.random.default_rng(0)
+    linear = gtsam.GaussianFactorGraph()
+    for _ in range(40):
+        linear.add(gtsam.JacobianFactor(1, rng.normal(size=(3, 3)), 2, rng.normal(size=(3, 3)), rng.normal(size=3),
+                                        gtsam.noiseModel.Unit.Create(3)))
+    ordering = gtsam.Ordering()
+    for key in (1, 2):
+        ordering.push_back(key)
+    ours = batch_solver.qr_tree(linear, ordering)[1].conditional()
+    gtsams = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)[1].conditional()
+    assert np.array_equal(ours.augmentedJacobian(), gtsams.augmentedJacobian())
+    assert 5 * len(ours.serialize()) < len(gtsams.serialize())
 
 
 def test_the_qr_tree_keeps_a_constrained_conditional_as_gtsam_made_it():

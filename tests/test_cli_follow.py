@@ -29,6 +29,19 @@ def _csv(path: Path, cols: int | None = None) -> np.ndarray:
     return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, usecols=None if cols is None else range(cols))
 
 
+def _complete_log(tmp_path: Path) -> Path:
+    """A copy of tamar-m1 whose manifest marks the log complete (follow reads it all, then finishes)."""
+    import json
+    import shutil
+
+    mission = tmp_path / "m1"
+    shutil.copytree(MISSION, mission)
+    manifest = json.loads((mission / "mission.json").read_text())
+    manifest["log"] = {"complete": True}
+    (mission / "mission.json").write_text(json.dumps(manifest))
+    return mission
+
+
 def test_replay_while_follow_runs_gives_the_online_solution(tmp_path):
     live_dir, result = tmp_path / "live", tmp_path / "followed"
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
@@ -76,15 +89,10 @@ def test_replay_refuses_a_bad_speed(tmp_path, capsys):
 def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monkeypatch, capsys):
     """A failed verdict is never an exit 0: follow keeps the result (and live.csv) but says so."""
     import json
-    import shutil
 
     from auvgraph.graph.navigator import Navigator
 
-    mission = tmp_path / "m1"
-    shutil.copytree(MISSION, mission)
-    manifest = json.loads((mission / "mission.json").read_text())
-    manifest["log"] = {"complete": True}
-    (mission / "mission.json").write_text(json.dumps(manifest))
+    mission = _complete_log(tmp_path)
     real = Navigator.finish
 
     def failing(self, *args, **kwargs):
@@ -105,15 +113,10 @@ def test_follow_reports_each_change_of_the_live_status_when_it_happens(tmp_path,
     """The RPM log stops half-way: the keyframe whose live verdict turns suspect is announced on
     stderr with the reason, at the time live.csv's status column changes."""
     import json
-    import shutil
 
-    mission = tmp_path / "m1"
-    shutil.copytree(MISSION, mission)
+    mission = _complete_log(tmp_path)
     lines = (mission / "controls.csv").read_text().splitlines(keepends=True)
     (mission / "controls.csv").write_text("".join(lines[: len(lines) // 2]))
-    manifest = json.loads((mission / "mission.json").read_text())
-    manifest["log"] = {"complete": True}
-    (mission / "mission.json").write_text(json.dumps(manifest))
     assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / "r"), "--poll", "0.05",
                  "--wait", "5"]) == 0
     err = capsys.readouterr().err
@@ -131,15 +134,10 @@ def test_follow_says_when_its_memory_grows_with_the_log(tmp_path, capsys):
     """Without --fixed-lag the navigator keeps every keyframe: follow says so at the start (stderr and
     summary.follow.notes); with --fixed-lag it does not."""
     import json
-    import shutil
 
     from auvgraph.cli.follow import FULL_ISAM2_NOTE
 
-    mission = tmp_path / "m1"
-    shutil.copytree(MISSION, mission)
-    manifest = json.loads((mission / "mission.json").read_text())
-    manifest["log"] = {"complete": True}
-    (mission / "mission.json").write_text(json.dumps(manifest))
+    mission = _complete_log(tmp_path)
     for name, extra in (("full", []), ("lag", ["--fixed-lag", "10"])):
         assert main(["--quiet", "follow", str(mission), "--out", str(tmp_path / name), "--poll", "0.05",
                      "--wait", "5", *extra]) == 0
@@ -161,17 +159,11 @@ def _free_port() -> int:
 def test_follow_streams_the_live_estimate_to_a_rerun_viewer(tmp_path):
     """``--rerun`` to a local Rerun server (``rerun --save``: it listens as a viewer does and writes
     what it receives): one position per keyframe, equal to live.csv's (float32), and the status."""
-    import json
-    import shutil
     import signal
 
     from rerun.chunk import RrdReader
 
-    mission = tmp_path / "m1"
-    shutil.copytree(MISSION, mission)
-    manifest = json.loads((mission / "mission.json").read_text())
-    manifest["log"] = {"complete": True}
-    (mission / "mission.json").write_text(json.dumps(manifest))
+    mission = _complete_log(tmp_path)
     port, received = _free_port(), tmp_path / "received.rrd"
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
     rerun = Path(sys.executable).with_name("rerun")

@@ -194,9 +194,14 @@ class LayerStates:
 
     Per epoch (:func:`layer_epoch_step`) the states cover every layer between the
     shallowest and the deepest used so far (a fast descent does not skip layers);
-    a layer's state appears at the first keyframe whose range reaches it. Feeding
-    the keyframes in order gives the batch and the navigator the same states, steps
-    and factors: :meth:`add` returns the new states, :meth:`emit_new` their prior,
+    a layer's state appears at the first keyframe whose range reaches it. A new
+    epoch's first keyframe also makes the states of every layer used in the last
+    ``layer_epoch_carry_s`` (``GraphConfig``), so that the ADCP heads' first pings of
+    the epoch find their layers' states made: the epoch's new states and their time
+    walks then enter one update, not one per head (for an onboard smoother each is a
+    reordering of the Bayes tree's root; docs/online.md, "What sets the p99").
+    Feeding the keyframes in order gives the batch and the navigator the same states,
+    steps and factors: :meth:`add` returns the new states, :meth:`emit_new` their prior,
     smoothness and time-walk factors.
     """
 
@@ -211,11 +216,17 @@ class LayerStates:
         self.range: dict[int, tuple[int, int]] = {}  # epoch -> (min, max) layer so far
         self.latest_of_layer: dict[int, int] = {}    # layer -> position of its newest state
         self.opens_epoch: set[int] = set()            # positions of the first state of each epoch
+        self.used_at: dict[int, float] = {}           # layer -> time of the last keyframe that used it
 
-    def add(self, k: int, epoch: int, own_layer: int, other_layers=()) -> list[int]:
-        """Layers used at keyframe k (its own first, then the ADCP ones): positions of new states."""
+    def add(self, k: int, t: float, epoch: int, own_layer: int, other_layers=()) -> list[int]:
+        """Layers used at keyframe k, at time t (its own first, then the ADCP ones): positions of
+        the new states (with a new epoch's carried layers, see the class docstring)."""
         new = []
-        for j in [int(own_layer), *[int(x) for x in other_layers]]:
+        wanted = [int(own_layer), *[int(x) for x in other_layers]]
+        if epoch not in self.range:
+            carry = self.config.layer_epoch_carry_s
+            wanted += sorted(j for j, tj in self.used_at.items() if tj >= t - carry and j not in wanted)
+        for j in wanted:
             lo, hi = self.range.get(epoch, (j, j))
             if epoch not in self.range:
                 span = [j]
@@ -233,6 +244,7 @@ class LayerStates:
                 self.step.append(int(k))
         for j in [int(own_layer), *[int(x) for x in other_layers]]:
             self.last_direct[self.state_of[(int(epoch), j)]] = int(k)
+            self.used_at[j] = float(t)
         return new
 
     def last_use(self, i: int) -> int:
@@ -595,7 +607,7 @@ def build_graph(mission, model, config: GraphConfig, *,
             for k, j in zip(adcp_groups["k"][order].tolist(), adcp_groups["layer"][order].tolist()):
                 extra_at.setdefault(k, []).append(j)
         for k in range(K):
-            layers.add(k, int(epoch_kf[k]), int(layer_kf[k]), extra_at.get(k, ()))
+            layers.add(k, float(t_kf[k]), int(epoch_kf[k]), int(layer_kf[k]), extra_at.get(k, ()))
         layout.layer_state_kf[:] = [layers.state_of[(int(e), int(j))] for e, j in zip(epoch_kf, layer_kf)]
     layout.state_of = layers.state_of
 

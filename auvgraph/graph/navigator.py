@@ -563,10 +563,10 @@ class Navigator:
             if grp is not None and k > 0 and np.any(grp["k"] < k):
                 # pings nearest the previous keyframe: their layers belong to its epoch and step (as in batch)
                 prev = grp["k"] < k
-                new += self.layers.add(k - 1, int(self._epoch[k - 1]), int(self._layer[k - 1]),
+                new += self.layers.add(k - 1, float(self._t_kf[k - 1]), int(self._epoch[k - 1]), int(self._layer[k - 1]),
                                        grp["layer"][prev].tolist())
             extra = grp["layer"][grp["k"] == k].tolist() if grp is not None else []
-            new += self.layers.add(k, epoch, layer, extra)
+            new += self.layers.add(k, t_k, epoch, layer, extra)
             self._state[k] = self.layers.state_of[(epoch, layer)]
             c_surf = self._surface_current(t_k) if new else np.zeros(2)
             self.layers.emit_new(self.book, self._t_kf[:self.K], new, lambda step: c_surf)

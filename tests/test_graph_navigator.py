@@ -391,10 +391,10 @@ def test_the_navigators_few_attitude_rotations_equal_the_vectorised_slerp():
 
 
 def test_the_fixed_lag_restarts_after_each_layer_epoch(descent, monkeypatch):
-    """Layer epochs every 15 s (5 s lag, a handover period of 10 s): the window restarts
-    ``EPOCH_HOLD_S`` after each change instead of at the period, and the estimates stay those of
-    the periodic handovers up to the marginal's linearisation point (≤ 2 cm here), with every
-    layer of currents.csv within 3 σ of the truth."""
+    """Layer epochs every 15 s (5 s lag, a handover period of 10 s): the window restarts at the
+    keyframe that opens each epoch (before its update), besides the period's own handovers,
+    and the estimates stay those of the periodic handovers alone up to the marginal's
+    linearisation point (≤ 2 cm here), with every layer of currents.csv within 3 σ of the truth."""
     import dataclasses
 
     from auvgraph.graph import navigator, online
@@ -419,13 +419,14 @@ def test_the_fixed_lag_restarts_after_each_layer_epoch(descent, monkeypatch):
     changes = t_kf[1:][np.diff(nav._epoch[:nav.K]) > 0]
     restarts = t_kf[np.asarray(nav.step.handover_at)]
     assert len(changes) >= 3
-    # a restart a hold after each change (within a keyframe; the first change, 15 s in, also
-    # meets the period's own handover), none in between: the period waits for it
-    for c in changes[changes + online.EPOCH_HOLD_S <= t_kf[-1]]:   # the mission may end first
-        assert np.any(np.abs(restarts - c - online.EPOCH_HOLD_S) <= 0.5 + 1e-9)
-    assert len(restarts) <= len(changes) + 1
+    # a restart at each change (every window then spans at least lag + period / 2 = 10 s)
+    for c in changes:
+        assert np.any(np.abs(restarts - c) <= 1e-9)
     periodic = t_kf[np.asarray(runs[False][0].step.handover_at)]
     assert not np.array_equal(restarts, periodic)
+    # and the period's own: every window between restarts spans at most lag + period
+    window_starts = np.r_[t_kf[0], restarts[:-1] - 5.0]
+    assert np.all(restarts - window_starts <= 5.0 + 10.0 + 0.5 + 1e-9)
     causal = {r: np.asarray(runs[r][0].causal_p[:nav.K]) for r in runs}
     assert np.max(np.abs(causal[True] - causal[False])) < 0.02
     cur = result.currents

@@ -132,7 +132,7 @@ def _run_window(epoch_restart: bool, K: int = 200, lag_s: float = 10.0, period_s
         graph, values = _keyframe(k, made, rng)
         stamps = {key: k * DT for key in graph.keyVector()}
         touch.update(stamps)
-        if smoother.due(k * DT):
+        if smoother.due(k * DT, graph):
             smoother.handover(k * DT, touch)
             handovers.append(k)
         smoother.update(graph, values, stamps)
@@ -140,15 +140,15 @@ def _run_window(epoch_restart: bool, K: int = 200, lag_s: float = 10.0, period_s
     return handovers, np.array(estimates)
 
 
-def test_the_fixed_lag_restarts_a_ping_cycle_after_an_epoch_change(runs):
+def test_the_fixed_lag_restarts_at_an_epoch_change(runs):
     """Epochs change at 30, 60 and 90 s (keyframes 60, 120, 180); with ``epoch_restart`` the
-    window restarts ``hold_s`` (6 s) later, at keyframes 72, 132 and 192, instead of every
-    lag + period = 50 s (keyframes 100 and 180). Either way each causal estimate is the full
-    smoother's (``runs``, the same 200 keyframes): in this linear toy the handover's marginal
-    prior is exact."""
+    window restarts at the keyframe of each change, before its update (each window then spans
+    at least lag + period / 2 = 30 s), instead of every lag + period = 50 s (keyframes 100 and
+    180). Either way each causal estimate is the full smoother's (``runs``, the same 200
+    keyframes): in this linear toy the handover's marginal prior is exact."""
     (_, full), _ = runs
     handovers, after = _run_window(True)
-    assert handovers == [72, 132, 192]
+    assert handovers == [60, 120, 180]
     periodic, before = _run_window(False)
     assert periodic == [100, 180]
     assert np.max(np.abs(after - full)) < 1e-9

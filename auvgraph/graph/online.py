@@ -162,9 +162,9 @@ REWEIGH_TOLERANCE = 0.05
 #: Current layers touched in the last this-many seconds stay at the root of the Bayes tree
 #: (see :class:`_Smoother`).
 ROOT_LAYERS_S = 3.0
-#: At a new layer epoch, the previous epoch's layers touched in the last this-many seconds stay in
-#: the root until their successor's time walk arrives (at most this long; about the ADCP's ping
-#: cycle, so that the first ping of each head finds them there; see :class:`_Smoother`).
+#: At a new layer epoch, the previous epoch's layers touched in the last this-many seconds that have
+#: no successor yet stay in the root until their successor's time walk arrives (at most this long;
+#: about the ADCP's ping cycle; see :class:`_Smoother`).
 EPOCH_HOLD_S = 6.0
 #: A Symbol key's character (its top 8 bits) for the layer states and the depth-uniform current, and
 #: the mask of its index.
@@ -316,34 +316,31 @@ class _Smoother:
     :func:`solve_online` has the figures of the chosen 3 s.
 
     A new layer epoch (:func:`auvgraph.graph.assembly.layer_epoch_step`): its states
-    appear at their first ping, each linked by a time walk to the previous epoch's
-    state of its layer, and from then on only the new states are touched. The old
-    states are therefore never put in the last group (nor kept there as recently
-    touched): in the update that adds the walk they are eliminated first, below
-    their successors. Left in the last group with the new ones (as before), they
-    were ordered above them (COLAMD within the group) and stayed there: the next
-    ping onto the new states, ~5 s later, re-eliminated both epochs' layers
-    (bluewater-1h: 84 variables against ~55 for a ping, a 6.5 ms update, once per
-    ADCP head and epoch). The previous epoch's layers in use up to the change that
-    have no successor yet wait in the last group for ``hold_s`` (:data:`EPOCH_HOLD_S`,
-    about a ping cycle), so that the walks of the other head's first ping find them
-    at the root. The figures are in docs/online.md, "What sets the p99".
+    appear at its first keyframe (with the layers used in the seconds before it,
+    :class:`auvgraph.graph.assembly.LayerStates`), each linked by a time walk to the
+    previous epoch's state of its layer, and from then on only the new states are
+    touched. The old states are therefore never put in the last group (nor kept there
+    as recently touched): in the update that adds the walk they are eliminated first,
+    below their successors. Left in the last group with the new ones, they were ordered
+    above them (COLAMD within the group) and stayed there: the next ping onto the new
+    states re-eliminated both epochs' layers (bluewater-1h: 84 variables against ~55 for
+    a ping, a 6.5 ms update). A previous epoch's layer in use up to the change that has
+    no successor yet (a layer the epoch's first keyframe did not carry) waits in the last
+    group for ``hold_s`` (:data:`EPOCH_HOLD_S`, about a ping cycle), so that the walk of
+    its first ping finds it at the root. The figures are in docs/online.md, "What sets
+    the p99".
 
-    The fixed lag (``handover``, ``epoch_restart``) restarts its window ``hold_s`` after
-    an epoch change, when the window then spans at least lag + period / 2 (otherwise at
-    the period, as always), and until that restart no layer is forced into the last
-    group; a handover the period would make meanwhile waits for it (the window then
-    spans at most lag + period + ``hold_s``). What the change leaves in a running tree:
-    the new layers at the root, the old ones below it eliminated one by one, a staircase
-    of single-layer cliques (each old layer linked to the next by the smoothness and to
-    its successor by the walk), each with ~29 root variables as its separator
-    (bluewater-1h: 14-22 cliques of ~100 columns). The first ping of each ADCP head
-    (their walks) and a late DVL velocity on the keyframe of the change re-eliminated
-    that staircase three times, 6-12 ms an update. Ordered by COLAMD alone those updates
-    take 3-4 ms; putting the new layers back at the root is then paid inside the
-    restart, which builds the tree anew with them there (:meth:`_root_keys`). When the
-    window restarts changes the estimate only through the point the marginal prior is
-    linearised at (exact there): tamar-m6's fixed-lag end moved by 2.7 cm; the figures
+    The fixed lag (``handover``, ``epoch_restart``) restarts its window at the keyframe
+    that opens an epoch, before that keyframe's update, when the window then spans at
+    least lag + period / 2 (otherwise at the period, as always). The change's update
+    then lands on the restarted tree, whose root holds the layers in use, and its cost
+    falls in the keyframe that pays the restart. Left to a running tree, the change
+    leaves the new layers at the root and the old ones below it eliminated one by one, a
+    staircase of single-layer cliques (each old layer linked to the next by the
+    smoothness and to its successor by the walk) with ~29 root variables as separator
+    (bluewater-1h: 14-22 cliques of ~100 columns), which the next updates re-eliminated
+    (6-12 ms each). When the window restarts changes the estimate only through the point
+    the marginal prior is linearised at (exact there); the figures
     are in docs/online.md.
     """
 
@@ -358,7 +355,6 @@ class _Smoother:
         self.waiting: set[int] = set()                # old-epoch layers in use at the change, without successor
         self.epoch_t0 = 0.0                           # time of the newest epoch's first update
         self.epoch_restart = bool(epoch_restart) and engine == "handover"
-        self.restart_at: float | None = None          # the restart due then, after an epoch change
         self.hold_s = EPOCH_HOLD_S
         self.reweigh_passes = int(reweigh_passes) if engine != "gtsam" else 0
         self.reweigh: list[list] = []                 # [engine factor index, robust factor, weight held, passes left]
@@ -453,31 +449,24 @@ class _Smoother:
                             if t >= t_now - self.hold_s and _epoch_of_key(key) < newest}
             self.epoch_t0 = t_now
             self.layer_epoch = newest
-            if (self.epoch_restart and self.t_start is not None
-                    and t_now + self.hold_s - self.t_start >= self.lag_s + 0.5 * self.period_s):
-                self.restart_at = t_now + self.hold_s
-        # until an epoch change's restart only the update's own variables other than layers are
-        # forced to the root (COLAMD orders the two epochs' ladder; see the class docstring)
-        free = self.restart_at is not None
         for key in keys:
             ch = key >> 56
             if ch == _C_CHAR and _epoch_of_key(key) < newest:
                 self.waiting.discard(key)   # the far end of its successor's time walk: eliminated first
                 continue
-            if not (free and ch == _C_CHAR):
-                groups.insert2(key, 1)
+            groups.insert2(key, 1)
             if ch == _C_CHAR or ch == _T_CHAR:   # layers and the depth-uniform current: hubs
                 self.layer_touch[key] = t_now
                 self.layer_seen[key] = t_now
         for key, t in list(self.layer_touch.items()):
             if t < t_now - self.root_layers_s or (key >> 56 == _C_CHAR and _epoch_of_key(key) < newest):
                 del self.layer_touch[key]
-            elif not free and self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
+            elif self.engine.valueExists(key):  # not marginalised (a lag shorter than root_layers_s)
                 groups.insert2(key, 1)
         if self.waiting:
             if t_now - self.epoch_t0 > self.hold_s:
                 self.waiting = set()
-            for key in self.waiting if not free else ():
+            for key in self.waiting:
                 if self.engine.valueExists(key):
                     groups.insert2(key, 1)
         if len(self.layer_seen) > 64:
@@ -516,16 +505,20 @@ class _Smoother:
             params.constrainedKeys = groups
         return params
 
-    def due(self, t_k: float) -> bool:
-        """Handover: has the engine's window grown to lag + period, or is the restart after an
-        epoch change due (see the class docstring)?"""
+    def due(self, t_k: float, graph: gtsam.NonlinearFactorGraph | None = None) -> bool:
+        """Handover before the update of ``graph``: has the engine's window grown to lag + period,
+        or does ``graph`` open a new layer epoch in a window of at least lag + period / 2 (see the
+        class docstring)?"""
         if self.kind != "handover":
             return False
         if self.t_start is None:
             self.t_start = t_k
-        if self.restart_at is not None:   # an epoch change's restart: the period waits for it
-            return t_k >= self.restart_at
-        return t_k - self.t_start >= self.lag_s + self.period_s
+        span = t_k - self.t_start
+        if self.epoch_restart and graph is not None and span >= self.lag_s + 0.5 * self.period_s:
+            for key in graph.keyVector():
+                if key >> 56 == _C_CHAR and _epoch_of_key(key) > self.layer_epoch:
+                    return True
+        return span >= self.lag_s + self.period_s
 
     def handover(self, t_k: float, last_touch: dict) -> None:
         """Restart the engine on the variables touched in the last ``lag`` seconds.
@@ -591,7 +584,6 @@ class _Smoother:
         index = self.last_result.getNewFactorsIndices()
         self.reweigh = [[int(index[position[e[0]]])] + e[1:] for e in self.reweigh if e[0] in position]
         self.t_start = t_keep
-        self.restart_at = None
         self.handovers += 1
         release_freed_memory()
 
@@ -787,7 +779,7 @@ class OnlineStep:
             stamps[key] = t_k
         if lag is not None:
             self.last_touch.update(stamps)
-            if sm.due(t_k):
+            if sm.due(t_k, graph):
                 sm.handover(t_k, self.last_touch)
                 self.handover_at.append(k)
                 # bounded memory: the stamps and predictions of the variables it marginalised go

@@ -114,29 +114,32 @@ def test_factor_counts_follow_the_streams(descent):
 
 def _layer_use(carry_s: float) -> tuple["LayerStates", dict]:
     """80 keyframes at 2 Hz through LayerStates: the vehicle in layer 10, a ping of each ADCP
-    head every 5 s (layers 0-9 at k ≡ 1, 11-20 at k ≡ 2 mod 10), layer 30 seen once at 5 s,
-    a new epoch at 30 s (k = 60). Returns the states and the (epoch, layer) each add made."""
+    head every 5 s (layers 0-9 at k ≡ 1, 11-20 at k ≡ 2 mod 10), layer 30 seen once at 5 s and
+    layer 23 at 25 s, a new epoch at 30 s (k = 60). Returns the states and the (epoch, layer)
+    each add made."""
     from auvgraph.graph.assembly import LayerStates
 
     layers = LayerStates(dataclasses.replace(GraphConfig(), layer_epoch_carry_s=carry_s))
     made = {}
     for k in range(80):
         pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
-        pings += [30] if k == 10 else []
+        pings += [30] if k == 10 else [23] if k == 50 else []
         made[k] = sorted((layers.epoch[i], layers.layer[i]) for i in layers.add(k, 0.5 * k, k // 60, 10, pings))
     return layers, made
 
 
 def test_a_new_epoch_makes_the_states_of_the_layers_used_just_before_it():
     """An epoch's first keyframe makes, with its own layer's state, those of the layers used in
-    the last ``layer_epoch_carry_s`` (both heads' last pings, 4 and 4.5 s before), so the heads'
-    first pings of the epoch make none; layer 30, last seen 25 s before, is not carried. Without
-    the carry the states appear ping by ping. Either way the pings' layers resolve to the new
-    epoch's states."""
+    the last ``layer_epoch_carry_s`` within a layer of the newest pings' span (both heads' last
+    pings, 4 and 4.5 s before), so the heads' first pings of the epoch make none. Not carried:
+    layer 30, last seen 25 s before, and layer 23, seen 5 s before but two layers beyond the
+    newest pings (as a layer the vehicle has descended away from). Without the carry the
+    states appear ping by ping."""
     layers, made = _layer_use(12.0)
     assert made[60] == [(1, j) for j in range(21)]
     assert made[61] == made[62] == []
-    assert (1, 30) not in layers.state_of and (0, 30) in layers.state_of
+    for j in (23, 30):
+        assert (1, j) not in layers.state_of and (0, j) in layers.state_of
     _, piecewise = _layer_use(0.0)
     assert piecewise[60] == [(1, 10)]
     assert piecewise[61] == [(1, j) for j in range(10)]

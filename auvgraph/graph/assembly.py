@@ -195,11 +195,16 @@ class LayerStates:
     Per epoch (:func:`layer_epoch_step`) the states cover every layer between the
     shallowest and the deepest used so far (a fast descent does not skip layers);
     a layer's state appears at the first keyframe whose range reaches it. A new
-    epoch's first keyframe also makes the states of every layer used in the last
-    ``layer_epoch_carry_s`` (``GraphConfig``), so that the ADCP heads' first pings of
-    the epoch find their layers' states made: the epoch's new states and their time
-    walks then enter one update, not one per head (for an onboard smoother each is a
-    reordering of the Bayes tree's root; docs/online.md, "What sets the p99").
+    epoch's first keyframe also makes the states of the layers used in the last
+    ``layer_epoch_carry_s`` (``GraphConfig``) that lie within a layer of the span of the
+    newest ADCP layers above and below the vehicle (each head's last ping), so that the
+    heads' first pings of the epoch find their layers' states made: the epoch's new
+    states and their time walks then enter one update, not one per head (for an
+    onboard smoother each is a reordering of the Bayes tree's root; docs/online.md,
+    "What sets the p99"). Layers the vehicle has moved away from are not carried: an
+    unused state would link the two epochs once more through its walk and smoothness
+    (carrying every layer used in the 12 s, gavia-deep-shear's final error rose by
+    0.04-0.06 points of distance on three seeds).
     Feeding the keyframes in order gives the batch and the navigator the same states,
     steps and factors: :meth:`add` returns the new states, :meth:`emit_new` their prior,
     smoothness and time-walk factors.
@@ -217,6 +222,7 @@ class LayerStates:
         self.latest_of_layer: dict[int, int] = {}    # layer -> position of its newest state
         self.opens_epoch: set[int] = set()            # positions of the first state of each epoch
         self.used_at: dict[int, float] = {}           # layer -> time of the last keyframe that used it
+        self.pinged: dict[int, tuple[float, set]] = {}  # -1 / +1: (time, layers) of the newest ADCP layers above / below
 
     def add(self, k: int, t: float, epoch: int, own_layer: int, other_layers=()) -> list[int]:
         """Layers used at keyframe k, at time t (its own first, then the ADCP ones): positions of
@@ -225,7 +231,11 @@ class LayerStates:
         wanted = [int(own_layer), *[int(x) for x in other_layers]]
         if epoch not in self.range:
             carry = self.config.layer_epoch_carry_s
-            wanted += sorted(j for j, tj in self.used_at.items() if tj >= t - carry and j not in wanted)
+            newest = set().union(*[ls for tp, ls in self.pinged.values() if tp >= t - carry])
+            if newest:   # the layers used lately within a layer of the newest pings' span
+                lo, hi = min(newest) - 1, max(newest) + 1
+                wanted += sorted(j for j, tj in self.used_at.items()
+                                 if tj >= t - carry and lo <= j <= hi and j not in wanted)
         for j in wanted:
             lo, hi = self.range.get(epoch, (j, j))
             if epoch not in self.range:
@@ -245,6 +255,13 @@ class LayerStates:
         for j in [int(own_layer), *[int(x) for x in other_layers]]:
             self.last_direct[self.state_of[(int(epoch), j)]] = int(k)
             self.used_at[j] = float(t)
+        for side in (-1, 1):   # the newest ADCP layers above and below the vehicle's (one per head)
+            seen = {int(x) for x in other_layers if (int(x) - int(own_layer)) * side > 0}
+            if seen:
+                last = self.pinged.get(side)
+                if last is not None and last[0] == float(t):
+                    seen |= last[1]
+                self.pinged[side] = (float(t), seen)
         return new
 
     def last_use(self, i: int) -> int:

@@ -131,10 +131,11 @@ class GraphConfig:
     layer_revisit_gap_s: float = 300.0           # a layer visited again after this long gets a new state
     layer_epoch_max_s: float = 120.0             # and no layer state spans more than this (a current that changes in time)
     layer_epoch_carry_s: float = 12.0            # s: a new epoch's first keyframe also makes the states of the
-                                                 # layers used this recently (assembly.LayerStates), so both ADCP
-                                                 # heads' first pings find them: bluewater-1h full iSAM2 CPU p99
-                                                 # 9.0-13.3 -> 8.6-10.0 ms (docs/online.md); at 6 s the other
-                                                 # head's first ping still cost 15-18 ms on 4 of 15 epochs
+                                                 # layers used this recently near the newest pings
+                                                 # (assembly.LayerStates), so both ADCP heads' first pings find
+                                                 # them (onboard: one reordering of the root per epoch, not one
+                                                 # per head; docs/online.md); at 6 s the other head's first
+                                                 # ping still cost 15-18 ms on 4 of 15 epochs of bluewater-1h
     common_current_block_s: float = 10.0         # s per state of the depth-uniform, time-varying current T
                                                  # (factors.current_layers; 0: no T, layers only). A tide
                                                  # growing 0.6 %/s on a 480 s descent: 4.2 % of distance

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from auvgraph.errors import InsufficientDataError
-from auvgraph.graph.assembly import build_graph
+from auvgraph.graph.assembly import LayerStates, build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import keyframe_times, nearest_keyframe, rotations_at, split_imu
 from auvgraph.graph.testing import SyntheticDescent, synthetic_descent
@@ -112,13 +112,11 @@ def test_factor_counts_follow_the_streams(descent):
     assert all(keys_ok)
 
 
-def _layer_use(carry_s: float) -> tuple["LayerStates", dict]:
+def _layer_use(carry_s: float) -> tuple[LayerStates, dict]:
     """80 keyframes at 2 Hz through LayerStates: the vehicle in layer 10, a ping of each ADCP
     head every 5 s (layers 0-9 at k ≡ 1, 11-20 at k ≡ 2 mod 10), layer 30 seen once at 5 s and
     layer 23 at 25 s, a new epoch at 30 s (k = 60). Returns the states and the (epoch, layer)
     each add made."""
-    from auvgraph.graph.assembly import LayerStates
-
     layers = LayerStates(dataclasses.replace(GraphConfig(), layer_epoch_carry_s=carry_s))
     made = {}
     for k in range(80):

@@ -440,10 +440,7 @@ class _Smoother:
         t_now = max(stamps.values())
         groups = gtsam.KeyGroupMap()
         keys = graph.keyVector()
-        newest = self.layer_epoch
-        for key in keys:
-            if key >> 56 == _C_CHAR:   # a Symbol's character is its key's top 8 bits
-                newest = max(newest, _epoch_of_key(key))
+        newest = self._newest_epoch(keys)
         if newest > self.layer_epoch:
             self.waiting = {key for key, t in self.layer_seen.items()
                             if t >= t_now - self.hold_s and _epoch_of_key(key) < newest}
@@ -514,11 +511,18 @@ class _Smoother:
         if self.t_start is None:
             self.t_start = t_k
         span = t_k - self.t_start
-        if self.epoch_restart and graph is not None and span >= self.lag_s + 0.5 * self.period_s:
-            for key in graph.keyVector():
-                if key >> 56 == _C_CHAR and _epoch_of_key(key) > self.layer_epoch:
-                    return True
+        if (self.epoch_restart and graph is not None and span >= self.lag_s + 0.5 * self.period_s
+                and self._newest_epoch(graph.keyVector()) > self.layer_epoch):
+            return True
         return span >= self.lag_s + self.period_s
+
+    def _newest_epoch(self, keys) -> int:
+        """The newest layer epoch among the updates so far and the layer states of ``keys``."""
+        newest = self.layer_epoch
+        for key in keys:
+            if key >> 56 == _C_CHAR:   # a Symbol's character is its key's top 8 bits
+                newest = max(newest, _epoch_of_key(key))
+        return newest
 
     def handover(self, t_k: float, last_touch: dict) -> None:
         """Restart the engine on the variables touched in the last ``lag`` seconds.

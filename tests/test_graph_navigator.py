@@ -425,8 +425,9 @@ def test_the_fixed_lag_restarts_after_each_layer_epoch(descent, monkeypatch):
     periodic = t_kf[np.asarray(runs[False][0].step.handover_at)]
     assert not np.array_equal(restarts, periodic)
     # and the period's own: every window between restarts spans at most lag + period
-    window_starts = np.r_[t_kf[0], restarts[:-1] - 5.0]
-    assert np.all(restarts - window_starts <= 5.0 + 10.0 + 0.5 + 1e-9)
+    lag, period = 5.0, navigator.HANDOVER_PERIOD_S
+    window_starts = np.r_[t_kf[0], restarts[:-1] - lag]
+    assert np.all(restarts - window_starts <= lag + period + 0.5 + 1e-9)
     causal = {r: np.asarray(runs[r][0].causal_p[:nav.K]) for r in runs}
     assert np.max(np.abs(causal[True] - causal[False])) < 0.02
     cur = result.currents

@@ -9,7 +9,9 @@ streams the same estimates to a local Rerun server, which saves what it receives
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -31,9 +33,6 @@ def _csv(path: Path, cols: int | None = None) -> np.ndarray:
 
 def _complete_log(tmp_path: Path) -> Path:
     """A copy of tamar-m1 whose manifest marks the log complete (follow reads it all, then finishes)."""
-    import json
-    import shutil
-
     mission = tmp_path / "m1"
     shutil.copytree(MISSION, mission)
     manifest = json.loads((mission / "mission.json").read_text())
@@ -88,8 +87,6 @@ def test_replay_refuses_a_bad_speed(tmp_path, capsys):
 
 def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monkeypatch, capsys):
     """A failed verdict is never an exit 0: follow keeps the result (and live.csv) but says so."""
-    import json
-
     from auvgraph.graph.navigator import Navigator
 
     mission = _complete_log(tmp_path)
@@ -112,8 +109,6 @@ def test_follow_ends_with_status_3_when_the_smoothed_result_fails(tmp_path, monk
 def test_follow_reports_each_change_of_the_live_status_when_it_happens(tmp_path, capsys):
     """The RPM log stops half-way: the keyframe whose live verdict turns suspect is announced on
     stderr with the reason, at the time live.csv's status column changes."""
-    import json
-
     mission = _complete_log(tmp_path)
     lines = (mission / "controls.csv").read_text().splitlines(keepends=True)
     (mission / "controls.csv").write_text("".join(lines[: len(lines) // 2]))
@@ -133,8 +128,6 @@ def test_follow_reports_each_change_of_the_live_status_when_it_happens(tmp_path,
 def test_follow_says_when_its_memory_grows_with_the_log(tmp_path, capsys):
     """Without --fixed-lag the navigator keeps every keyframe: follow says so at the start (stderr and
     summary.follow.notes); with --fixed-lag it does not."""
-    import json
-
     from auvgraph.cli.follow import FULL_ISAM2_NOTE
 
     mission = _complete_log(tmp_path)

@@ -23,6 +23,9 @@ Figures (``main() -> dict``), each with its target (issues 15 and 18):
   with ``git archive`` into a temporary directory and run there), taken in the
   same run of the benchmark, alternating with the current code, so both see the
   same machine.
+* with ``--repeat N``: per tree and mode, each run's CPU p99 and, from each keyframe's least
+  CPU over the N runs, a median / p99 / max that leaves out most of what the host did
+  meanwhile (:func:`keyframe_minimum`; not a target, a reading of the code's own cost).
 * ``survey-8h`` (``--survey``, about 10 minutes): the 30 s fixed lag over the
   simulated 8 h day (57 600 keyframes): latency and the resident memory from 10 %
   of the day to its end (target ≤ 10 % growth).
@@ -47,6 +50,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "bluewater-1h"
@@ -115,7 +120,7 @@ out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "rss_growth_pct": float(100.0 * (mb[-1] - mb[early]) / mb[early]),
        "rss_peak_10_20pct_mb": p_early, "rss_peak_last_10pct_mb": p_late,
        "rss_peak_growth_pct": float(100.0 * (p_late - p_early) / p_early),
-       "load_average": os.getloadavg()[0]}
+       "load_average": os.getloadavg()[0], "cpu_ms": [round(float(x), 3) for x in cpu]}
 print(json.dumps(out))
 '''
 
@@ -232,10 +237,12 @@ def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: flo
          mission_dir: Path | None = None, repeat: int = 1) -> dict:
     """``repeat``: the before/after pairs of both modes that many times, alternating (the p99 moves
     by about a millisecond between runs of the same code on a shared host); ``out[mode]`` is the
-    first run, ``out["repeats"]`` every run's CPU median / p99 / max."""
+    first run, ``out["repeats"]`` every run's CPU median / p99 / max, ``out["keyframe_minimum"]``
+    the same of each keyframe's least CPU over the runs (:func:`keyframe_minimum`)."""
     out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
     lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
              "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | load |", "|---|---|---|---|---|---|---|"]
+    per_keyframe: dict[str, list] = {}   # run name -> every repeat's per-keyframe CPU ms
     with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:
         tmp = Path(tmp)
         mission = mission_dir or _simulated(SCENARIO, tmp)
@@ -256,18 +263,38 @@ def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: flo
                             out[mode] = r
                     out.setdefault("repeats", {}).setdefault(f"{mode} {label}", []).append(
                         [r["cpu_median_ms"], r["cpu_p99_ms"], r["cpu_max_ms"]])
+                    per_keyframe.setdefault(f"{mode} {label}", []).append(r.pop("cpu_ms"))
                     name = f"{SCENARIO} {mode}" + (f", before ({baseline})" if label == "before" else "")
                     lines.append(_row(name + (f", run {i + 1}" if repeat > 1 else ""), r))
         if survey:
             day = _simulated("survey-8h", tmp)
             out["survey_8h_fixed_lag"] = r = run(ROOT, day, LAG_S)
+            r.pop("cpu_ms")
             lines.append(_row("survey-8h fixed_lag", r))
     print("\n".join(lines))
     for name, runs in out.get("repeats", {}).items() if repeat > 1 else ():
         p99 = sorted(r[1] for r in runs)
         print(f"{name}: CPU p99 over {len(p99)} runs " + ", ".join(f"{x:.2f}" for x in p99)
               + f" ms (median {statistics.median(p99):.2f})")
+        least = keyframe_minimum(per_keyframe[name])
+        out.setdefault("keyframe_minimum", {})[name] = least
+        print(f"{name}: each keyframe's least CPU over the {len(p99)} runs, median / p99 / max "
+              f"{least['median_ms']:.2f} / {least['p99_ms']:.2f} / {least['max_ms']:.1f} ms")
     return out
+
+
+def keyframe_minimum(runs: list) -> dict:
+    """Each keyframe's least CPU time over repeated runs of the same code, and its median, p99, max.
+
+    The navigator is deterministic, so a keyframe costs the same work in every run; what
+    differs between runs is what the host did meanwhile (on this shared machine the slowest
+    1 % of keyframes were different keyframes in two runs: 5 of 35 in common). The least of
+    the runs is the work itself, close to what a quiet machine gives; the targets are on the
+    single runs' p99 above, which include the host."""
+    n = min(len(r) for r in runs)
+    least = np.min(np.array([r[:n] for r in runs], dtype=float), axis=0)
+    return {"keyframes": int(n), "median_ms": float(np.median(least)), "p99_ms": float(np.percentile(least, 99)),
+            "max_ms": float(least.max())}
 
 
 if __name__ == "__main__":

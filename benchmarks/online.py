@@ -287,10 +287,10 @@ def keyframe_minimum(runs: list) -> dict:
     """Each keyframe's least CPU time over repeated runs of the same code, and its median, p99, max.
 
     The navigator is deterministic, so a keyframe costs the same work in every run; what
-    differs between runs is what the host did meanwhile (on this shared machine the slowest
-    1 % of keyframes were different keyframes in two runs: 5 of 35 in common). The least of
-    the runs is the work itself, close to what a quiet machine gives; the targets are on the
-    single runs' p99 above, which include the host."""
+    differs between runs is what the host did meanwhile (on this shared machine the dearest
+    2 % of two runs' keyframes, 35 each over the first 900 s of bluewater-1h, had 5 in
+    common). The least of the runs leaves out most of that, but not a slow spell that every
+    run met at that keyframe; the targets are on the single runs' p99, which include the host."""
     n = min(len(r) for r in runs)
     least = np.min(np.array([r[:n] for r in runs], dtype=float), axis=0)
     return {"keyframes": int(n), "median_ms": float(np.median(least)), "p99_ms": float(np.percentile(least, 99)),

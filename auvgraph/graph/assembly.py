@@ -228,7 +228,8 @@ class LayerStates:
         """Layers used at keyframe k, at time t (its own first, then the ADCP ones): positions of
         the new states (with a new epoch's carried layers, see the class docstring)."""
         new = []
-        wanted = [int(own_layer), *[int(x) for x in other_layers]]
+        own, used = int(own_layer), [int(own_layer), *[int(x) for x in other_layers]]
+        wanted = list(used)
         if epoch not in self.range:
             carry = self.config.layer_epoch_carry_s
             newest = set().union(*[ls for tp, ls in self.pinged.values() if tp >= t - carry])
@@ -252,11 +253,11 @@ class LayerStates:
                 self.layer.append(jj)
                 self.epoch.append(int(epoch))
                 self.step.append(int(k))
-        for j in [int(own_layer), *[int(x) for x in other_layers]]:
+        for j in used:
             self.last_direct[self.state_of[(int(epoch), j)]] = int(k)
             self.used_at[j] = float(t)
         for side in (-1, 1):   # the newest ADCP layers above and below the vehicle's (one per head)
-            seen = {int(x) for x in other_layers if (int(x) - int(own_layer)) * side > 0}
+            seen = {j for j in used[1:] if (j - own) * side > 0}
             if seen:
                 last = self.pinged.get(side)
                 if last is not None and last[0] == float(t):

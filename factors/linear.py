@@ -60,9 +60,13 @@ def linear_factors(keys, blocks, sqrt_information, rhs=None) -> list:
     m = W.shape[-1]
     if any(A.shape[-2] != m for A in mats) or W.shape[-2] != m:
         raise ValueError("every term's matrix must have as many rows as the square-root information")
-    white = [np.ascontiguousarray(np.broadcast_to(W @ A, (n, m, A.shape[-1]))) for A in mats]
-    b = np.zeros((n, m)) if rhs is None else np.einsum("...ij,...j->...i", W, np.asarray(rhs, dtype=float))
-    b = np.ascontiguousarray(np.broadcast_to(b, (n, m)))
+    # each whitened block once: (m, d) when W and A are shared by every relation, else (N, m, d); the
+    # factors index it (a stream of one relation per keyframe pays no broadcast or copy)
+    white = [W @ A for A in mats]
+    if rhs is None:
+        b = np.zeros(m)
+    else:
+        b = np.einsum("...ij,...j->...i", W, np.asarray(rhs, dtype=float))
     key_rows = keys.tolist()
     zero = gtsam.Values()
     for col, A in enumerate(mats):
@@ -72,9 +76,13 @@ def linear_factors(keys, blocks, sqrt_information, rhs=None) -> list:
                 zero.insert(key, z)
     unit = gtsam.noiseModel.Unit.Create(m)
     jacobian, container = gtsam.JacobianFactor, gtsam.LinearContainerFactor
+    if any(B.ndim == 3 and B.shape[0] != n for B in white) or b.ndim == 2 and b.shape[0] != n:
+        raise ValueError("per-relation blocks, square-root information and rhs must have one entry per relation")
+    terms = [(lambda i, B=B: B[i]) if B.ndim == 3 else (lambda i, B=B: B) for B in white]
+    rhs_of = (lambda i: b[i]) if b.ndim == 2 else (lambda i: b)
     if keys.shape[1] == 2:
-        A0, A1 = white
-        return [container(jacobian(k[0], A0[i], k[1], A1[i], b[i], unit), zero) for i, k in enumerate(key_rows)]
-    A0, A1, A2 = white
-    return [container(jacobian(k[0], A0[i], k[1], A1[i], k[2], A2[i], b[i], unit), zero)
+        A0, A1 = terms
+        return [container(jacobian(k[0], A0(i), k[1], A1(i), rhs_of(i), unit), zero) for i, k in enumerate(key_rows)]
+    A0, A1, A2 = terms
+    return [container(jacobian(k[0], A0(i), k[1], A1(i), k[2], A2(i), rhs_of(i), unit), zero)
             for i, k in enumerate(key_rows)]

@@ -103,6 +103,14 @@ def test_linear_factor_rejects_bad_arguments():
         linear_factor([(V(0), np.eye(3)), (W(0), np.eye(2))], sigma=0.1)
     with pytest.raises(ValueError):
         linear_factor([(V(0), np.eye(3)), (W(0), -np.eye(3))], sigma=0.0)
+    from factors.linear import linear_factors
+
+    keys = np.array([[V(0), W(0)], [V(1), W(1)]], dtype=np.uint64)
+    with pytest.raises(ValueError, match="one entry per relation"):   # three blocks for two relations
+        linear_factors(keys, [np.eye(3), -np.tile(np.eye(3), (3, 1, 1))], np.eye(3))
+    with pytest.raises(ValueError, match="one entry per relation"):
+        linear_factors(keys, [np.eye(3), -np.eye(3)], np.eye(3), rhs=np.zeros((3, 3)))
+    assert len(linear_factors(keys, [np.eye(3), -np.eye(3)], np.eye(3), rhs=np.zeros((2, 3)))) == 2
 
 
 def _transition_error(f, s0, s1):

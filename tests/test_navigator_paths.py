@@ -110,6 +110,13 @@ def test_model_inputs_from_the_first_sample_used_equal_the_whole_windows(jitter)
         want = _inputs_reference(imu, att, ctl, t_from)
         for name, x in want.items():
             assert np.array_equal(getattr(got, name), x), (trial, name)
+        # to the first sample at or after t_to (the keyframe): the same values, cut there
+        t_to = t_from + rng.uniform(0.0, 1.2) * (t[-1] - t_from)
+        cut = navigator._model_inputs(imu, att, ctl, t_from, t_to)
+        stop = min(max(int(np.searchsorted(got.t, t_to, side="left")) + 1, 2), len(got.t))
+        assert cut.t[-1] >= min(t_to, t[-1]) and (len(cut.t) == 2 or cut.t[-2] < t_to), trial
+        for name, x in want.items():
+            assert np.array_equal(getattr(cut, name), x[:stop]), (trial, name)
 
 
 @pytest.fixture(scope="module")

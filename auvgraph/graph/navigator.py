@@ -891,7 +891,8 @@ class Navigator:
         si = imu.between(t_prev - 0.5, t_k + 0.25, before=1, after=1)
         sa = att.between(t_prev - 1.0, t_k + 0.5, before=2, after=2)
         try:
-            inputs = _model_inputs(imu.data[si], att.data[sa], ctl.data[max(sc.stop - 2, 0):sc.stop], t_prev)
+            # the ODE from the previous keyframe to this one: inputs to the first sample at or after t_k
+            inputs = _model_inputs(imu.data[si], att.data[sa], ctl.data[max(sc.stop - 2, 0):sc.stop], t_prev, t_k)
             v0 = self._vm[k - 1] if k and np.all(np.isfinite(self._vm[k - 1])) else None
             v = np.asarray(hydrodynamics.simulate_water_velocity(self.model, inputs, np.array([t_k]), v0=v0),
                            dtype=float)[0]
@@ -1478,13 +1479,16 @@ def _gradient_rows(f: np.ndarray, d: np.ndarray, r0: int, r1: int, uniform: bool
 _SAVGOL: dict = {}
 
 
-def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarray, t_from: float):
-    """The model's inputs on the IMU samples from the last one at or before ``t_from`` on.
+def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarray, t_from: float,
+                  t_to: float | None = None):
+    """The model's inputs on the IMU samples from the last one at or before ``t_from`` on, to the
+    first one at or after ``t_to`` (and two samples at least; None: to the window's end).
 
     As :func:`auvgraph.model.hydrodynamics.inputs_from_mission` (RPM held, attitude
     interpolated, IMU rates, their Savitzky–Golay derivative over 0.25 s), on a window of
     rows: the derivative of a sample needs the samples 0.125 s after it, inside the latency.
-    Only the samples from ``t_from`` on are computed (the rows before are the filter's).
+    Only the samples from ``t_from`` to ``t_to`` are computed (the rows around them are the
+    filter's); each has the value it has in the whole window's inputs.
     """
     from auvgraph.frames import interpolate_euler, wrap_angle
     from auvgraph.model import hydrodynamics as hd
@@ -1499,6 +1503,8 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
                  int(round(hd.DERIVATIVE_WINDOW_S / dt)) | 1)
     rates = imu_rows[:, 4:7]
     first = max(int(np.searchsorted(t, t_from, side="right")) - 1, 0)
+    # (two samples at least: the ODE's interval, when the log starts at t_to)
+    stop = n if t_to is None else min(max(int(np.searchsorted(t, t_to, side="left")) + 1, first + 2), n)
     uniform = np.abs(d - dt).max() < 1e-6 * max(dt, 1e-12)
     if uniform and window <= n:
         key = (window, round(dt, 12))
@@ -1509,27 +1515,29 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
             # coefficients whatever ran before in the process (deterministic)
             _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=key[1], use="dot")
         h = window // 2
-        # the filter on the rows [h, n - h), np.gradient's differences on the rest (from `first` on)
-        dots = np.empty((n - first, 3))
-        lo = max(first, h)
-        if n - h > lo:
-            # sliding_window_view(rates[lo - h:], window, axis=0), the same view without its checks
-            x = rates[lo - h:]
+        # the filter on the rows [h, n - h), np.gradient's differences on the rest (rows first:stop)
+        dots = np.empty((stop - first, 3))
+        lo = min(max(first, h), stop)
+        hi = min(n - h, stop)
+        if hi > lo:
+            # sliding_window_view(rates[lo - h:hi + h], window, axis=0), the same view without its checks
+            x = rates[lo - h:hi + h]
             view = np.lib.stride_tricks.as_strided(x, shape=(len(x) - window + 1, 3, window),
                                                    strides=(x.strides[0], x.strides[1], x.strides[0]), writeable=False)
-            dots[lo - first:n - h - first] = view @ _SAVGOL[key]
+            dots[lo - first:hi - first] = view @ _SAVGOL[key]
         spaced = bool((d == d[0]).all())
         if lo > first:
             dots[:lo - first] = _gradient_rows(rates, d, first, lo, spaced)
         tail = max(n - h, first)
-        dots[tail - first:] = _gradient_rows(rates, d, tail, n, spaced)
+        if stop > tail:
+            dots[tail - first:] = _gradient_rows(rates, d, tail, stop, spaced)
     else:
-        dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])[first:]
-    tt = t[first:]
+        dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])[first:stop]
+    tt = t[first:stop]
     euler = interpolate_euler(att_rows[:, 0], att_rows[:, 1], att_rows[:, 2], att_rows[:, 3], tt)
     return hd.ModelInputs(t=tt, rpm=hd.hold_previous(ctl_rows[:, 0], ctl_rows[:, 1], tt),
                           roll=euler[:, 0], pitch=euler[:, 1], yaw=wrap_angle(euler[:, 2]),
-                          p=rates[first:, 0], q=rates[first:, 1], r=rates[first:, 2],
+                          p=rates[first:stop, 0], q=rates[first:stop, 1], r=rates[first:stop, 2],
                           p_dot=dots[:, 0], q_dot=dots[:, 1], r_dot=dots[:, 2])
 
 

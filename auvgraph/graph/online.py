@@ -94,6 +94,7 @@ from auvgraph.graph.assembly import EPOCH_STRIDE, GraphProblem
 from auvgraph.graph.batch import marginal_covariances as batch_marginals
 from auvgraph.graph.batch import qr_tree, solve_batch
 from auvgraph.graph.config import GraphConfig
+from auvgraph.graph.heap import release_freed_memory
 from factors.keys import B, C, V, X
 
 #: Factor types that only relate states to each other (no measurement that can be wrong).
@@ -535,7 +536,7 @@ class _Smoother:
         the window (and memory) shrinks back to ``lag``. The current-layer states it
         drops go to ``left_currents`` with their marginal covariance in the window,
         all from one elimination and one square-root pass (:func:`marginal_covariances`); then the old engine
-        is freed and the heap's free pages handed back (:func:`release_freed_memory`).
+        is freed and the heap's free pages handed back (:func:`auvgraph.graph.heap.release_freed_memory`).
         """
         t_keep = t_k - self.lag_s
         estimate = self.engine.calculateBestEstimate()  # the wildfire leaves old states stale
@@ -616,28 +617,6 @@ class _Smoother:
         else:
             self.accepted = gtsam.NonlinearFactorGraph()
             self.update(graph, start, {}, track=False)
-
-
-_LIBC: list = []
-
-
-def release_freed_memory() -> None:
-    """Give the heap's free pages back to the system (glibc's ``malloc_trim``; elsewhere nothing).
-
-    A handover frees the old window (its Bayes tree, the dropped part's elimination),
-    but glibc keeps the freed pages mapped, so the resident size would stay at the
-    largest handover's peak (bluewater-1h, 30 s lag: 380 MB from the deep descent's
-    handover on; handed back, 260-325 MB over each 120 s cycle)."""
-    if not _LIBC:
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL("libc.so.6")
-            _LIBC.append(libc.malloc_trim)
-        except (OSError, AttributeError):
-            _LIBC.append(None)
-    if _LIBC[0] is not None:
-        _LIBC[0](0)
 
 
 def marginal_covariances(graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values, keys: list) -> dict:

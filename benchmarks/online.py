@@ -23,6 +23,9 @@ Figures (``main() -> dict``), each with its target (issues 15 and 18):
   with ``git archive`` into a temporary directory and run there), taken in the
   same run of the benchmark, alternating with the current code, so both see the
   same machine.
+* with ``--reserve-mb MB``: the current code once more, with that much heap touched before its loop
+  (:func:`auvgraph.graph.heap.reserve`, the real-time setting of docs/online.md: no page faults in
+  the keyframes for the memory reserved); every run reports the minor page faults of its loop.
 * with ``--repeat N``: per tree and mode, each run's CPU p99 and, from each keyframe's least
   CPU over the N runs, a median / p99 / max that leaves out most of what the host did
   meanwhile (:func:`keyframe_minimum`; not a target, a reading of the code's own cost).
@@ -38,7 +41,7 @@ whether it stays within 10 % of the batch's (a few minutes).
 Each run is a fresh interpreter (its memory figures are its own). Run:
 ``python -m benchmarks online`` (bluewater-1h, before and after), ``python -m
 benchmarks.online [--survey] [--no-baseline] [--baseline REV] [--until SECONDS]
-[--mission DIR] [--repeat N] [--missions]``.
+[--mission DIR] [--repeat N] [--reserve-mb MB] [--missions]``.
 """
 
 from __future__ import annotations
@@ -61,9 +64,10 @@ BASELINE_REV = "ba7a02f"
 TARGETS = {"p99_ms": 10.0, "p99_ms_dev_machine": 7.0, "cpu_pct_real_time": 10.0, "fixed_lag_rss_growth_pct": 10.0}
 
 #: One run, in a fresh interpreter whose working directory is the code under test (``-c``
-#: puts it first on sys.path). Argv: mission directory, lag (0: full iSAM2), end time (0: all).
+#: puts it first on sys.path). Argv: mission directory, lag (0: full iSAM2), end time (0: all), heap to
+#: reserve before the loop in MB (0: none; a tree without :mod:`auvgraph.graph.heap` reserves none).
 _RUNNER = r'''
-import json, os, sys, time
+import json, os, resource, sys, time
 import numpy as np
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.navigator import Navigator, mission_rows
@@ -78,6 +82,13 @@ def rss_mb():
 mission = load_mission(sys.argv[1])
 lag = float(sys.argv[2]) or None
 t_end = float(sys.argv[3]) or np.inf
+reserved = 0.0
+try:
+    from auvgraph.graph import heap
+except ImportError:   # (a tree before the heap module)
+    heap = None
+if heap is not None and float(sys.argv[4]) > 0:
+    reserved = heap.reserve(float(sys.argv[4]))
 model = gavia_baseline()
 options = SmoothOptions(online=True, fixed_lag_s=lag)
 config = GraphConfig.from_mission(mission, options, model)
@@ -91,16 +102,18 @@ def timed(t_k):
     cpu.append(1e3 * (time.thread_time() - c))
     wall.append(1e3 * (time.perf_counter() - w))
     if len(wall) % 50 == 1:
-        rss.append((len(wall), rss_mb()))
+        rss.append((len(wall), rss_mb(), heap.heap_in_use_mb() if heap is not None else None))
 
 nav._commit = timed
 rows = [r for r in mission_rows(mission) if r[0] <= t_end]
 span = rows[-1][0] - rows[0][0]
 del mission
+faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 w0, c0 = time.perf_counter(), time.process_time()
 for t, name, values in rows:
     nav.push(name, t, values)
 loop_wall, loop_cpu = time.perf_counter() - w0, time.process_time() - c0
+faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0
 wall, cpu = np.array(wall), np.array(cpu)
 n = np.array([r[0] for r in rss])
 mb = np.array([r[1] for r in rss])
@@ -112,6 +125,8 @@ def peak(lo, hi):  # the largest sample in keyframes [lo, hi) (a fixed lag's win
     return float(mb[sel].max()) if sel.any() else float("nan")
 
 p_early, p_late = peak(tenth, 2 * tenth), peak(len(wall) - tenth, len(wall) + 1)
+in_use = [r[2] for r in rss]   # what the C allocator has handed out (with a reserve, the RSS is the reserve)
+heap_10, heap_end = (in_use[early], in_use[-1]) if in_use[-1] is not None else (None, None)
 out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
        "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
@@ -120,7 +135,9 @@ out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "rss_growth_pct": float(100.0 * (mb[-1] - mb[early]) / mb[early]),
        "rss_peak_10_20pct_mb": p_early, "rss_peak_last_10pct_mb": p_late,
        "rss_peak_growth_pct": float(100.0 * (p_late - p_early) / p_early),
-       "load_average": os.getloadavg()[0], "cpu_ms": [round(float(x), 3) for x in cpu]}
+       "load_average": os.getloadavg()[0], "reserved_mb": reserved, "minor_faults": int(faults),
+       "heap_in_use_at_10pct_mb": heap_10, "heap_in_use_at_end_mb": heap_end,
+       "cpu_ms": [round(float(x), 3) for x in cpu]}
 print(json.dumps(out))
 '''
 
@@ -195,10 +212,13 @@ def _fmt(x) -> str:
     return "–" if x is None else f"{x:.3g}"
 
 
-def run(code_root: Path, mission_dir: Path, lag_s: float | None, until_s: float = 0.0) -> dict:
-    """One navigator run of ``mission_dir`` with the code in ``code_root``, in its own interpreter."""
+def run(code_root: Path, mission_dir: Path, lag_s: float | None, until_s: float = 0.0, reserve_mb: float = 0.0
+        ) -> dict:
+    """One navigator run of ``mission_dir`` with the code in ``code_root``, in its own interpreter
+    (``reserve_mb``: :func:`auvgraph.graph.heap.reserve` before the loop)."""
     env = {**os.environ, "PYTHONPATH": str(code_root), "RERUN_ANALYTICS": "0"}
-    done = subprocess.run([sys.executable, "-c", _RUNNER, str(mission_dir), str(lag_s or 0.0), str(until_s)],
+    done = subprocess.run([sys.executable, "-c", _RUNNER, str(mission_dir), str(lag_s or 0.0), str(until_s),
+                           str(reserve_mb)],
                           cwd=code_root, env=env, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -225,7 +245,13 @@ def _row(label: str, r: dict) -> str:
     return (f"| {label} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} / {r['max_ms']:.0f} | "
             f"{r['cpu_median_ms']:.2f} / {r['cpu_p99_ms']:.2f} / {r['cpu_max_ms']:.0f} | "
             f"{r['cpu_pct_real_time']:.2f} % | {r['rss_at_10pct_mb']:.0f} → {r['rss_at_end_mb']:.0f} MB "
-            f"({r['rss_growth_pct']:+.1f} %) | {_peaks(r)} | {r['load_average']:.1f} |")
+            f"({r['rss_growth_pct']:+.1f} %) | {_peaks(r)} | {_heap(r)} | {r.get('minor_faults', float('nan')):.3g} | "
+            f"{r['load_average']:.1f} |")
+
+
+def _heap(r: dict) -> str:
+    a, b = r.get("heap_in_use_at_10pct_mb"), r.get("heap_in_use_at_end_mb")
+    return "–" if a is None or b is None else f"{a:.0f} → {b:.0f} MB ({100.0 * (b - a) / a:+.1f} %)"
 
 
 def _peaks(r: dict) -> str:
@@ -234,14 +260,17 @@ def _peaks(r: dict) -> str:
 
 
 def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: float = 0.0,
-         mission_dir: Path | None = None, repeat: int = 1) -> dict:
+         mission_dir: Path | None = None, repeat: int = 1, reserve_mb: float = 0.0) -> dict:
     """``repeat``: the before/after pairs of both modes that many times, alternating (the p99 moves
     by about a millisecond between runs of the same code on a shared host); ``out[mode]`` is the
     first run, ``out["repeats"]`` every run's CPU median / p99 / max, ``out["keyframe_minimum"]``
-    the same of each keyframe's least CPU over the runs (:func:`keyframe_minimum`)."""
+    the same of each keyframe's least CPU over the runs (:func:`keyframe_minimum`). ``reserve_mb`` > 0: the
+    current code also runs with that much heap reserved before its loop (:mod:`auvgraph.graph.heap`, the
+    real-time setting of docs/online.md), as a third run "reserved" beside before and after."""
     out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
     lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
-             "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | load |", "|---|---|---|---|---|---|---|"]
+             "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | heap in use 10 % → end | minor page faults "
+             "| load |", "|---|---|---|---|---|---|---|---|---|"]
     per_keyframe: dict[str, list] = {}   # run name -> every repeat's per-keyframe CPU ms
     with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:
         tmp = Path(tmp)
@@ -252,19 +281,21 @@ def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: flo
         for i in range(max(int(repeat), 1)):
             for mode, lag in (("isam2", None), ("fixed_lag", LAG_S)):
                 # before and after back to back, so that both see the same machine
-                for label, root in (("before", before_root), ("after", ROOT)):
+                for label, root, mb in (("before", before_root, 0.0), ("after", ROOT, 0.0),
+                                        ("reserved", ROOT if reserve_mb > 0 else None, reserve_mb)):
                     if root is None:
                         continue
-                    r = run(root, mission, lag, until_s)
+                    r = run(root, mission, lag, until_s, mb)
                     if i == 0:
-                        if label == "before":
-                            out.setdefault("before", {})[mode] = r
-                        else:
+                        if label == "after":
                             out[mode] = r
+                        else:
+                            out.setdefault(label, {})[mode] = r
                     out.setdefault("repeats", {}).setdefault(f"{mode} {label}", []).append(
                         [r["cpu_median_ms"], r["cpu_p99_ms"], r["cpu_max_ms"]])
                     per_keyframe.setdefault(f"{mode} {label}", []).append(r.pop("cpu_ms"))
-                    name = f"{SCENARIO} {mode}" + (f", before ({baseline})" if label == "before" else "")
+                    name = f"{SCENARIO} {mode}" + {"before": f", before ({baseline})", "after": "",
+                                                   "reserved": f", heap reserved ({reserve_mb:g} MB)"}[label]
                     lines.append(_row(name + (f", run {i + 1}" if repeat > 1 else ""), r))
         if survey:
             day = _simulated("survey-8h", tmp)
@@ -304,8 +335,9 @@ if __name__ == "__main__":
     until = float(argv[argv.index("--until") + 1]) if "--until" in argv else 0.0
     given = Path(argv[argv.index("--mission") + 1]) if "--mission" in argv else None  # bluewater-1h written before
     repeat = int(argv[argv.index("--repeat") + 1]) if "--repeat" in argv else 1
+    reserve = float(argv[argv.index("--reserve-mb") + 1]) if "--reserve-mb" in argv else 0.0
     if "--missions" in argv:
         print(json.dumps(mission_table(rev), indent=2))
     else:
-        print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given, repeat=repeat),
-                         indent=2))
+        print(json.dumps(main(rev, survey="--survey" in argv, until_s=until, mission_dir=given, repeat=repeat,
+                              reserve_mb=reserve), indent=2))

@@ -45,7 +45,7 @@ def test_replay_while_follow_runs_gives_the_online_solution(tmp_path):
     live_dir, result = tmp_path / "live", tmp_path / "followed"
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
     follow = subprocess.Popen([sys.executable, "-m", "auvgraph", "--quiet", "follow", str(live_dir), "--out",
-                               str(result), "--poll", "0.05", "--wait", "60"], env=env,
+                               str(result), "--poll", "0.05", "--wait", "60", "--reserve-mb", "64"], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(0.3)   # follow starts before the log exists
@@ -62,6 +62,12 @@ def test_replay_while_follow_runs_gives_the_online_solution(tmp_path):
     live, causal = _csv(result / "live.csv", cols=10), _csv(online / "causal.csv")
     assert live.shape == causal.shape and len(live) > 150
     np.testing.assert_array_equal(live, causal)
+
+
+def test_follow_refuses_a_negative_heap_reserve(tmp_path, capsys):
+    assert main(["follow", str(tmp_path / "log"), "--out", str(tmp_path / "r"), "--reserve-mb", "-1"]) == 2
+    assert "--reserve-mb must be 0 or more MB" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 def test_tail_takes_complete_lines_and_rereads_a_restarted_file(tmp_path):

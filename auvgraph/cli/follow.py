@@ -58,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rerun", action="store_true", help="stream the live estimate to a Rerun viewer on 127.0.0.1")
     p.add_argument("--rerun-url", default=RERUN_URL, metavar="URL",
                    help="with --rerun: the viewer's gRPC address (default %(default)s)")
+    p.add_argument("--reserve-mb", type=float, default=0.0, metavar="MB",
+                   help="touch this much heap before the first row, so that the keyframes do not page-fault "
+                        "for it (the real-time setting of docs/online.md, \"Page faults\"; default 0: none)")
     p.add_argument("--force", action="store_true", help="replace RESULT if it exists")
     p.set_defaults(func=run)
 
@@ -130,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     from auvgraph.model.modelfile import gavia_baseline, load_model
 
     out: Path = args.out
+    if not args.reserve_mb >= 0:
+        raise AuvgraphError(f"--reserve-mb must be 0 or more MB, not {args.reserve_mb:g}")
     if out.exists() and not args.force:
         raise FileExistsError(f"{out} exists; choose another --out or pass --force")
     model = load_model(args.model) if args.model else gavia_baseline()
@@ -163,6 +168,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.fixed_lag is None:
         report(FULL_ISAM2_NOTE)
+    if args.reserve_mb > 0:
+        from auvgraph.graph import heap
+
+        got = heap.reserve(args.reserve_mb)
+        report(f"heap reserved: {got:.0f} MB touched before the loop" if got else
+               "--reserve-mb: not available with this C library (glibc only); nothing reserved")
 
     stop = {"now": False}
 

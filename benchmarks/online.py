@@ -125,8 +125,11 @@ def peak(lo, hi):  # the largest sample in keyframes [lo, hi) (a fixed lag's win
     return float(mb[sel].max()) if sel.any() else float("nan")
 
 p_early, p_late = peak(tenth, 2 * tenth), peak(len(wall) - tenth, len(wall) + 1)
-in_use = [r[2] for r in rss]   # what the C allocator has handed out (with a reserve, the RSS is the reserve)
-heap_10, heap_end = (in_use[early], in_use[-1]) if in_use[-1] is not None else (None, None)
+# what the C allocator has handed out (with a reserve, the RSS is the reserve): the largest sample over
+# 10-20 % of the run against the largest over its last 10 %, as the RSS peaks (the handover cycle)
+heap_mb = np.array([np.nan if r[2] is None else r[2] for r in rss])
+heap_10, heap_end = (None, None) if np.isnan(heap_mb).all() else (
+    float(heap_mb[(n >= tenth) & (n < 2 * tenth)].max()), float(heap_mb[n >= len(wall) - tenth].max()))
 out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
        "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),
@@ -136,7 +139,7 @@ out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "rss_peak_10_20pct_mb": p_early, "rss_peak_last_10pct_mb": p_late,
        "rss_peak_growth_pct": float(100.0 * (p_late - p_early) / p_early),
        "load_average": os.getloadavg()[0], "reserved_mb": reserved, "minor_faults": int(faults),
-       "heap_in_use_at_10pct_mb": heap_10, "heap_in_use_at_end_mb": heap_end,
+       "heap_in_use_peak_10_20pct_mb": heap_10, "heap_in_use_peak_last_10pct_mb": heap_end,
        "cpu_ms": [round(float(x), 3) for x in cpu]}
 print(json.dumps(out))
 '''
@@ -250,7 +253,7 @@ def _row(label: str, r: dict) -> str:
 
 
 def _heap(r: dict) -> str:
-    a, b = r.get("heap_in_use_at_10pct_mb"), r.get("heap_in_use_at_end_mb")
+    a, b = r.get("heap_in_use_peak_10_20pct_mb"), r.get("heap_in_use_peak_last_10pct_mb")
     return "–" if a is None or b is None else f"{a:.0f} → {b:.0f} MB ({100.0 * (b - a) / a:+.1f} %)"
 
 
@@ -269,7 +272,7 @@ def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: flo
     real-time setting of docs/online.md), as a third run "reserved" beside before and after."""
     out: dict = {"scenario": SCENARIO, "targets": TARGETS, "baseline_rev": baseline}
     lines = ["| run | wall median / p99 / max (ms) | CPU median / p99 / max (ms) | CPU at real time "
-             "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | heap in use 10 % → end | minor page faults "
+             "(one core) | RSS 10 % → end | RSS peak 10-20 % → last 10 % | heap in use, peak 10-20 % → last 10 % | minor page faults "
              "| load |", "|---|---|---|---|---|---|---|---|---|"]
     per_keyframe: dict[str, list] = {}   # run name -> every repeat's per-keyframe CPU ms
     with tempfile.TemporaryDirectory(prefix="auvgraph-online-") as tmp:

@@ -2,7 +2,7 @@
 
 A page of memory costs a page fault the first time the process touches it: the kernel
 maps and zeroes it (in a virtual machine the hypervisor may have to back it too). The
-full iSAM2 grows by about 1.3 GB an hour on bluewater-1h, so its keyframes touch new
+full iSAM2's heap grows by about 1.1 GB over bluewater-1h, so its keyframes touch new
 pages all through a mission; the fixed lag, whose window is freed and rebuilt at each
 handover, touches them again after each handover hands the freed pages back
 (:func:`release_freed_memory`). The faults gather in a few keyframes: first 1800 s of
@@ -52,6 +52,7 @@ def _libc():
 def reserve(mb: float) -> float:
     """Touch ``mb`` MB of heap now and keep it for later allocations (see the module docstring).
 
+    The reserve is made in blocks of 16 MB (``mb`` is rounded to them, one block at least).
     Returns the megabytes reserved so far in the process (0 without glibc). Call it once,
     before the navigator's loop (it takes about 1.4 s per GB here); a second call adds to
     the reserve. While a reserve is held, :func:`release_freed_memory` keeps the pages."""

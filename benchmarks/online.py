@@ -120,16 +120,16 @@ mb = np.array([r[1] for r in rss])
 early = int(np.searchsorted(n, len(wall) // 10))
 tenth = max(len(wall) // 10, 1)
 
-def peak(lo, hi):  # the largest sample in keyframes [lo, hi) (a fixed lag's window grows between handovers)
+def peak(lo, hi, series=mb):  # the largest sample in keyframes [lo, hi) (a fixed lag's window grows between handovers)
     sel = (n >= lo) & (n < hi)
-    return float(mb[sel].max()) if sel.any() else float("nan")
+    return float(series[sel].max()) if sel.any() else float("nan")
 
 p_early, p_late = peak(tenth, 2 * tenth), peak(len(wall) - tenth, len(wall) + 1)
 # what the C allocator has handed out (with a reserve, the RSS is the reserve): the largest sample over
 # 10-20 % of the run against the largest over its last 10 %, as the RSS peaks (the handover cycle)
 heap_mb = np.array([np.nan if r[2] is None else r[2] for r in rss])
 heap_10, heap_end = (None, None) if np.isnan(heap_mb).all() else (
-    float(heap_mb[(n >= tenth) & (n < 2 * tenth)].max()), float(heap_mb[n >= len(wall) - tenth].max()))
+    peak(tenth, 2 * tenth, heap_mb), peak(len(wall) - tenth, len(wall) + 1, heap_mb))
 out = {"keyframes": len(wall), "mission_s": span, "loop_wall_s": loop_wall,
        "median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)), "max_ms": float(wall.max()),
        "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99)),

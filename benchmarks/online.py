@@ -247,19 +247,15 @@ def _simulated(name: str, into: Path) -> Path:
 def _row(label: str, r: dict) -> str:
     return (f"| {label} | {r['median_ms']:.2f} / {r['p99_ms']:.2f} / {r['max_ms']:.0f} | "
             f"{r['cpu_median_ms']:.2f} / {r['cpu_p99_ms']:.2f} / {r['cpu_max_ms']:.0f} | "
-            f"{r['cpu_pct_real_time']:.2f} % | {r['rss_at_10pct_mb']:.0f} → {r['rss_at_end_mb']:.0f} MB "
-            f"({r['rss_growth_pct']:+.1f} %) | {_peaks(r)} | {_heap(r)} | {r.get('minor_faults', float('nan')):.3g} | "
-            f"{r['load_average']:.1f} |")
+            f"{r['cpu_pct_real_time']:.2f} % | {_growth(r['rss_at_10pct_mb'], r['rss_at_end_mb'])} | "
+            f"{_growth(r['rss_peak_10_20pct_mb'], r['rss_peak_last_10pct_mb'])} | "
+            f"{_growth(r['heap_in_use_peak_10_20pct_mb'], r['heap_in_use_peak_last_10pct_mb'])} | "
+            f"{r['minor_faults']:.3g} | {r['load_average']:.1f} |")
 
 
-def _heap(r: dict) -> str:
-    a, b = r.get("heap_in_use_peak_10_20pct_mb"), r.get("heap_in_use_peak_last_10pct_mb")
+def _growth(a: float | None, b: float | None) -> str:
+    """"a → b MB (±x %)"; "–" when not measured (the heap in use of a tree without the heap module)."""
     return "–" if a is None or b is None else f"{a:.0f} → {b:.0f} MB ({100.0 * (b - a) / a:+.1f} %)"
-
-
-def _peaks(r: dict) -> str:
-    return (f"{r['rss_peak_10_20pct_mb']:.0f} → {r['rss_peak_last_10pct_mb']:.0f} MB "
-            f"({r['rss_peak_growth_pct']:+.1f} %)")
 
 
 def main(baseline: str | None = BASELINE_REV, survey: bool = False, until_s: float = 0.0,

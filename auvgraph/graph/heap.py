@@ -17,7 +17,8 @@ are allocated, written and freed at once. Later allocations reuse those pages wi
 fault, up to the size reserved. The resident size is then at least ``mb`` from the
 start, whatever the smoother holds: :func:`heap_in_use_mb` reads what the allocator has
 handed out. Locking the pages (``mlockall``, needs a privilege) is the wrapper's choice.
-Only with glibc (Linux); elsewhere both calls do nothing.
+Only with glibc (Linux); elsewhere :func:`reserve` reserves nothing, :func:`release_freed_memory`
+does nothing and :func:`heap_in_use_mb` gives None.
 """
 
 from __future__ import annotations

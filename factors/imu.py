@@ -31,7 +31,6 @@ from statistics import NormalDist
 
 import gtsam
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from .keys import B, V, X
 
@@ -246,28 +245,6 @@ def _first_within(cols: np.ndarray, held: np.ndarray, threshold: float, start: i
     return stop
 
 
-_MEDIAN_FILTER_MIN = 4096   # samples from which the running median filter is used
-
-
-def _running_median(col: np.ndarray, windows: np.ndarray, half: int) -> np.ndarray:
-    """Median of each centred window (``windows``: the padded column's sliding windows).
-
-    A median is one element of its window, so SciPy's running median filter (whose
-    ``mirror``/``nearest`` edges are NumPy's ``reflect``/``edge`` padding) gives the
-    same numbers as a partition of every window, about 50× faster at 100 Hz. Short
-    records (the navigator's window of a keyframe) and a column with non-finite
-    samples, whose order a partition defines, take the partition; so does the
-    online path, which then never imports ``scipy.ndimage`` (about 1 s) mid-mission.
-    """
-    n = len(col)
-    if n >= _MEDIAN_FILTER_MIN and np.all(np.isfinite(col)):
-        from scipy.ndimage import median_filter  # imported here: the solving path starts faster
-
-        return median_filter(col, size=2 * half + 1, mode="mirror" if n > half else "nearest")
-    chunk = max(1, 4_000_000 // (2 * half + 1))
-    return np.concatenate([np.partition(windows[s:s + chunk], half, axis=1)[:, half] for s in range(0, n, chunk)])
-
-
 def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 3.0,
                 axes=(0, 1, 2), min_scale: float = 1e-6, scale_quantile: float = 0.5,
                 fill: str = "median") -> tuple[np.ndarray, np.ndarray]:
@@ -318,11 +295,12 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     within half a window). ``min_scale`` (m/s²) keeps a noise-free signal from
     flagging rounding differences.
 
-    Vectorised: the running median by SciPy's median filter (edges reflected), the
-    scale with ``sliding_window_view`` only where the deviation exceeds the floor
-    n_sigmas · ``min_scale`` (below it no scale can flag the sample; bluewater-1h: 8 %
-    of the samples), in chunks of N·window floats; the result is that of a scale
-    computed at every sample.
+    Computed by :func:`factors.hampel.running_median_flags` (compiled): one pass per axis
+    over the column with its edges reflected, the window kept sorted; the scale only where
+    the deviation exceeds the floor n_sigmas · ``min_scale`` (below it no scale can flag
+    the sample; bluewater-1h: 8 % of the samples), which gives the flags of a scale
+    computed at every sample. The gated axes must be finite (the loaders and the
+    navigator drop non-finite IMU rows): a non-finite sample there is a ValueError.
     """
     if not 0.0 < scale_quantile < 1.0:
         raise ValueError(f"scale_quantile must be in (0, 1), not {scale_quantile!r}")
@@ -330,35 +308,25 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
         raise ValueError(f"fill must be 'interpolate' or 'median', not {fill!r}")
     a = np.asarray(specific_force, dtype=float).reshape(-1, 3)
     n = len(a)
+    if not np.isfinite(a[:, list(axes)]).all():
+        raise ValueError("hampel_gate needs finite specific force on the gated axes")
     if window % 2 == 0:
         window += 1
     clean = a.copy()
     flagged = np.zeros((n, 3), dtype=bool)
     if n == 0:
         return clean, np.zeros(0, dtype=bool)
-    half = window // 2
     rank = int(round(scale_quantile * (window - 1)))
     to_sigma = 1.0 / NormalDist().inv_cdf(0.5 + 0.5 * scale_quantile)
-    chunk = max(1, 4_000_000 // window)
+    from .hampel import running_median_flags  # (Numba: imported where it is used)
+
     medians = np.empty((n, 3))
     floor = n_sigmas * min_scale
     for axis in axes:
-        col = a[:, axis]
-        x = np.pad(col, half, mode="reflect" if n > half else "edge")
-        windows = sliding_window_view(x, window)
-        med = _running_median(col, windows, half)
-        medians[:, axis] = med
-        deviation = np.abs(col - med)
-        # the threshold is n_sigmas · max(s_i, min_scale) ≥ floor: a deviation within the floor
-        # is accepted whatever s_i, so the scale is needed (and computed, exactly) only beyond it
-        beyond = np.flatnonzero(~(deviation <= floor))
-        if beyond.size > n // 2:     # most of the samples: whole chunks, no gathered copy of their windows
-            beyond = np.arange(n)
-        for start in range(0, beyond.size, chunk):
-            idx = beyond[start:start + chunk]
-            w = windows[idx] if beyond.size < n else windows[start:start + chunk]
-            scale = to_sigma * np.partition(np.abs(w - med[idx, None]), rank, axis=1)[:, rank]
-            flagged[idx, axis] = deviation[idx] > n_sigmas * np.maximum(scale, min_scale)
+        col = np.ascontiguousarray(a[:, axis])
+        medians_axis, flags_axis = np.empty(n), np.empty(n, dtype=bool)
+        running_median_flags(col, window, rank, to_sigma, n_sigmas, min_scale, floor, medians_axis, flags_axis)
+        medians[:, axis], flagged[:, axis] = medians_axis, flags_axis
     rejected = flagged.any(axis=1)
     if not rejected.any():
         return clean, rejected

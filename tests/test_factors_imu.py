@@ -375,6 +375,11 @@ def test_hampel_gate_options_are_checked():
         hampel_gate(a, scale_quantile=1.0)
     with pytest.raises(ValueError, match="fill"):
         hampel_gate(a, fill="hold")
+    a[40, 1] = np.nan
+    with pytest.raises(ValueError, match="finite specific force"):
+        hampel_gate(a)
+    _, rejected = hampel_gate(a, axes=(0, 2))   # not a gated axis: its samples pass through
+    assert not rejected.any()
 
 
 def test_graph_gate_uses_the_configured_scale_and_fill():

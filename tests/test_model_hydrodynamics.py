@@ -134,7 +134,7 @@ def test_simulation_converges_to_fine_rk4_reference(baseline):
 def test_strongly_nonlinear_sway_both_lateral_paths_converge(baseline):
     # β3, γ2 large: the vectorised fixed-point path and the exponential-Euler loop (its
     # fallback when the iteration does not contract) agree with the RK4 reference.
-    from auvgraph.model import hydrodynamics
+    from auvgraph.model import hydrodynamics, integrator
 
     model = baseline.with_parameters(beta3=-0.5, gamma2=-0.8)
     inputs = manoeuvring_inputs(duration=4.0)
@@ -143,8 +143,8 @@ def test_strongly_nonlinear_sway_both_lateral_paths_converge(baseline):
     sim = simulate_water_velocity(model, inputs, v0=v0)
     assert np.abs(sim - ref)[:, 1:].max() < 1e-6
     f = hydrodynamics.sway_forcing(model, inputs)
-    loop = hydrodynamics._lateral_loop(model.beta[3], model.beta[2], f, 0.01, 0.45,
-                                       model.lateral_limit)
+    limit = np.inf if model.lateral_limit is None else float(model.lateral_limit)
+    loop = integrator._lateral_loop(model.beta[3], model.beta[2], f, 0.01, 0.45, limit)
     assert np.abs(loop - ref[:, 1]).max() < 1e-4
     assert ref[-1, 1] < 0.3  # the quadratic damping acted
 

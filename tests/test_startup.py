@@ -17,8 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Heavy modules that smoothing does not need at import time (the solve imports
-#: scipy.signal itself, inside the model functions that use it).
-HEAVY = ("matplotlib", "rerun", "dask", "scipy.signal", "scipy.stats", "scipy.optimize", "pandas")
+#: scipy.signal and Numba itself, inside the model and gate functions that use them).
+HEAVY = ("matplotlib", "rerun", "dask", "scipy.signal", "scipy.stats", "scipy.optimize", "pandas", "numba")
 
 
 def _loaded_after(code: str) -> list[str]:
@@ -47,6 +47,7 @@ def test_heavy_modules_are_seen_when_imported():
     # the probe itself must be able to fail
     assert "scipy.signal" in _loaded_after("import scipy.signal")
     assert "scipy.optimize" in _loaded_after("from auvgraph.model import identify")
+    assert "numba" in _loaded_after("import auvgraph.model.integrator")
 
 
 def test_model_package_names_resolve_on_first_use():

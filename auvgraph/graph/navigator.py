@@ -263,8 +263,15 @@ class Navigator:
         self._stuck_rows: set[int] = set()    # depth rows (counted from the first ever) found stuck
         self._cov_p: np.ndarray | None = None  # the newest keyframe's NED position covariance, if computed
         self._surface_seen: tuple | None = None   # (what it saw, the surface current) of _surface_current
+        # loaded before the first keyframe: the model's inputs and its compiled ODE, the compiled IMU gate
         if model is not None:
-            from scipy.signal import savgol_filter  # noqa: F401  (the model's inputs: loaded before the first keyframe)
+            from scipy.signal import savgol_filter  # noqa: F401
+
+            from auvgraph.model import integrator
+            integrator.load()
+        if self.config.imu_gate == "robust":
+            from factors import hampel
+            hampel.load()
 
     # ---- input ---------------------------------------------------------------
     def push(self, stream: str, t: float, values) -> None:

@@ -303,12 +303,6 @@ def steady_surge(model: HydroModel, rpm, pitch=0.0) -> np.ndarray:
 
 
 # --- integration ---------------------------------------------------------------------------
-def _phi1(z: float) -> float:
-    """(e^z − 1)/z, 1 at z = 0 (z capped at 50: an unstable fit grows, but stays finite)."""
-    z = min(z, 50.0)
-    return math.expm1(z) / z if abs(z) > 1e-12 else 1.0 + 0.5 * z
-
-
 def _surge_bounds(model: HydroModel) -> tuple[float, float]:
     if model.speed_range is None:   # no fitted range: only the physical bound
         return -LATERAL_BOUND, LATERAL_BOUND
@@ -327,6 +321,8 @@ def step_water_velocity(model: HydroModel, uvw, rpm: float, pitch: float, yaw: f
     stiff surge). Cross terms (α7 w q, α8 v r) use v, w at the start of the substep.
     Returns the new ``(u, v, w)`` tuple of floats.
     """
+    from auvgraph.model.integrator import phi1
+
     u, v, w = (float(x) for x in uvw)
     a, b, g = model.alpha, model.beta, model.gamma
     lim = model.lateral_limit
@@ -349,106 +345,10 @@ def step_water_velocity(model: HydroModel, uvw, rpm: float, pitch: float, yaw: f
         sw = min(max(w, -lim), lim)
         dw = fw + g[1] * sw * abs(sw) + g[2] * w
         jw = (2.0 * g[1] * abs(w) if abs(w) < lim else 0.0) + g[2]
-        u = min(max(u + h * _phi1(ju * h) * du, lo), hi)
-        v = v + h * _phi1(jv * h) * dv
-        w = w + h * _phi1(jw * h) * dw
+        u = min(max(u + h * phi1(ju * h) * du, lo), hi)
+        v = v + h * phi1(jv * h) * dv
+        w = w + h * phi1(jw * h) * dw
     return u, v, w
-
-
-def _uniform_grid(t: np.ndarray, max_step: float) -> np.ndarray:
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else max_step
-    h = min(dt, max_step)
-    n = int(math.ceil((t[-1] - t[0]) / h - 1e-9))
-    return t[0] + np.arange(n + 1) * ((t[-1] - t[0]) / max(n, 1))
-
-
-def _lateral_axis(linear: float, quadratic: float, forcing: np.ndarray, h: float, x0: float,
-                  limit: float, tol: float = 1e-10, max_iter: int = 60):
-    """ẋ = linear·x + quadratic·sat(x)|sat(x)| + forcing(t) on a uniform grid, vectorised.
-
-    The linear part is exact (ZOH of the step-averaged forcing); the quadratic term is
-    iterated to a fixed point (trapezoid average over each step). Returns None when the
-    iteration does not converge (the caller then integrates in a loop).
-    """
-    z = min(linear * h, 50.0)
-    c = math.exp(z)
-    gain = h * _phi1(z)
-    from scipy.signal import lfilter  # imported here, not at start-up (docs/performance.md)
-
-    mean_force = 0.5 * (forcing[1:] + forcing[:-1])
-    x = np.full(len(forcing), float(x0))
-    for _ in range(max_iter):
-        nl = quadratic * _saturated_square(x, limit)
-        x_new = np.empty_like(x)
-        x_new[0] = x0
-        x_new[1:] = lfilter([gain], [1.0, -c], mean_force + 0.5 * (nl[1:] + nl[:-1]),
-                            zi=[c * x0])[0]
-        if not np.all(np.isfinite(x_new)):
-            return None
-        change = np.max(np.abs(x_new - x))
-        x = x_new
-        if change < tol:
-            return x
-    return None
-
-
-def _lateral_loop(linear, quadratic, forcing, h, x0, limit):
-    """Exponential-Euler loop for one lateral axis (fallback of :func:`_lateral_axis`)."""
-    out = np.empty(len(forcing))
-    x = float(x0)
-    out[0] = x
-    f = forcing.tolist()
-    for k in range(len(f) - 1):
-        s = min(max(x, -limit), limit)
-        dx = 0.5 * (f[k] + f[k + 1]) + quadratic * s * abs(s) + linear * x
-        jx = (2.0 * quadratic * abs(x) if abs(x) < limit else 0.0) + linear
-        x = min(max(x + h * _phi1(jx * h) * dx, -LATERAL_BOUND), LATERAL_BOUND)
-        out[k + 1] = x
-    return out
-
-
-def _surge_loop(model: HydroModel, forcing: np.ndarray, h: float, u0: float) -> np.ndarray:
-    """Exponential-Euler surge on the step-averaged forcing; values at the step ends."""
-    a3, a4, a5 = model.alpha[3], model.alpha[4], model.alpha[5]
-    lo, hi = _surge_bounds(model)
-    f = forcing.tolist()
-    out = [0.0] * (len(f) + 1)
-    u = float(u0)
-    out[0] = u
-    exp = math.expm1
-    for k, fk in enumerate(f):
-        au = u if u >= 0.0 else -u
-        du = fk + u * (a3 * u * u + a4 * au + a5)
-        z = (3.0 * a3 * u * u + 2.0 * a4 * au + a5) * h
-        u += (exp(z) / z if z != 0.0 else 1.0) * h * du
-        u = lo if u < lo else (hi if u > hi else u)
-        out[k + 1] = u
-    return np.asarray(out)
-
-
-def _block_mean(x_fine: np.ndarray, t_fine: np.ndarray, t_coarse: np.ndarray,
-                held: bool = False) -> np.ndarray:
-    """Mean of a sampled signal over each coarse interval, exactly, from its integral.
-
-    The signal is piecewise linear between samples, or with ``held`` piecewise
-    constant (each sample held until the next, like the RPM command).
-    """
-    if held:
-        pieces = x_fine[:-1] * np.diff(t_fine)
-    else:
-        pieces = 0.5 * (x_fine[1:] + x_fine[:-1]) * np.diff(t_fine)
-    integral = np.concatenate([[0.0], np.cumsum(pieces)])
-    if held:
-        # Within a held piece the integral grows linearly: interpolation is exact.
-        at = np.interp(t_coarse, t_fine, integral)
-    else:
-        # Piecewise-linear signal: the integral is piecewise quadratic; add the
-        # quadratic correction inside the piece.
-        k = np.clip(np.searchsorted(t_fine, t_coarse, side="right") - 1, 0, len(t_fine) - 2)
-        s = t_coarse - t_fine[k]
-        slope = (x_fine[k + 1] - x_fine[k]) / (t_fine[k + 1] - t_fine[k])
-        at = integral[k] + x_fine[k] * s + 0.5 * slope * s * s
-    return np.diff(at) / np.diff(t_coarse)
 
 
 def simulate_water_velocity(model: HydroModel, inputs: ModelInputs, t_out=None, v0=None,
@@ -471,35 +371,22 @@ def simulate_water_velocity(model: HydroModel, inputs: ModelInputs, t_out=None, 
         u0 = float(steady_surge(model, inputs.rpm[0], inputs.pitch[0]))
         v0 = (u0, 0.0, 0.0)
     v0 = tuple(float(x) for x in v0)
+    from auvgraph.model import integrator  # (Numba: imported where it is used, not at start-up)
+
+    a, b, g = model.alpha, model.beta, model.gamma
     lim = model.lateral_limit
-    b, g = model.beta, model.gamma
+    coef = np.array([a[3], a[4], a[5], a[6], a[7], b[2], b[3], g[1], g[2],
+                     np.inf if lim is None else lim, *_surge_bounds(model)], dtype=float)
+    thrust = np.ascontiguousarray(thrust_acceleration(model, inputs.rpm), dtype=float)
+    surge = np.ascontiguousarray(surge_forcing(model, inputs) - thrust, dtype=float)
 
-    # Lateral axes on a uniform grid; inputs are linear between their samples.
-    grid_lat = _uniform_grid(t_in, lateral_step)
-    h_lat = float(grid_lat[1] - grid_lat[0])
-    fv = np.interp(grid_lat, t_in, sway_forcing(model, inputs))
-    fw = np.interp(grid_lat, t_in, heave_forcing(model, inputs))
-    v_lat = _lateral_axis(b[3], b[2], fv, h_lat, v0[1], lim)
-    if v_lat is None:
-        v_lat = _lateral_loop(b[3], b[2], fv, h_lat, v0[1], lim)
-    w_lat = _lateral_axis(g[2], g[1], fw, h_lat, v0[2], lim)
-    if w_lat is None:
-        w_lat = _lateral_loop(g[2], g[1], fw, h_lat, v0[2], lim)
+    def flat(x):
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), t_in.shape))
 
-    # Surge: forcing with the coupling terms at the input samples, averaged per step.
-    v_in = np.interp(t_in, grid_lat, v_lat)
-    w_in = np.interp(t_in, grid_lat, w_lat)
-    thrust = thrust_acceleration(model, inputs.rpm)
-    fu_fine = (surge_forcing(model, inputs) - thrust + model.alpha[6] * w_in * inputs.q
-               + model.alpha[7] * v_in * inputs.r)
-    n_u = max(1, int(math.ceil((t_in[-1] - t_in[0]) / surge_step - 1e-9)))
-    grid_u = np.linspace(t_in[0], t_in[-1], n_u + 1)
-    h_u = float(grid_u[1] - grid_u[0])
-    forcing_u = _block_mean(fu_fine, t_in, grid_u) + _block_mean(thrust, t_in, grid_u, held=True)
-    u_grid = _surge_loop(model, forcing_u, h_u, v0[0])
-
-    return np.column_stack([np.interp(t_out, grid_u, u_grid), np.interp(t_out, grid_lat, v_lat),
-                            np.interp(t_out, grid_lat, w_lat)])
+    return integrator.water_velocity(np.ascontiguousarray(t_in), surge, thrust, flat(sway_forcing(model, inputs)),
+                                     flat(heave_forcing(model, inputs)), flat(inputs.q), flat(inputs.r),
+                                     np.ascontiguousarray(np.atleast_1d(t_out), dtype=float),
+                                     np.array(v0, dtype=float), coef, float(surge_step), float(lateral_step))
 
 
 def model_velocity(model: HydroModel, mission, t_out=None, v0=None) -> np.ndarray:

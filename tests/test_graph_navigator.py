@@ -355,41 +355,6 @@ def test_a_diverging_model_is_left_out_live(tamar):
     assert "model_diverges" in {r["code"] for r in result.summary["reasons"]}
 
 
-def test_the_navigators_few_attitude_rotations_equal_the_vectorised_slerp():
-    """The navigator's one-at-a-time slerp (its Layout, for the keyframe's own time and a DVL or
-    water-track row) gives rotations_at's matrices: inside the log, between identical rows
-    (zero arc), across a heading wrap, before and after the log, and on a one-row log; more
-    times than it takes one by one go to rotations_at itself."""
-    from auvgraph.graph import navigator as nav_module
-    from auvgraph.graph.keyframes import rotations_at
-
-    rng = np.random.default_rng(7)
-    worst = 0.0
-    for trial in range(400):
-        n = int(rng.integers(1, 30))
-        t = np.sort(rng.uniform(0.0, 5.0, n))
-        if n > 1:
-            t[-1] = t[-2] + 0.04 if trial % 5 == 0 else t[-1]
-        roll, pitch = rng.normal(0, 0.4, n), rng.normal(0, 0.3, n)
-        yaw = rng.uniform(-np.pi, np.pi, n)
-        if trial % 4 == 0:   # identical rows: the arc is zero
-            roll, pitch, yaw = np.full(n, 0.01), np.full(n, -0.02), np.full(n, 3.1)
-        if trial % 4 == 1:   # the heading wraps from +π to −π between rows
-            yaw = np.where(np.arange(n) % 2 == 0, np.pi - 0.01, -np.pi + 0.01)
-        times = rng.uniform(-1.0, 6.0, int(rng.integers(0, 4)))
-        lay = nav_module._NavLayout(t_kf=np.zeros(1), R_kf=np.zeros((1, 3, 3)), depth_kf=np.zeros(1),
-                                    nav_p=np.zeros((1, 3)), nav_v=np.zeros((1, 3)),
-                                    layer_state_kf=np.zeros(1, int), epoch_kf=np.zeros(1, int),
-                                    bias_of_kf=np.zeros(1, int), attitude=(t, roll, pitch, yaw), config=None)
-        got, want = lay.rotations(times), rotations_at(t, roll, pitch, yaw, times)
-        assert got.shape == want.shape == (len(times), 3, 3)
-        if len(times):
-            worst = max(worst, float(np.abs(got - want).max()))
-    assert worst < 1e-14
-    many = np.linspace(0.5, 4.5, nav_module._FEW_ROTATIONS + 5)
-    np.testing.assert_array_equal(lay.rotations(many), rotations_at(t, roll, pitch, yaw, many))
-
-
 def test_the_fixed_lag_restarts_after_each_layer_epoch(descent, monkeypatch):
     """Layer epochs every 15 s (5 s lag, a handover period of 10 s): the window restarts at the
     keyframe that opens each epoch (before its update), besides the period's own handovers,

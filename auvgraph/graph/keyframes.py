@@ -20,8 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from auvgraph.frames import quaternion_matrix
-
 
 def keyframe_times(t_start: float, t_end: float, rate_hz: float,
                    anchor_times: np.ndarray | None = None, min_gap: float | None = None) -> np.ndarray:
@@ -85,39 +83,16 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     Attitude is Z-Y-X Euler (roll φ, pitch θ, yaw ψ, NED to body), so
     R_nb = R_z(ψ) R_y(θ) R_x(φ). Between two logged rows the rotation follows the
     shortest arc (quaternion slerp); times outside the log are held at the end
-    values. Vectorised over the queries, and only the two rows around each query
-    are converted: a SciPy ``Slerp`` over the whole log (rotation vectors of every
-    interval) cost 0.9 s per build of bluewater-1h, this a small fraction of it.
+    values. Only the two rows around each query are converted (a SciPy ``Slerp`` over
+    the whole log, rotation vectors of every interval, cost 0.9 s per build of
+    bluewater-1h), in one compiled loop (:func:`auvgraph.graph.slerp.rotations`).
     """
-    t_att = np.asarray(t_att, dtype=float)
-    tq = np.clip(np.asarray(t_out, dtype=float).reshape(-1), t_att[0], t_att[-1])
-    roll, pitch, yaw = (np.asarray(a, dtype=float).reshape(-1) for a in (roll, pitch, yaw))
-    if len(t_att) < 2:
-        i = np.zeros(len(tq), dtype=np.int64)
-        j, f = i, np.zeros(len(tq))
-    else:
-        i = np.clip(np.searchsorted(t_att, tq, side="right") - 1, 0, len(t_att) - 2)
-        j = i + 1
-        f = (tq - t_att[i]) / (t_att[j] - t_att[i])
-    q0 = _quaternion_zyx(roll[i], pitch[i], yaw[i])
-    q1 = _quaternion_zyx(roll[j], pitch[j], yaw[j])
-    dot = np.einsum("ij,ij->i", q0, q1)
-    q1[dot < 0.0] *= -1.0                      # the shortest arc
-    theta = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
-    small = theta < 1e-9
-    sin_t = np.where(small, 1.0, np.sin(theta))
-    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
-    w1 = np.where(small, f, np.sin(f * theta) / sin_t)
-    return quaternion_matrix(w0[:, None] * q0 + w1[:, None] * q1)
+    from auvgraph.graph.slerp import rotations  # (Numba: imported where it is used)
 
+    def flat(a):
+        return np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
 
-def _quaternion_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(N,4) unit quaternions [w, x, y, z] of R_z(yaw) R_y(pitch) R_x(roll)."""
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    return np.column_stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
-                            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr])
+    return rotations(flat(t_att), flat(roll), flat(pitch), flat(yaw), flat(t_out))
 
 
 @dataclass(frozen=True)

@@ -263,7 +263,10 @@ class Navigator:
         self._stuck_rows: set[int] = set()    # depth rows (counted from the first ever) found stuck
         self._cov_p: np.ndarray | None = None  # the newest keyframe's NED position covariance, if computed
         self._surface_seen: tuple | None = None   # (what it saw, the surface current) of _surface_current
-        # loaded before the first keyframe: the model's inputs and its compiled ODE, the compiled IMU gate
+        # loaded before the first keyframe: the compiled slerp, the model's inputs and its compiled ODE, the
+        # compiled IMU gate
+        from auvgraph.graph import slerp
+        slerp.load()
         if model is not None:
             from scipy.signal import savgol_filter  # noqa: F401
 
@@ -483,14 +486,14 @@ class Navigator:
         att = self.buffers["attitude"]
         t_prev = self._t_kf[K - 2] if K > 1 else self._t_kf[0] - 1.0
         s = att.between(t_prev - 1.0, self._t_kf[K - 1] + 1.0, before=2, after=2)
-        return _NavLayout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
-                          nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
-                          bias_of_kf=self._bias[:K],
-                          attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
-                          config=self.config, state_of=self.layers.state_of, usage=self._usage,
-                          common_of_kf=self._common[:K] if self.common is not None else None,
-                          calibration_key=self.calibration_key,
-                          calibration_of_kf=self._calib[:K] if self.calibration_key is not None else None)
+        return Layout(t_kf=self._t_kf[:K], R_kf=self._R[:K], depth_kf=self._depth[:K], nav_p=self._p[:K],
+                      nav_v=self._v[:K], layer_state_kf=self._state[:K], epoch_kf=self._epoch[:K],
+                      bias_of_kf=self._bias[:K],
+                      attitude=(att.t[s], att.data[s, 1], att.data[s, 2], att.data[s, 3]),
+                      config=self.config, state_of=self.layers.state_of, usage=self._usage,
+                      common_of_kf=self._common[:K] if self.common is not None else None,
+                      calibration_key=self.calibration_key,
+                      calibration_of_kf=self._calib[:K] if self.calibration_key is not None else None)
 
     # ---- one keyframe --------------------------------------------------------------
     def _commit(self, t_k: float) -> None:
@@ -520,7 +523,7 @@ class Navigator:
         self._state[k] = -1
         self.K = k + 1
         lay = self.layout()   # its arrays are views: R_k written below is in lay.R_kf
-        R_k = self._R[k] = _slerp_one(*lay.attitude, float(t_k))   # lay.rotations of the one time
+        R_k = self._R[k] = lay.rotations(np.array([t_k]))[0]
         values = gtsam.Values()
         mark = len(self.book)
 
@@ -1381,69 +1384,6 @@ class Navigator:
         result.extra_tables["causal.csv"] = self.causal_table()
         result.diagnostics["latency_ms"] = lat.copy()
         return result
-
-
-class _NavLayout(Layout):
-    """The navigator's :class:`Layout`: the INS attitude at a few times without NumPy's per-call cost.
-
-    A keyframe asks for the attitude at its own time and at each DVL and water-track
-    row (none or one per keyframe); :func:`auvgraph.graph.keyframes.rotations_at` costs
-    ~0.1 ms per call whatever the number of times, most of it NumPy's overhead on
-    four-element arrays. Up to :data:`_FEW_ROTATIONS` times are computed here one by
-    one, with the same slerp (equal to rounding, tested); more go to ``rotations_at``."""
-
-    def rotations(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        if len(t) > _FEW_ROTATIONS:
-            return super().rotations(t)
-        out = np.empty((len(t), 3, 3))
-        ta, roll, pitch, yaw = self.attitude
-        for m, tq in enumerate(t.tolist()):
-            out[m] = _slerp_one(ta, roll, pitch, yaw, tq)
-        return out
-
-
-#: The most attitude times :class:`_NavLayout` computes one by one.
-_FEW_ROTATIONS = 3
-
-
-def _quaternion_one(roll: float, pitch: float, yaw: float) -> tuple:
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
-            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr)
-
-
-def _slerp_one(ta: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray, tq: float) -> np.ndarray:
-    """R_nb (3,3) at one time: :func:`auvgraph.graph.keyframes.rotations_at` for a single query."""
-    n = len(ta)
-    tq = min(max(tq, float(ta[0])), float(ta[n - 1]))
-    if n < 2:
-        i = j = 0
-        f = 0.0
-    else:
-        i = min(max(int(np.searchsorted(ta, tq, side="right")) - 1, 0), n - 2)
-        j = i + 1
-        t0 = float(ta[i])
-        f = (tq - t0) / (float(ta[j]) - t0)
-    q0 = _quaternion_one(float(roll[i]), float(pitch[i]), float(yaw[i]))
-    q1 = _quaternion_one(float(roll[j]), float(pitch[j]), float(yaw[j]))
-    dot = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
-    if dot < 0.0:   # the shortest arc
-        q1 = (-q1[0], -q1[1], -q1[2], -q1[3])
-    theta = math.acos(min(abs(dot), 1.0))
-    if theta < 1e-9:
-        w0, w1 = 1.0 - f, f
-    else:
-        sin_t = math.sin(theta)
-        w0, w1 = math.sin((1.0 - f) * theta) / sin_t, math.sin(f * theta) / sin_t
-    w, x, y, z = (w0 * a + w1 * b for a, b in zip(q0, q1))
-    norm = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / norm, x / norm, y / norm, z / norm
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def _currents_table(rows: list[tuple]) -> Table:

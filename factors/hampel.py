@@ -9,8 +9,8 @@ the same subtractions), which ``tests/test_factors_imu.py`` checks against a sor
 reference.
 
 Why compiled: the navigator gates ~125 samples every other keyframe, where the
-partition of sliding windows cost ~0.5 ms of NumPy call overhead; this takes ~0.03 ms
-(docs/online.md, "Compiled loops"). Imported where it is used: Numba loads in ~0.2 s, and
+partition of sliding windows was mostly NumPy call overhead: the gate went from ~0.43 to
+~0.12 ms a run, this loop ~0.01 ms of it (docs/online.md, "Compiled loops"). Imported where it is used: Numba loads in ~0.2 s, and
 compiles once per installation (the machine code is cached).
 """
 

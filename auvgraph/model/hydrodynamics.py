@@ -26,15 +26,18 @@ Sway and heave do not depend on u, and the surge depends on v, w only through
 
 * sway and heave (time constants ≈ 27–29 s for the baseline): the linear part is
   integrated exactly on the uniform internal grid (first-order recurrence with
-  ``exp(β4 h)``, :func:`scipy.signal.lfilter`, inputs linear between samples) and
-  the saturated quadratic term is found by fixed-point (Picard) iteration over the
-  whole record, fully vectorised; if that iteration fails to converge (strongly
-  nonlinear identified models) the axis falls back to the exponential-Euler loop;
+  ``exp(β4 h)``, inputs linear between samples) and the saturated quadratic term is
+  found by fixed-point (Picard) iteration over the whole record; if that iteration
+  fails to converge (strongly nonlinear identified models) the axis falls back to the
+  exponential-Euler loop;
 * surge is stiff (∂u̇/∂u ≈ −226 s⁻¹ at 2 m/s for the baseline): a scalar loop of
   exponential-Euler steps (the drag linearised at the start of each step and the
   resulting linear ODE solved exactly, so the step is stable for any h) with step
   ``surge_step`` = 0.02 s and the forcing averaged exactly over each step (RPM held,
   the other inputs linear between samples).
+
+The loops are compiled (:mod:`auvgraph.model.integrator`, Numba); the forcings are
+computed here, with NumPy, from the inputs.
 
 One hour of 100 Hz inputs takes ≈ 0.2 s on this machine when idle
 (``benchmarks/model.py``). Against an RK4 reference at 1e-4 s (the thesis used Euler
@@ -358,7 +361,7 @@ def simulate_water_velocity(model: HydroModel, inputs: ModelInputs, t_out=None, 
     ``t_out`` defaults to ``inputs.t`` (must lie within it; values outside are held).
     ``v0`` is (u, v, w) at ``inputs.t[0]``; by default u starts at the level steady
     surge of the first RPM and pitch and v = w = 0. Method (see the module docstring):
-    sway and heave vectorised (exact linear part, fixed-point quadratic term) on a
+    sway and heave (exact linear part, fixed-point quadratic term) on a
     uniform grid of the input step, at most ``lateral_step`` s (forcing linear
     between nodes); surge by exponential-Euler steps of
     ``surge_step`` s on the step-averaged forcing, with v, w of the lateral solution.

@@ -12,8 +12,8 @@ gave (checked when this replaced it: identical on every keyframe window of the f
 1800 s of bluewater-1h and on whole missions; the tests hold it to the RK4 reference).
 
 Why compiled: the navigator integrates 0.5 s of inputs at every keyframe, where the
-vectorised form paid ~0.4 ms of NumPy call overhead for ~50 samples; this takes ~0.05
-ms (docs/online.md, "The model's ODE, compiled"). Numba compiles on first use and keeps
+vectorised form paid ~0.44 ms of NumPy call overhead for ~50 samples; the call now takes
+~0.09 ms, the forcings included (docs/online.md, "Compiled loops"). Numba compiles on first use and keeps
 the machine code in ``__pycache__`` (or the user's cache directory), so a process pays
 the compilation once per installation and then ~0.1 s to load it; the module is imported
 where it is used, not at start-up. Every function here takes and returns plain float
@@ -130,7 +130,7 @@ def interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
 def _lateral_axis(linear: float, quadratic: float, forcing: np.ndarray, h: float, x0: float,
                   limit: float) -> tuple:
     """ẋ = linear·x + quadratic·sat(x)|sat(x)| + forcing(t) on a uniform grid: the linear part exact
-    (ZOH of the step-averaged forcing, the recurrence x_{i} = c x_{i−1}-form of ``lfilter``), the
+    (x_i = e^{λh} x_{i−1} + h φ1(λh) · the step's mean forcing, the recurrence ``lfilter`` ran), the
     quadratic term iterated to a fixed point (trapezoid average over each step).
     Returns (x, converged)."""
     n = len(forcing)

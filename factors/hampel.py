@@ -16,11 +16,24 @@ compiles once per installation (the machine code is cached).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+def _compiled(function):
+    """``njit(cache=True)``, or in memory where Numba has nowhere to cache it (auvgraph.compiled's rule)."""
+    try:
+        return njit(cache=True)(function)
+    except RuntimeError:   # no writable __pycache__ nor user cache directory (one warning: same text, same line)
+        warnings.warn("factors.hampel: Numba has no writable place to cache its loops, which are compiled in "
+                      "memory for this process; set NUMBA_CACHE_DIR to a writable directory", RuntimeWarning,
+                      stacklevel=1)
+        return njit(function)
+
+
+@_compiled
 def _insert(s: np.ndarray, m: int, v: float) -> None:
     """Insert v into the sorted s[:m] (s has room for m + 1)."""
     lo, hi = 0, m
@@ -35,7 +48,7 @@ def _insert(s: np.ndarray, m: int, v: float) -> None:
     s[lo] = v
 
 
-@njit(cache=True)
+@_compiled
 def _remove(s: np.ndarray, m: int, v: float) -> None:
     """Remove one element equal to v from the sorted s[:m]."""
     lo, hi = 0, m - 1
@@ -49,7 +62,7 @@ def _remove(s: np.ndarray, m: int, v: float) -> None:
         s[j] = s[j + 1]
 
 
-@njit(cache=True)
+@_compiled
 def _padded(col: np.ndarray, half: int) -> np.ndarray:
     """``np.pad(col, half, mode="reflect")``, or ``"edge"`` when the column is not longer than half."""
     n = len(col)
@@ -65,7 +78,7 @@ def _padded(col: np.ndarray, half: int) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@_compiled
 def running_median_flags(col: np.ndarray, window: int, rank: int, to_sigma: float, n_sigmas: float,
                          min_scale: float, floor: float, medians: np.ndarray, flagged: np.ndarray) -> None:
     """For each sample i of a column (finite values; its edges reflected by window // 2):

@@ -16,10 +16,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from auvgraph.compiled import compiled
 
 
-@njit(cache=True)
+@compiled
 def _quaternion(roll: float, pitch: float, yaw: float) -> tuple:
     """[w, x, y, z] of R_z(yaw) R_y(pitch) R_x(roll)."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
@@ -29,7 +30,7 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> tuple:
             cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr)
 
 
-@njit(cache=True)
+@compiled
 def rotations(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
               t_out: np.ndarray) -> np.ndarray:
     """R_nb (N, 3, 3) at ``t_out`` (held at the log's ends), as rotations_at."""

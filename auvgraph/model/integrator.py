@@ -25,8 +25,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from auvgraph.compiled import compiled
 from auvgraph.model.hydrodynamics import LATERAL_BOUND
 
 #: Fixed-point iteration of the lateral axes: tolerance (m/s) and iteration limit.
@@ -34,14 +34,14 @@ LATERAL_TOL = 1e-10
 LATERAL_MAX_ITER = 60
 
 
-@njit(cache=True)
+@compiled
 def phi1(z: float) -> float:
     """(e^z − 1)/z, 1 at z = 0 (z capped at 50: an unstable fit grows, but stays finite)."""
     z = min(z, 50.0)
     return math.expm1(z) / z if abs(z) > 1e-12 else 1.0 + 0.5 * z
 
 
-@njit(cache=True)
+@compiled
 def _select(x: np.ndarray, k: int) -> float:
     """The k-th smallest element of ``x`` (x is reordered): Hoare's quickselect."""
     lo, hi = 0, len(x) - 1
@@ -66,7 +66,7 @@ def _select(x: np.ndarray, k: int) -> float:
     return x[k]
 
 
-@njit(cache=True)
+@compiled
 def median_step(t: np.ndarray) -> float:
     """``np.median(np.diff(t))`` of finite, increasing times (the mean of the two middle steps
     for an even count, as NumPy)."""
@@ -83,7 +83,7 @@ def median_step(t: np.ndarray) -> float:
     return (lower + upper) / 2
 
 
-@njit(cache=True)
+@compiled
 def interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     """``np.interp(x, xp, fp)`` for increasing ``xp`` (its formula and its edge rules)."""
     n = len(xp)
@@ -126,7 +126,7 @@ def interp(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@compiled
 def _lateral_axis(linear: float, quadratic: float, forcing: np.ndarray, h: float, x0: float,
                   limit: float) -> tuple:
     """ẋ = linear·x + quadratic·sat(x)|sat(x)| + forcing(t) on a uniform grid: the linear part exact
@@ -164,7 +164,7 @@ def _lateral_axis(linear: float, quadratic: float, forcing: np.ndarray, h: float
     return x, False
 
 
-@njit(cache=True)
+@compiled
 def _lateral_loop(linear: float, quadratic: float, forcing: np.ndarray, h: float, x0: float,
                   limit: float) -> np.ndarray:
     """Exponential-Euler loop for one lateral axis (where the fixed point does not converge)."""
@@ -180,7 +180,7 @@ def _lateral_loop(linear: float, quadratic: float, forcing: np.ndarray, h: float
     return out
 
 
-@njit(cache=True)
+@compiled
 def _block_mean(x: np.ndarray, t: np.ndarray, grid: np.ndarray, held: bool) -> np.ndarray:
     """Mean of a sampled signal over each interval of ``grid``, exactly, from its integral: the
     signal piecewise linear between samples, or with ``held`` each sample held to the next."""
@@ -213,7 +213,7 @@ def _block_mean(x: np.ndarray, t: np.ndarray, grid: np.ndarray, held: bool) -> n
     return out
 
 
-@njit(cache=True)
+@compiled
 def water_velocity(t_in: np.ndarray, surge: np.ndarray, thrust: np.ndarray, sway: np.ndarray,
                    heave: np.ndarray, q: np.ndarray, r: np.ndarray, t_out: np.ndarray, v0: np.ndarray,
                    coef: np.ndarray, surge_step: float, lateral_step: float) -> np.ndarray:

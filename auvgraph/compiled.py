@@ -1,0 +1,32 @@
+"""Numba's ``njit`` with its machine code cached, and without the cache where it cannot be kept.
+
+Numba keeps compiled code in ``__pycache__`` beside the source, else in the user's cache
+directory; an installation where neither can be written (a read-only image on a vehicle,
+a service user without a home) makes ``njit(cache=True)`` raise at import. There the
+function is compiled in memory for the process instead (seconds at its first call), and a
+RuntimeWarning says so once, with the remedy: point ``NUMBA_CACHE_DIR`` at a writable
+directory. Used by the compiled loops of :mod:`auvgraph.model.integrator` and
+:mod:`auvgraph.graph.slerp` (:mod:`factors.hampel` has its own: the factors package stands
+alone).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from numba import njit
+
+_warned = False
+
+
+def compiled(function):
+    """``njit(cache=True)(function)``, or ``njit(function)`` where Numba has nowhere to cache it."""
+    global _warned
+    try:
+        return njit(cache=True)(function)
+    except RuntimeError as exc:   # "cannot cache function …: no locator available for file …"
+        if not _warned:
+            _warned = True
+            warnings.warn(f"{exc}: the compiled loops are compiled in memory for this process; set "
+                          "NUMBA_CACHE_DIR to a writable directory to keep them", RuntimeWarning, stacklevel=2)
+        return njit(function)

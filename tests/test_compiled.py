@@ -1,0 +1,50 @@
+"""The compiled loops still work where Numba cannot cache them (a read-only installation).
+
+Numba's ``njit(cache=True)`` raises at import when neither the source's ``__pycache__``
+nor the user's cache directory can be written; auvgraph.compiled (and factors.hampel's
+own copy of the rule) then compile in memory and warn once, naming NUMBA_CACHE_DIR.
+Each check runs in a fresh interpreter whose module lives where no cache can be made:
+its ``__pycache__`` is a file, and so are HOME and XDG_CACHE_HOME.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_uncacheable(tmp_path: Path, module: str, code: str) -> subprocess.CompletedProcess:
+    (tmp_path / "__pycache__").write_text("not a directory")
+    home = tmp_path / "home"
+    home.write_text("not a directory")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(HOME=str(home), XDG_CACHE_HOME=str(home), PYTHONPATH=f"{tmp_path}{os.pathsep}{ROOT}",
+               PYTHONDONTWRITEBYTECODE="1")
+    return subprocess.run([sys.executable, "-W", "default", "-c", f"import {module}\n{code}"], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, timeout=300)
+
+
+def test_a_loop_without_a_cache_place_is_compiled_in_memory_with_one_warning(tmp_path):
+    (tmp_path / "uncached.py").write_text(
+        "from auvgraph.compiled import compiled\n\n@compiled\ndef twice(x):\n    return 2.0 * x\n\n"
+        "@compiled\ndef thrice(x):\n    return 3.0 * x\n")
+    done = _run_uncacheable(tmp_path, "uncached", "print(uncached.twice(2.0) + uncached.thrice(1.0))")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "7.0"
+    assert done.stderr.count("NUMBA_CACHE_DIR") == 1, done.stderr
+
+
+def test_the_imu_gates_loop_without_a_cache_place(tmp_path):
+    shutil.copy(ROOT / "factors" / "hampel.py", tmp_path / "hampel_copy.py")
+    code = ("import numpy as np\nx = np.zeros(9); x[4] = 5.0\nmed, flags = np.empty(9), np.empty(9, dtype=bool)\n"
+            "hampel_copy.running_median_flags(x, 5, 2, 1.4826, 3.0, 0.01, 0.03, med, flags)\n"
+            "print(flags.nonzero()[0].tolist(), med.tolist())")
+    done = _run_uncacheable(tmp_path, "hampel_copy", code)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[4] [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]"
+    assert done.stderr.count("NUMBA_CACHE_DIR") == 1, done.stderr

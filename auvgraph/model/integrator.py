@@ -8,8 +8,9 @@ surge by exponential-Euler steps of ``surge_step`` on the forcing averaged exact
 each step. Written as loops, the arithmetic is NumPy's and SciPy's operation for
 operation (``np.interp``'s formula, ``lfilter``'s recurrence, ``np.linspace``'s grid, a
 cumulative sum in order), so the velocities are the same numbers the vectorised code
-gave (checked when this replaced it: identical on every keyframe window of the first
-1800 s of bluewater-1h and on whole missions; the tests hold it to the RK4 reference).
+gave (checked when this replaced it: identical on the 598 keyframe windows of the first
+300 s of bluewater-1h, on whole missions, and the navigator's causal track over its first
+1800 s identical to the bit; the tests hold it to the RK4 reference).
 
 Why compiled: the navigator integrates 0.5 s of inputs at every keyframe, where the
 vectorised form paid ~0.44 ms of NumPy call overhead for ~50 samples; the call now takes

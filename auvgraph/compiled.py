@@ -16,17 +16,14 @@ import warnings
 
 from numba import njit
 
-_warned = False
-
 
 def compiled(function):
-    """``njit(cache=True)(function)``, or ``njit(function)`` where Numba has nowhere to cache it."""
-    global _warned
+    """``njit(cache=True)(function)``, or ``njit(function)`` where Numba has nowhere to cache it (one
+    warning: the same text from the same line, which Python's default filter shows once)."""
     try:
         return njit(cache=True)(function)
-    except RuntimeError as exc:   # "cannot cache function …: no locator available for file …"
-        if not _warned:
-            _warned = True
-            warnings.warn(f"{exc}: the compiled loops are compiled in memory for this process; set "
-                          "NUMBA_CACHE_DIR to a writable directory to keep them", RuntimeWarning, stacklevel=2)
+    except RuntimeError:   # "cannot cache function …: no locator available for file …"
+        warnings.warn("auvgraph: Numba has no writable place to cache its loops, which are compiled in "
+                      "memory for this process; set NUMBA_CACHE_DIR to a writable directory", RuntimeWarning,
+                      stacklevel=1)
         return njit(function)

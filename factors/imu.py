@@ -323,7 +323,7 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     medians = np.empty((n, 3))
     floor = n_sigmas * min_scale
     for axis in axes:
-        col = np.ascontiguousarray(a[:, axis])
+        col = np.array(a[:, axis], order="C")   # writable: one compiled signature
         medians_axis, flags_axis = np.empty(n), np.empty(n, dtype=bool)
         running_median_flags(col, window, rank, to_sigma, n_sigmas, min_scale, floor, medians_axis, flags_axis)
         medians[:, axis], flagged[:, axis] = medians_axis, flags_axis

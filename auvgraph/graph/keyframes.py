@@ -89,8 +89,8 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     """
     from auvgraph.graph.slerp import rotations  # (Numba: imported where it is used)
 
-    def flat(a):
-        return np.ascontiguousarray(np.asarray(a, dtype=float).reshape(-1))
+    def flat(a):   # a fresh, writable C array: one compiled signature (Numba types read-only arrays apart)
+        return np.array(np.asarray(a, dtype=float).reshape(-1), order="C")
 
     return rotations(flat(t_att), flat(roll), flat(pitch), flat(yaw), flat(t_out))
 

@@ -380,15 +380,15 @@ def simulate_water_velocity(model: HydroModel, inputs: ModelInputs, t_out=None, 
     lim = model.lateral_limit
     coef = np.array([a[3], a[4], a[5], a[6], a[7], b[2], b[3], g[1], g[2],
                      np.inf if lim is None else lim, *_surge_bounds(model)], dtype=float)
-    thrust = np.ascontiguousarray(thrust_acceleration(model, inputs.rpm), dtype=float)
-    surge = np.ascontiguousarray(surge_forcing(model, inputs) - thrust, dtype=float)
+    thrust = np.array(thrust_acceleration(model, inputs.rpm), dtype=float, order="C")
+    surge = np.array(surge_forcing(model, inputs) - thrust, dtype=float, order="C")
 
-    def flat(x):
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), t_in.shape))
+    def flat(x):   # a fresh, writable C array: one compiled signature (Numba types read-only arrays apart)
+        return np.array(np.broadcast_to(np.asarray(x, dtype=float), t_in.shape), order="C")
 
-    return integrator.water_velocity(np.ascontiguousarray(t_in), surge, thrust, flat(sway_forcing(model, inputs)),
+    return integrator.water_velocity(flat(t_in), surge, thrust, flat(sway_forcing(model, inputs)),
                                      flat(heave_forcing(model, inputs)), flat(inputs.q), flat(inputs.r),
-                                     np.ascontiguousarray(np.atleast_1d(t_out), dtype=float),
+                                     np.array(np.atleast_1d(t_out), dtype=float, order="C"),
                                      np.array(v0, dtype=float), coef, float(surge_step), float(lateral_step))
 
 

@@ -325,7 +325,8 @@ def hampel_gate(specific_force: np.ndarray, window: int = 51, n_sigmas: float = 
     for axis in axes:
         col = np.array(a[:, axis], order="C")   # writable: one compiled signature
         medians_axis, flags_axis = np.empty(n), np.empty(n, dtype=bool)
-        running_median_flags(col, window, rank, to_sigma, n_sigmas, min_scale, floor, medians_axis, flags_axis)
+        running_median_flags(col, int(window), rank, to_sigma, float(n_sigmas), float(min_scale), float(floor),
+                             medians_axis, flags_axis)
         medians[:, axis], flagged[:, axis] = medians_axis, flags_axis
     rejected = flagged.any(axis=1)
     if not rejected.any():

@@ -7,13 +7,14 @@ function is compiled in memory for the process instead (seconds at its first cal
 RuntimeWarning says so once, with the remedy: point ``NUMBA_CACHE_DIR`` at a writable
 directory. Used by the compiled loops of :mod:`auvgraph.model.integrator` and
 :mod:`auvgraph.graph.slerp` (:mod:`factors.hampel` has its own: the factors package stands
-alone).
+alone), whose callers hand them their arrays through :func:`c_array`.
 """
 
 from __future__ import annotations
 
 import warnings
 
+import numpy as np
 from numba import njit
 
 
@@ -27,3 +28,12 @@ def compiled(function):
                       "memory for this process; set NUMBA_CACHE_DIR to a writable directory", RuntimeWarning,
                       stacklevel=1)
         return njit(function)
+
+
+def c_array(x, shape=None) -> np.ndarray:
+    """A fresh, writable, C-ordered float64 copy of ``x`` (broadcast to ``shape`` if given): the one
+    argument type each compiled loop is compiled for. Numba compiles again for every other array
+    type, and a read-only or strided view is another type (``np.broadcast_to``'s view made the
+    navigator's first keyframe compile a second version of the ODE: 5 s)."""
+    x = np.asarray(x, dtype=float)
+    return np.array(x if shape is None else np.broadcast_to(x, shape), order="C")

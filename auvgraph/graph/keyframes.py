@@ -87,12 +87,10 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     the whole log, rotation vectors of every interval, cost 0.9 s per build of
     bluewater-1h), in one compiled loop (:func:`auvgraph.graph.slerp.rotations`).
     """
+    from auvgraph.compiled import c_array
     from auvgraph.graph.slerp import rotations  # (Numba: imported where it is used)
 
-    def flat(a):   # a fresh, writable C array: one compiled signature (Numba types read-only arrays apart)
-        return np.array(np.asarray(a, dtype=float).reshape(-1), order="C")
-
-    return rotations(flat(t_att), flat(roll), flat(pitch), flat(yaw), flat(t_out))
+    return rotations(*(c_array(np.asarray(a, dtype=float).reshape(-1)) for a in (t_att, roll, pitch, yaw, t_out)))
 
 
 @dataclass(frozen=True)

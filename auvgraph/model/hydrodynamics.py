@@ -374,22 +374,20 @@ def simulate_water_velocity(model: HydroModel, inputs: ModelInputs, t_out=None, 
         u0 = float(steady_surge(model, inputs.rpm[0], inputs.pitch[0]))
         v0 = (u0, 0.0, 0.0)
     v0 = tuple(float(x) for x in v0)
+    from auvgraph.compiled import c_array
     from auvgraph.model import integrator  # (Numba: imported where it is used, not at start-up)
 
     a, b, g = model.alpha, model.beta, model.gamma
     lim = model.lateral_limit
     coef = np.array([a[3], a[4], a[5], a[6], a[7], b[2], b[3], g[1], g[2],
                      np.inf if lim is None else lim, *_surge_bounds(model)], dtype=float)
-    thrust = np.array(thrust_acceleration(model, inputs.rpm), dtype=float, order="C")
-    surge = np.array(surge_forcing(model, inputs) - thrust, dtype=float, order="C")
-
-    def flat(x):   # a fresh, writable C array: one compiled signature (Numba types read-only arrays apart)
-        return np.array(np.broadcast_to(np.asarray(x, dtype=float), t_in.shape), order="C")
-
-    return integrator.water_velocity(flat(t_in), surge, thrust, flat(sway_forcing(model, inputs)),
-                                     flat(heave_forcing(model, inputs)), flat(inputs.q), flat(inputs.r),
-                                     np.array(np.atleast_1d(t_out), dtype=float, order="C"),
-                                     np.array(v0, dtype=float), coef, float(surge_step), float(lateral_step))
+    thrust = thrust_acceleration(model, inputs.rpm)
+    n = t_in.shape
+    return integrator.water_velocity(c_array(t_in), c_array(surge_forcing(model, inputs) - thrust, n),
+                                     c_array(thrust, n), c_array(sway_forcing(model, inputs), n),
+                                     c_array(heave_forcing(model, inputs), n), c_array(inputs.q, n),
+                                     c_array(inputs.r, n), c_array(np.atleast_1d(t_out)), c_array(v0), coef,
+                                     float(surge_step), float(lateral_step))
 
 
 def model_velocity(model: HydroModel, mission, t_out=None, v0=None) -> np.ndarray:

@@ -24,6 +24,7 @@ does nothing and :func:`heap_in_use_mb` gives None.
 from __future__ import annotations
 
 import ctypes
+import functools
 
 #: glibc's mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
@@ -31,23 +32,22 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _MMAP_THRESHOLD_MAX = 32 * 2 ** 20
 _BLOCK = 16 * 2 ** 20 - 4096   # reserved in blocks below the threshold, so they come from the heap
 
-_state: dict = {"libc": None, "loaded": False, "reserved_mb": 0.0}
+_reserved_mb = 0.0   # what reserve() has touched in this process
 
 
+@functools.cache
 def _libc():
-    if not _state["loaded"]:
-        _state["loaded"] = True
-        try:
-            libc = ctypes.CDLL("libc.so.6")
-            if not all(hasattr(libc, name) for name in ("malloc_trim", "mallopt", "malloc", "free")):
-                return None   # a C library that is not glibc
-        except OSError:
-            return None
-        libc.malloc.restype = ctypes.c_void_p
-        libc.malloc.argtypes = [ctypes.c_size_t]
-        libc.free.argtypes = [ctypes.c_void_p]
-        _state["libc"] = libc
-    return _state["libc"]
+    """glibc, with malloc and free typed; None for another C library."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+    if not all(hasattr(libc, name) for name in ("malloc_trim", "mallopt", "malloc", "free")):
+        return None
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    return libc
 
 
 def reserve(mb: float) -> float:
@@ -57,6 +57,7 @@ def reserve(mb: float) -> float:
     Returns the megabytes reserved so far in the process (0 without glibc). Call it once,
     before the navigator's loop (it takes about 1.4 s per GB here); a second call adds to
     the reserve. While a reserve is held, :func:`release_freed_memory` keeps the pages."""
+    global _reserved_mb
     if not mb > 0:
         raise ValueError(f"reserve needs a positive size in MB, not {mb!r}")
     libc = _libc()
@@ -75,13 +76,13 @@ def reserve(mb: float) -> float:
     finally:
         for p in blocks:
             libc.free(p)
-    _state["reserved_mb"] += len(blocks) * _BLOCK / 2 ** 20
-    return _state["reserved_mb"]
+    _reserved_mb += len(blocks) * _BLOCK / 2 ** 20
+    return _reserved_mb
 
 
 def reserved_mb() -> float:
     """Megabytes :func:`reserve` has touched in this process."""
-    return float(_state["reserved_mb"])
+    return _reserved_mb
 
 
 def release_freed_memory() -> None:
@@ -93,7 +94,7 @@ def release_freed_memory() -> None:
     largest handover's peak (bluewater-1h, 30 s lag: 380 MB from the deep descent's
     handover on; handed back, 260-325 MB over each 120 s cycle)."""
     libc = _libc()
-    if libc is not None and not _state["reserved_mb"]:
+    if libc is not None and not _reserved_mb:
         libc.malloc_trim(0)
 
 

@@ -19,6 +19,10 @@ the machine code in ``__pycache__`` (or the user's cache directory), so a proces
 the compilation once per installation and then ~0.1 s to load it; the module is imported
 where it is used, not at start-up. Every function here takes and returns plain float
 arrays and numbers.
+
+:func:`interp` and :func:`median_step` are NumPy's functions written out because Numba's own
+versions of ``np.interp`` and ``np.median(np.diff(t))`` took 1.8 s and 4.2 s to compile here,
+against 0.6 s for a plain loop.
 """
 
 from __future__ import annotations

@@ -16,7 +16,8 @@ Why compiled: the navigator integrates 0.5 s of inputs at every keyframe, where 
 vectorised form paid ~0.44 ms of NumPy call overhead for ~50 samples; the call now takes
 ~0.09 ms, the forcings included (docs/online.md, "Compiled loops"). Numba compiles on first use and keeps
 the machine code in ``__pycache__`` (or the user's cache directory), so a process pays
-the compilation once per installation and then ~0.1 s to load it; the module is imported
+the compilation once per installation and then 0.4–0.7 s to load it (measured on a slow
+day, besides ~0.5 s for ``import numba``); the module is imported
 where it is used, not at start-up. Every function here takes and returns plain float
 arrays and numbers.
 
@@ -272,7 +273,7 @@ def water_velocity(t_in: np.ndarray, surge: np.ndarray, thrust: np.ndarray, sway
 
 
 def load() -> None:
-    """Compile (first use after install) or load (from the cache, ~0.1 s) the loops now, so that a
+    """Compile (first use after install) or load (from the cache, 0.4–0.7 s) the loops now, so that a
     caller with a deadline (the navigator, before its first row) does not pay it in its first call."""
     t = np.arange(3) * 0.01
     zeros = np.zeros(3)

@@ -200,6 +200,27 @@ def test_a_model_fitted_far_from_the_missions_rpm_gets_no_prior_there(m1):
     assert result.summary["factors"].get("model_velocity", 0) == 0
 
 
+def test_a_model_file_without_its_optional_ranges_smooths_and_says_what_it_could_not_check(m1, tmp_path):
+    """rpm_range and speed_range are optional in a model file (docs/model.md): without them the
+    model check skips the RPM test with a note, the speed envelope comes from the mission, and
+    the solution is the one the full file gives."""
+    from auvgraph.cli.main import main
+    from auvgraph.model.modelfile import save_model
+
+    bare = save_model(gavia_baseline().replace(rpm_range=None, speed_range=None), tmp_path / "bare.json")
+    assert "range" not in bare.read_text()
+    outs = {}
+    for label, args in (("bare", ["--model", str(bare)]), ("full", [])):
+        outs[label] = tmp_path / label
+        assert main(["smooth", str(DATASETS / "tamar-m1"), "--out", str(outs[label]), *args]) == 0
+    summary = json.loads((outs["bare"] / "summary.json").read_text())
+    codes = {r["code"]: r["level"] for r in summary["reasons"]}
+    assert codes["rpm_range_unknown"] == "ok" and "rpm_outside_fitted_range" not in codes
+    assert summary["status"] == "ok"
+    track = {k: np.loadtxt(v / "trajectory.csv", delimiter=",", skiprows=1, usecols=(1, 2)) for k, v in outs.items()}
+    np.testing.assert_allclose(track["bare"], track["full"], atol=0.01)
+
+
 # --- the baselines get a verdict too ---------------------------------------------------------------
 
 def test_baselines_with_a_diverging_model_fail_and_the_dvl_reference_is_ok(m1):

@@ -641,9 +641,9 @@ def build_graph(mission, model, config: GraphConfig, *,
     c_surface = gps_stream.surface_current(g.t[gps_rows], g["north"][gps_rows], g["east"][gps_rows],
                                            t_kf, R_kf, v_model_kf) if gps_rows.size else np.zeros(2)
     envelope = check.envelope if check is not None else verdict.speed_envelope(mission, model)
+    top = max(envelope, model.fitted_top_speed) if model is not None else envelope
     init_v = initial_values.initial_velocity(mission, t_kf, R_kf, depth_kf, v_model, v_model_use, c_surface, dvl_rows,
-                                      f_clean, config.gravity,
-                                      max_speed=verdict.DEFAULT.model_speed_factor * max(envelope, _top_speed(model)))
+                                      f_clean, config.gravity, max_speed=verdict.DEFAULT.model_speed_factor * top)
     init_p = _initial_position(mission, gps_rows, t_kf, init_v, depth_kf)
     layout.nav_p, layout.nav_v = init_p, init_v
     initial = gtsam.Values()
@@ -765,11 +765,6 @@ def start_prior_factors(k: int, position, velocity) -> tuple:
     first keyframe (:func:`emit_start_priors`), or a sub-graph's that starts later (the pre-pass)."""
     return (anchors.position_prior_factor(X(k), np.asarray(position, dtype=float), np.full(3, 1e3)),
             gtsam.PriorFactorVector(V(k), np.asarray(velocity, dtype=float), gtsam.noiseModel.Isotropic.Sigma(3, 5.0)))
-
-
-def _top_speed(model) -> float:
-    """The model's fitted top speed (m/s), 0 without a model."""
-    return float(model.speed_range[1]) if model is not None and hasattr(model, "speed_range") else 0.0
 
 
 def _has_rows(mission, stream: str) -> bool:

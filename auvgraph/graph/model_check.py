@@ -112,13 +112,19 @@ def check_model(mission, model, t_kf: np.ndarray, R_kf: np.ndarray, v_model: np.
     reasons: list[dict] = []
     stated = np.asarray(config.model_velocity_rms, dtype=float)
     envelope = verdict.speed_envelope(mission, None)
-    top = max(envelope, float(model.speed_range[1])) if model is not None else envelope
+    top = max(envelope, model.fitted_top_speed) if model is not None else envelope
     keyframe_ok = np.ones(K, bool)
     record: dict = {"stated_rms": stated.tolist()}
 
     # RPM outside the fitted range (the model may be of another vehicle)
     rpm = rpm_at(mission, t_kf)
-    if model is not None and rpm is not None:
+    if model is not None and rpm is not None and model.rpm_range is None:
+        record["rpm_range_model"] = None
+        reasons.append(verdict.reason(
+            "rpm_range_unknown", "ok",
+            "the model file records no rpm_range (the RPM of its identification data): the mission's RPM "
+            f"{np.min(rpm):.0f}–{np.max(rpm):.0f} could not be checked against it"))
+    elif model is not None and rpm is not None:
         lo, hi = (float(x) for x in model.rpm_range)
         f = vconfig.rpm_outside_factor
         outside = (np.abs(rpm) > hi * f) | (np.abs(rpm) < lo / f)

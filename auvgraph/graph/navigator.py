@@ -934,7 +934,7 @@ class Navigator:
             # velocity above model_speed_factor × max(envelope so far, the model's top speed)
             from auvgraph.graph.verdict import DEFAULT
 
-            top = DEFAULT.model_speed_factor * max(self.envelope() or 0.5, float(self.model.speed_range[1]))
+            top = DEFAULT.model_speed_factor * max(self.envelope() or 0.5, self.model.fitted_top_speed)
             speed = math.sqrt(float(v_m.dot(v_m)))   # np.linalg.norm of a vector, without its overhead
             fast = speed > top
             self._condition("model_diverges", fast, "controls", t_k,
@@ -1021,7 +1021,7 @@ class Navigator:
             return None
         speeds = [0.5, self._gps_speed]
         if self.model is not None:
-            speeds.append(float(self.model.speed_range[1]))
+            speeds.append(self.model.fitted_top_speed)
         n = int(self._speed_hist.sum())
         if n >= 3:
             i = int(np.searchsorted(np.cumsum(self._speed_hist), 0.99 * n))

@@ -215,7 +215,7 @@ def speed_envelope(mission, model=None) -> float:
     """
     speeds = [0.5]
     if model is not None:
-        speeds.append(float(model.speed_range[1]))
+        speeds.append(model.fitted_top_speed)
     for stream in ("dvl", "water_track"):
         v = valid_speeds(mission, stream)
         if v.size >= 3:

@@ -125,6 +125,12 @@ class HydroModel:
         if self.velocity_rms is not None:
             object.__setattr__(self, "velocity_rms", tuple(float(x) for x in self.velocity_rms))
 
+    @property
+    def fitted_top_speed(self) -> float:
+        """The top surge speed of the identification data (m/s): ``speed_range[1]``, 0 when the
+        model file does not record it (``speed_range`` is optional, docs/model.md)."""
+        return float(self.speed_range[1]) if self.speed_range is not None else 0.0
+
     # --- array views -------------------------------------------------------------
     @property
     def alpha_array(self) -> np.ndarray:

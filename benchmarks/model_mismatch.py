@@ -5,11 +5,14 @@ model was identified, as in the field: thrust −10 % (a worn or fouled propelle
 drag +15 % (α4–α6: a payload, a new sensor), a steady heave offset of 5 cm/s (γ6: a
 trim change). Each changed vehicle flies the missions below, and once more the
 unchanged vehicle (``none``; the baseline is itself not the true vehicle: its level
-surge is 1.1 % slow and its heave 3.7 cm/s off). Each is smoothed with the Gavia
-baseline model three ways (:data:`WAYS`): ``fixed`` (``model_calibration=False``),
+surge is 1.1 % slow and its heave 3.7 cm/s off, the identification's own error). Each is
+smoothed with the Gavia baseline model three ways (:data:`WAYS`): ``fixed`` (``model_calibration=False``),
 ``free`` (the calibration states A(b) estimated, every parameter kept:
 ``model_calibration_min_z=None``) and ``tested`` (the default: a parameter whose
 estimate is within 2 σ of the identified model is held there and the track re-solved).
+One more row per mission, ``right``, is the unchanged vehicle smoothed the same three ways
+with its own model (:func:`own_model`: the baseline file with the true vehicle's
+coefficients), the case where there is nothing to calibrate.
 
 Two kinds of mission, two metrics:
 
@@ -26,9 +29,13 @@ Two kinds of mission, two metrics:
 
 Printed: the metric each way, fixed ÷ tested, the estimated calibration (the last
 block), its σ and whether the tested solve held it. What the issue asks: ≤ 1.0 % with
-the calibration where the fixed model degrades, and no result more than 5 % worse where
-the model is right (the ``none`` rows). Usage: ``python -m benchmarks model_mismatch``
-(in ``make studies``; about 10 minutes wall); ``python -m benchmarks.model_mismatch
+the calibration where the fixed model degrades, read on the changed vehicles of the
+missions that the right model holds within 1 % and where the fixed model's error is
+above :data:`DEGRADES` × the right model's; and no result more than 5 % worse where the
+model is right (the ``right`` rows). The ``none`` rows get their own summary line: there
+the calibration corrects the identification's own error, and whether the track gains
+from that is what they show. Usage: ``python -m benchmarks model_mismatch``
+(in ``make studies``; about 15 minutes wall); ``python -m benchmarks.model_mismatch
 --midwater`` runs the mid-water part only.
 """
 
@@ -65,10 +72,26 @@ CHANGES = {
 #: the three ways to smooth: the model as identified, its calibration estimated freely, and the
 #: calibration tested (the default: a parameter within 2 σ of the identified model is held there)
 WAYS = {"fixed": {"model_calibration": False}, "free": {"model_calibration_min_z": None}, "tested": {}}
+#: the row of the unchanged vehicle smoothed with its own model (nothing to calibrate)
+RIGHT = "right"
+#: the fixed model "degrades" on a changed vehicle when its error exceeds this × the right model's
+DEGRADES = 1.05
 
 
-def _solve(mission, way: str):
-    model, options = gavia_baseline(), SmoothOptions()
+def own_model():
+    """The baseline model file with the true vehicle's own coefficients: the model right."""
+    truth = true_vehicle()
+    return gavia_baseline().replace(alpha=truth.alpha, beta=truth.beta, gamma=truth.gamma,
+                                    thrust_coefficient=truth.thrust_coefficient)
+
+
+def _cases():
+    """(label, change of the true vehicle, the smoother's model) of every row of a mission."""
+    return [*((label, change, gavia_baseline()) for label, change in CHANGES.items()), (RIGHT, {}, own_model())]
+
+
+def _solve(mission, way: str, model):
+    options = SmoothOptions()
     config = dataclasses.replace(GraphConfig.from_mission(mission, options, model), **WAYS[way])
     problem, _ = build_and_gate(mission, model, config)
     return solve_problem(mission, problem, options)
@@ -110,9 +133,9 @@ def descents() -> list[dict]:
     rows = []
     for name, drop in MISSIONS:
         label_m = name + (" (model only)" if drop else "")
-        for label, change in CHANGES.items():
+        for label, change, model in _cases():
             mission = _mission(name, change, drop)
-            results = {way: _solve(mission, way) for way in WAYS}
+            results = {way: _solve(mission, way, model) for way in WAYS}
             rows.append(_row(label_m, label, {w: solution_metrics(mission, r)["final_error_pct_distance"]
                                               for w, r in results.items()}, results))
     return rows
@@ -123,9 +146,9 @@ def midwater() -> list[dict]:
     for name, drop, seeds in MIDWATER:
         for seed in seeds:
             label_m = name + (f" s{seed}" if seed is not None else "") + (" (model only)" if drop else "")
-            for label, change in CHANGES.items():
+            for label, change, model in _cases():
                 mission = _mission(name, change, drop, seed)
-                results = {way: _solve(mission, way) for way in WAYS}
+                results = {way: _solve(mission, way, model) for way in WAYS}
                 between = {w: between_fix_error(mission, r) for w, r in results.items()}
                 rows.append(_row(label_m, label, {w: b["pct"] for w, b in between.items()}, results,
                                  {"scenario": name, "seed": seed, "model_only": bool(drop),
@@ -146,14 +169,32 @@ def midwater() -> list[dict]:
     return rows
 
 
+def _changes(rows: list[dict]) -> dict:
+    """Worst and mean change of the tested (and the free) calibration against the fixed model, in %."""
+    return {"worst": max(100 * (r["calibrated_pct"] / r["fixed_pct"] - 1) for r in rows),
+            "mean": 100 * (np.mean([r["calibrated_pct"] for r in rows]) / np.mean([r["fixed_pct"] for r in rows]) - 1),
+            "worst_free": max(100 * (r["free_pct"] / r["fixed_pct"] - 1) for r in rows)}
+
+
 def _verdict(rows: list[dict]) -> dict:
-    right = [r for r in rows if r["change"] == "none"]
-    changed = [r for r in rows if r["change"] != "none"]
+    right = _changes([r for r in rows if r["change"] == RIGHT])
+    unchanged = _changes([r for r in rows if r["change"] == "none"])
+    changed = [r for r in rows if r["change"] not in ("none", RIGHT)]
+    # the issue's case: a mission the right model holds within 1 %, on which the fixed model degrades
+    right_pct = {r["mission"]: r["fixed_pct"] for r in rows if r["change"] == RIGHT}
+    degrades = [r for r in changed if right_pct[r["mission"]] <= 1.0
+                and r["fixed_pct"] > DEGRADES * right_pct[r["mission"]]]
     return {
-        "worst_change_where_model_right_pct": max(100 * (r["calibrated_pct"] / r["fixed_pct"] - 1) for r in right),
-        "mean_change_where_model_right_pct": 100 * (np.mean([r["calibrated_pct"] for r in right])
-                                                    / np.mean([r["fixed_pct"] for r in right]) - 1),
-        "worst_change_where_model_right_free_pct": max(100 * (r["free_pct"] / r["fixed_pct"] - 1) for r in right),
+        "degraded_rows": len(degrades),
+        "degraded_within_1pct": (sum(r["calibrated_pct"] <= 1.0 for r in degrades) / len(degrades)
+                                 if degrades else None),
+        "degraded_fixed_within_1pct": (sum(r["fixed_pct"] <= 1.0 for r in degrades) / len(degrades)
+                                       if degrades else None),
+        "worst_change_where_model_right_pct": right["worst"],
+        "mean_change_where_model_right_pct": right["mean"],
+        "worst_change_where_model_right_free_pct": right["worst_free"],
+        "worst_change_unchanged_vehicle_pct": unchanged["worst"],
+        "mean_change_unchanged_vehicle_pct": unchanged["mean"],
         "changed_within_1pct": sum(r["calibrated_pct"] <= 1.0 for r in changed) / len(changed),
         "changed_free_within_1pct": sum(r["free_pct"] <= 1.0 for r in changed) / len(changed),
         "changed_fixed_within_1pct": sum(r["fixed_pct"] <= 1.0 for r in changed) / len(changed),
@@ -164,9 +205,15 @@ def _print_verdict(what: str, v: dict) -> None:
     print(f"{what}: model right, change with the tested calibration: worst "
           f"{v['worst_change_where_model_right_pct']:+.1f} % (target <= +5 %), over the rows' mean "
           f"{v['mean_change_where_model_right_pct']:+.1f} %; freely estimated: worst "
-          f"{v['worst_change_where_model_right_free_pct']:+.1f} %. Changed vehicles <= 1.0 %: tested "
+          f"{v['worst_change_where_model_right_free_pct']:+.1f} %. Unchanged vehicle, baseline model (its "
+          f"identification error only): worst {v['worst_change_unchanged_vehicle_pct']:+.1f} %, mean "
+          f"{v['mean_change_unchanged_vehicle_pct']:+.1f} %. Changed vehicles <= 1.0 %: tested "
           f"{v['changed_within_1pct']:.0%}, free {v['changed_free_within_1pct']:.0%}, fixed "
           f"{v['changed_fixed_within_1pct']:.0%}")
+    if v["degraded_rows"]:
+        print(f"  where the right model holds <= 1.0 % and the fixed model degrades (> {DEGRADES:g}x the right "
+              f"model's error; {v['degraded_rows']} rows): tested <= 1.0 % {v['degraded_within_1pct']:.0%}, "
+              f"fixed {v['degraded_fixed_within_1pct']:.0%}")
 
 
 def main(parts=("descents", "midwater")) -> dict:

@@ -21,7 +21,12 @@ gives on its ``<class>-id`` run (:func:`auvgraph.experiments.identified_class_mo
 
 It prints one row per scenario: the final position error in % of the distance
 travelled for each run, graph ÷ oracle, the graph's verdict, and whether the issue's
-targets hold (graph ≤ 1.0 %, graph ≤ 3 × oracle). ``ABLATIONS`` (``python -m
+targets hold (graph ≤ 1.0 %, graph ≤ 3 × oracle). Beside them, what the data allow: the
+graph's own final horizontal 1-σ radius √(σ_N² + σ_E²) in % of the distance, and, for
+errors distributed as that covariance says (taken circular), the chance of a final error
+above 1 % and of one within 3 × the oracle's, ``exp(−R²/(σ_N² + σ_E²))`` and its
+complement. A smoother whose errors match its σ (final NEES about 2) cannot do better
+than that on these data; the oracle is told the current, so its σ is not bound by it. ``ABLATIONS`` (``python -m
 benchmarks.deep_descents --ablations [NAME ...]``) re-run the graph and the oracle with
 one cause changed at a time (the IMU gate, no spikes at all, the DVL gate off, the
 model sigma, the layer smoothness, the IMU bias walk, the surface run, the DVL range,
@@ -146,7 +151,10 @@ def run_graph(mission, model, oracle: bool = False, config_overrides=None, check
         add_oracle_priors(mission, problem)
     result = solve_problem(mission, problem, SmoothOptions())
     metrics = solution_metrics(mission, result)
+    traj = result.trajectory
+    radius = float(np.hypot(traj["sigma_north"][-1], traj["sigma_east"][-1]))
     return {"pct": metrics["final_error_pct_distance"], "final_m": metrics["final_error_m"],
+            "sigma_pct": 100.0 * radius / metrics["distance_travelled_m"],
             "current_rms": metrics["current_rms_mps"], "status": result.summary["status"],
             "nees": metrics.get("final_nees"), "runtime_s": time.perf_counter() - start}
 
@@ -165,17 +173,27 @@ def scenario_row(name: str, model) -> dict:
     row = {"scenario": name, "graph_pct": graph["pct"], "oracle_pct": oracle["pct"], "thesis_pct": run_thesis(mission, model),
            "ratio": graph["pct"] / oracle["pct"] if oracle["pct"] > 0 else float("inf"),
            "status": graph["status"], "graph_nees": graph["nees"], "graph_current_rms": graph["current_rms"],
-           "graph_runtime_s": graph["runtime_s"]}
+           "graph_runtime_s": graph["runtime_s"], "graph_sigma_pct": graph["sigma_pct"]}
     row["holds"] = bool(row["graph_pct"] <= TARGET_PCT and row["ratio"] <= TARGET_RATIO)
+    row["p_above_target"] = chance_beyond(TARGET_PCT, graph["sigma_pct"])
+    row["p_within_ratio"] = 1.0 - chance_beyond(TARGET_RATIO * oracle["pct"], graph["sigma_pct"])
     return row
 
 
+def chance_beyond(radius_pct: float, sigma_pct: float) -> float:
+    """P(|e| > ``radius_pct``) for a circular 2-D Gaussian error of 1-σ radius ``sigma_pct``
+    (√(σ_N² + σ_E²)): exp(−R² / (σ_N² + σ_E²))."""
+    return float(np.exp(-radius_pct ** 2 / sigma_pct ** 2)) if sigma_pct > 0 else float(radius_pct < 0)
+
+
 def print_table(rows: list[dict]) -> None:
-    print("| scenario | graph % | oracle % | graph ÷ oracle | thesis % | verdict | ≤ 1 % and ≤ 3× |")
-    print("|---|---:|---:|---:|---:|---|---|")
+    print("| scenario | graph % | oracle % | graph ÷ oracle | thesis % | verdict | ≤ 1 % and ≤ 3× "
+          "| graph 1σ % | P(> 1 %) | P(≤ 3× oracle) |")
+    print("|---|---:|---:|---:|---:|---|---|---:|---:|---:|")
     for r in rows:
         print(f"| {r['scenario']} | {r['graph_pct']:.2f} | {r['oracle_pct']:.2f} | {r['ratio']:.1f} | "
-              f"{r['thesis_pct']:.2f} | {r['status']} | {'yes' if r['holds'] else 'NO'} |", flush=True)
+              f"{r['thesis_pct']:.2f} | {r['status']} | {'yes' if r['holds'] else 'NO'} | "
+              f"{r['graph_sigma_pct']:.2f} | {r['p_above_target']:.2f} | {r['p_within_ratio']:.2f} |", flush=True)
 
 
 def ablation_rows(name: str, model) -> list[dict]:
@@ -212,7 +230,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = {"scenarios": len(rows), "holding": sum(r["holds"] for r in rows),
            "worst_graph_pct": max(r["graph_pct"] for r in rows),
            "worst_ratio": max(r["ratio"] for r in rows),
-           "rows": {r["scenario"]: {k: r[k] for k in ("graph_pct", "oracle_pct", "ratio", "thesis_pct", "status")}
+           "rows": {r["scenario"]: {k: r[k] for k in ("graph_pct", "oracle_pct", "ratio", "thesis_pct", "status",
+                                                     "graph_sigma_pct", "p_above_target", "p_within_ratio")}
                     for r in rows}}
     print(f"{out['holding']} of {out['scenarios']} deep descents hold (graph ≤ {TARGET_PCT:g} % and "
           f"≤ {TARGET_RATIO:g}× the oracle)")

@@ -641,7 +641,7 @@ def build_graph(mission, model, config: GraphConfig, *,
     c_surface = gps_stream.surface_current(g.t[gps_rows], g["north"][gps_rows], g["east"][gps_rows],
                                            t_kf, R_kf, v_model_kf) if gps_rows.size else np.zeros(2)
     envelope = check.envelope if check is not None else verdict.speed_envelope(mission, model)
-    top = max(envelope, model.fitted_top_speed) if model is not None else envelope
+    top = verdict.model_speed_bound(envelope, model)
     init_v = initial_values.initial_velocity(mission, t_kf, R_kf, depth_kf, v_model, v_model_use, c_surface, dvl_rows,
                                       f_clean, config.gravity, max_speed=verdict.DEFAULT.model_speed_factor * top)
     init_p = _initial_position(mission, gps_rows, t_kf, init_v, depth_kf)

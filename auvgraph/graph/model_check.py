@@ -112,7 +112,7 @@ def check_model(mission, model, t_kf: np.ndarray, R_kf: np.ndarray, v_model: np.
     reasons: list[dict] = []
     stated = np.asarray(config.model_velocity_rms, dtype=float)
     envelope = verdict.speed_envelope(mission, None)
-    top = max(envelope, model.fitted_top_speed) if model is not None else envelope
+    top = verdict.model_speed_bound(envelope, model)
     keyframe_ok = np.ones(K, bool)
     record: dict = {"stated_rms": stated.tolist()}
 

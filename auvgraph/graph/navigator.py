@@ -932,9 +932,9 @@ class Navigator:
         if finite and self.model is not None:
             # the model check's divergence rule (docs/reliability.md), keyframe by keyframe: a model
             # velocity above model_speed_factor × max(envelope so far, the model's top speed)
-            from auvgraph.graph.verdict import DEFAULT
+            from auvgraph.graph.verdict import DEFAULT, model_speed_bound
 
-            top = DEFAULT.model_speed_factor * max(self.envelope() or 0.5, self.model.fitted_top_speed)
+            top = DEFAULT.model_speed_factor * model_speed_bound(self.envelope() or 0.5, self.model)
             speed = math.sqrt(float(v_m.dot(v_m)))   # np.linalg.norm of a vector, without its overhead
             fast = speed > top
             self._condition("model_diverges", fast, "controls", t_k,

@@ -206,6 +206,12 @@ def headline(summary: dict, more_in: str | None = "summary.json") -> str:
 
 
 # --- the mission's envelope --------------------------------------------------------------------
+def model_speed_bound(envelope: float, model=None) -> float:
+    """V_top (m/s): the larger of the mission's speed ``envelope`` and the model's fitted top
+    speed; a model velocity above ``model_speed_factor`` × V_top diverges (docs/reliability.md)."""
+    return max(float(envelope), model.fitted_top_speed) if model is not None else float(envelope)
+
+
 def speed_envelope(mission, model=None) -> float:
     """V (m/s): the fastest horizontal speed the mission measures, or the model's fitted top speed.
 

@@ -61,6 +61,7 @@ datasets: $(STAMP)
 TABLE_MISSIONS := datasets/tamar-m1 datasets/tamar-m2 datasets/tamar-m3 datasets/tamar-m4 \
                   datasets/tamar-m5 datasets/tamar-m6 bluewater-500
 table: $(STAMP)
+	mkdir -p results
 	$(BIN)/auvgraph identify datasets/trevallyn-id --out results/models/trevallyn-id.json --force > results/models-identify.log 2>&1 || (cat results/models-identify.log; false)
 	$(BIN)/python -m auvgraph.experiments --missions $(TABLE_MISSIONS) --out results/table --readme README.md \
 	    --extra-model "trevallyn-id model=results/models/trevallyn-id.json"

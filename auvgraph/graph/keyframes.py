@@ -90,7 +90,7 @@ def rotations_at(t_att: np.ndarray, roll: np.ndarray, pitch: np.ndarray, yaw: np
     from auvgraph.compiled import c_array
     from auvgraph.graph.slerp import rotations  # (Numba: imported where it is used)
 
-    return rotations(*(c_array(np.asarray(a, dtype=float).reshape(-1)) for a in (t_att, roll, pitch, yaw, t_out)))
+    return rotations(*(c_array(a).reshape(-1) for a in (t_att, roll, pitch, yaw, t_out)))
 
 
 @dataclass(frozen=True)

@@ -931,10 +931,10 @@ class Navigator:
         fast = False
         if finite and self.model is not None:
             # the model check's divergence rule (docs/reliability.md), keyframe by keyframe: a model
-            # velocity above model_speed_factor × max(envelope so far, the model's top speed)
-            from auvgraph.graph.verdict import DEFAULT, model_speed_bound
+            # velocity above model_speed_factor × the envelope so far (which holds the model's top speed)
+            from auvgraph.graph.verdict import DEFAULT
 
-            top = DEFAULT.model_speed_factor * model_speed_bound(self.envelope() or 0.5, self.model)
+            top = DEFAULT.model_speed_factor * self.envelope()
             speed = math.sqrt(float(v_m.dot(v_m)))   # np.linalg.norm of a vector, without its overhead
             fast = speed > top
             self._condition("model_diverges", fast, "controls", t_k,
@@ -1019,14 +1019,14 @@ class Navigator:
     def _speed_envelope(self) -> float | None:
         if self._gps_speed <= 0 and self.model is None and self._speed_hist.sum() < 3:
             return None
+        from auvgraph.graph.verdict import model_speed_bound
+
         speeds = [0.5, self._gps_speed]
-        if self.model is not None:
-            speeds.append(self.model.fitted_top_speed)
         n = int(self._speed_hist.sum())
         if n >= 3:
             i = int(np.searchsorted(np.cumsum(self._speed_hist), 0.99 * n))
             speeds.append((i + 1) * SPEED_BIN_MPS)
-        return float(max(speeds))
+        return model_speed_bound(max(speeds), self.model)
 
     def _gate_residuals(self, items: list, t_k: float) -> None:
         """Squared whitened residuals of the keyframe's GPS, DVL and water-track factors at the

@@ -220,8 +220,6 @@ def speed_envelope(mission, model=None) -> float:
     than 5 s apart, over at least 10 s). Never below 0.5 m/s.
     """
     speeds = [0.5]
-    if model is not None:
-        speeds.append(model.fitted_top_speed)
     for stream in ("dvl", "water_track"):
         v = valid_speeds(mission, stream)
         if v.size >= 3:
@@ -229,7 +227,7 @@ def speed_envelope(mission, model=None) -> float:
     gps = gps_run_speed(mission)
     if gps is not None:
         speeds.append(gps)
-    return float(max(speeds))
+    return model_speed_bound(max(speeds), model)
 
 
 def valid_speeds(mission, stream: str) -> np.ndarray:

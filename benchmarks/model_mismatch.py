@@ -11,8 +11,8 @@ smoothed with the Gavia baseline model three ways (:data:`WAYS`): ``fixed`` (``m
 ``model_calibration_min_z=None``) and ``tested`` (the default: a parameter whose
 estimate is within 2 σ of the identified model is held there and the track re-solved).
 One more row per mission, ``right``, is the unchanged vehicle smoothed the same three ways
-with its own model (:func:`own_model`: the baseline file with the true vehicle's
-coefficients), the case where there is nothing to calibrate.
+with its own model (:func:`auvgraph.sim.scenarios.own_model`: the baseline file with the
+true vehicle's coefficients), the case where there is nothing to calibrate.
 
 Two kinds of mission, two metrics:
 
@@ -52,7 +52,7 @@ from auvgraph.graph.smoother import build_and_gate, solve_problem
 from auvgraph.io.mission import Mission
 from auvgraph.methods import SmoothOptions
 from auvgraph.model.modelfile import gavia_baseline
-from auvgraph.sim.scenarios import changed_vehicle, simulate_scenario, true_vehicle
+from auvgraph.sim.scenarios import changed_vehicle, own_model, simulate_scenario, true_vehicle
 
 MODEL_ONLY = ("water_track", "adcp")
 #: (scenario, streams left out): with water track and ADCP the water-relative velocity is
@@ -78,16 +78,10 @@ RIGHT = "right"
 DEGRADES = 1.05
 
 
-def own_model():
-    """The baseline model file with the true vehicle's own coefficients: the model right."""
-    truth = true_vehicle()
-    return gavia_baseline().replace(alpha=truth.alpha, beta=truth.beta, gamma=truth.gamma,
-                                    thrust_coefficient=truth.thrust_coefficient)
-
-
 def _cases():
-    """(label, change of the true vehicle, the smoother's model) of every row of a mission."""
-    return [*((label, change, gavia_baseline()) for label, change in CHANGES.items()), (RIGHT, {}, own_model())]
+    """(label, change of the true vehicle, the smoother's model: None for the vehicle's own,
+    :func:`auvgraph.sim.scenarios.own_model`) of every row of a mission."""
+    return [*((label, change, gavia_baseline()) for label, change in CHANGES.items()), (RIGHT, {}, None)]
 
 
 def _solve(mission, way: str, model):
@@ -135,6 +129,7 @@ def descents() -> list[dict]:
         label_m = name + (" (model only)" if drop else "")
         for label, change, model in _cases():
             mission = _mission(name, change, drop)
+            model = model if model is not None else own_model(mission)
             results = {way: _solve(mission, way, model) for way in WAYS}
             rows.append(_row(label_m, label, {w: solution_metrics(mission, r)["final_error_pct_distance"]
                                               for w, r in results.items()}, results))
@@ -148,6 +143,7 @@ def midwater() -> list[dict]:
             label_m = name + (f" s{seed}" if seed is not None else "") + (" (model only)" if drop else "")
             for label, change, model in _cases():
                 mission = _mission(name, change, drop, seed)
+                model = model if model is not None else own_model(mission)
                 results = {way: _solve(mission, way, model) for way in WAYS}
                 between = {w: between_fix_error(mission, r) for w, r in results.items()}
                 rows.append(_row(label_m, label, {w: b["pct"] for w, b in between.items()}, results,

@@ -20,16 +20,10 @@ from auvgraph.graph.testing import synthetic_descent
 from auvgraph.io.mission import load_mission
 from auvgraph.methods import SmoothOptions, method_function
 from auvgraph.model.modelfile import gavia_baseline
+from auvgraph.sim.scenarios import own_model
 from factors.keys import V
 
 DATASETS = Path(__file__).resolve().parents[1] / "datasets"
-
-
-def _true_model(mission):
-    """The simulated vehicle's own parameters (the right model), from the manifest."""
-    veh = mission.manifest.extra["simulation"]["vehicle"]
-    return gavia_baseline().replace(alpha=tuple(veh["alpha"]), beta=tuple(veh["beta"]), gamma=tuple(veh["gamma"]),
-                                    thrust_coefficient=veh["thrust_coefficient"])
 
 
 def diverging(model):
@@ -53,7 +47,7 @@ def m1():
 
 @pytest.fixture(scope="module")
 def right_m1(m1):
-    return _graph(m1, _true_model(m1))
+    return _graph(m1, own_model(m1))
 
 
 # --- the verdict's pieces ---------------------------------------------------------------------
@@ -173,7 +167,7 @@ def test_the_gavia_model_on_another_vehicle_is_caught():
 
     # a vehicle with 2.2× the Gavia's thrust: about 2.9 m/s at 700 rpm
     other = simulate_scenario("tamar-m1", seed=11, thrust_coefficient=2.2 * gavia_baseline().thrust_coefficient)
-    right, err_right = _graph(other, _true_model(other))
+    right, err_right = _graph(other, own_model(other))
     assert right.summary["status"] == "ok", right.summary["reasons"]
     wrong, err = _graph(other, gavia_baseline())
     corrected = wrong.summary["model_check"]["sigma_used"][0] > 0.13 and err <= 2.0 * max(err_right, 0.1)

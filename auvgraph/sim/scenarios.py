@@ -126,6 +126,15 @@ def vehicle_record(model: HydroModel) -> dict:
             "lateral_limit": model.lateral_limit}
 
 
+def own_model(mission) -> HydroModel:
+    """The right model for a mission a (3-DOF) true vehicle flew: the Gavia baseline file with that
+    vehicle's coefficients, from the record :func:`vehicle_record` left in its manifest (the
+    baseline's ranges and stated σ kept)."""
+    veh = mission.manifest.extra["simulation"]["vehicle"]
+    return gavia_baseline().replace(alpha=tuple(veh["alpha"]), beta=tuple(veh["beta"]), gamma=tuple(veh["gamma"]),
+                                    thrust_coefficient=veh["thrust_coefficient"])
+
+
 # --- scenario setup --------------------------------------------------------------
 
 @dataclass

@@ -353,6 +353,16 @@ def test_a_cholesky_check_keeps_the_estimate_and_gives_the_qr_sigmas(solved):
         batch_solver.solve_batch(problem.graph, problem.initial, check="lu")
 
 
+def test_no_check_stops_where_cholesky_stops(solved):
+    """check="none" (the calibration hold's re-solve): the point where Cholesky's steps stop is
+    the result, one elimination fewer than the checked solve, the same estimate, no tree."""
+    problem, gn, _ = solved
+    plain = batch_solver.solve_batch(problem.graph, problem.initial, check="none")
+    K = problem.n_keyframes
+    assert plain.converged and plain.tree is None
+    assert plain.iterations == plain.cholesky_iterations == gn.iterations - 1
+    assert np.max(np.abs(_positions(plain.values, K) - _positions(gn.values, K))) < 1e-9
+
 def test_combination_covariance_equals_the_joint_marginal(solved):
     """Cov(V_k − C_s) and Cov(X_i + X_j) by the triangular solve up the tree equal A Σ_joint Aᵀ
     from GTSAM's joint marginal; a key missing from the tree gives NaN."""

@@ -103,10 +103,11 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     Cholesky elimination instead of QR, and that tree (linearised at the result) is
     the solution's: for a solve whose marginals only need a fraction of their own
     size in accuracy (the false-lock pre-pass), the QR elimination (about 6× a
-    Cholesky one) is saved.
+    Cholesky one) is saved. ``check="none"``: that point is the result, without a
+    tree (for a re-solve whose covariances come from elsewhere: the calibration hold).
     """
-    if check not in ("qr", "cholesky"):
-        raise ValueError(f"check must be 'qr' or 'cholesky', not {check!r}")
+    if check not in ("qr", "cholesky", "none"):
+        raise ValueError(f"check must be 'qr', 'cholesky' or 'none', not {check!r}")
     if method in ("lm", "levenberg-marquardt"):
         return _solve_lm(graph, initial, float(graph.error(initial)), max_iterations)
     if method != "gauss-newton":
@@ -121,6 +122,9 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         ordering = graph.orderingCOLAMD()
         fast = _cholesky_steps(graph, initial, ordering, int(max_iterations), step_tol, relative_tol, check)
         values, error, e0, iteration, cholesky_steps, use_cholesky, certify = fast
+        if certify and check == "none":
+            return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
+                                 method="gauss-newton", converged=True, cholesky_iterations=cholesky_steps)
     else:
         e0 = float(graph.error(initial))
         values, error = initial, e0
@@ -159,7 +163,7 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         decrease = error - new_error
         values, error = candidate, new_error
         if step <= step_tol or decrease <= relative_tol * error:
-            if by_qr or checking:
+            if by_qr or checking or check == "none":
                 converged = True
                 break
             certify = True

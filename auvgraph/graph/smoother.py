@@ -576,14 +576,16 @@ def hold_unsupported_calibration(mission, problem: GraphProblem, sol, tree) -> t
     ``(solution, test)``.
 
     Where the test holds parameters, the track is re-solved from the free solution with them
-    held at the identified model (:func:`calibration_held_graph`; two Cholesky steps on
-    bluewater-1h: 5 -> 7 iterations, +0.7 CPU s). The covariances stay the free solve's
+    held at the identified model (:func:`calibration_held_graph`), by Cholesky steps until one
+    moves no state by more than the stopping tolerance, without a check elimination (no tree is
+    kept: bluewater-1h, one step, 5 -> 6 iterations, 1.30 -> 0.80 CPU s with the check it had
+    before, the same track). The covariances stay the free solve's
     (``tree``, QR): they keep what the data leave uncertain about the model, which a held
     parameter does not remove."""
     test = calibration_test(problem, sol.values, tree)
     if test is None or not test["held"]:
         return sol, test
-    held = _optimise(mission, calibration_held_graph(problem, test["held"]), sol.values, check="cholesky")
+    held = _optimise(mission, calibration_held_graph(problem, test["held"]), sol.values, check="none")
     return dataclasses.replace(sol, values=held.values, iterations=sol.iterations + held.iterations,
                                final_error=held.final_error, converged=held.converged), test
 

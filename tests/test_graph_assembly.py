@@ -12,8 +12,10 @@ from auvgraph.errors import InsufficientDataError
 from auvgraph.graph.assembly import LayerStates, build_graph
 from auvgraph.graph.config import GraphConfig
 from auvgraph.graph.keyframes import keyframe_times, nearest_keyframe, rotations_at, split_imu
+from auvgraph.graph.streams import FactorBook
 from auvgraph.graph.testing import SyntheticDescent, synthetic_descent
 from auvgraph.io.tables import Mission, Table
+from factors.keys import C
 
 
 @pytest.fixture(scope="module")
@@ -143,6 +145,52 @@ def test_a_new_epoch_makes_the_states_of_the_layers_used_just_before_it():
     assert piecewise[61] == [(1, j) for j in range(10)]
     assert piecewise[62] == [(1, j) for j in range(11, 21)]
     assert sum(map(len, made.values())) == sum(map(len, piecewise.values()))
+
+
+def _prior_sigmas(book) -> dict[int, float]:
+    """Layer state -> the horizontal σ of its current prior, from a FactorBook."""
+    out = {}
+    for factor, kind, _, _ in book.items():
+        if kind == "current_prior":
+            out[int(factor.keys()[0]) - C(0)] = float(factor.noiseModel().sigmas()[0])
+    return out
+
+
+def test_a_layer_revisited_by_a_later_epoch_counts_its_prior_once():
+    """The states of epoch 1 that a time walk links to their layer's state of epoch 0 get the
+    revisit σ (20: as good as none); the layers' first states keep theirs (the epoch's first 2,
+    the others the linked σ), batch and keyframe by keyframe alike. With the revisit σ at None
+    every state has its own prior, as before."""
+    layers, _ = _layer_use(12.0)
+    t_kf = 0.5 * np.arange(80)
+    batch = FactorBook()
+    layers.emit_all(batch, t_kf, lambda step: np.zeros(2))
+    sigmas = _prior_sigmas(batch)
+    walks = {int(f.keys()[1]) - C(0) for f, kind, _, _ in batch.items() if kind == "current_time_walk"}
+    assert walks and all(layers.epoch[layers.states.index(s)] == 1 for s in walks)
+    cfg = layers.config
+    for s, sigma in sigmas.items():
+        i = layers.states.index(s)
+        expected = cfg.current_prior_revisit_sigma if s in walks else \
+            cfg.current_prior_sigma if i in layers.opens_epoch else cfg.current_prior_linked_sigma
+        assert sigma == pytest.approx(expected)
+    assert cfg.current_prior_revisit_sigma == 20.0 and len(sigmas) == len(layers.states)
+
+    streamed, book = LayerStates(layers.config), FactorBook()   # the navigator's path: emit_new per keyframe
+    for k in range(80):
+        pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
+        pings += [30] if k == 10 else [23] if k == 50 else []
+        new = streamed.add(k, 0.5 * k, k // 60, 10, pings)
+        streamed.emit_new(book, t_kf[:k + 1], new, lambda step: np.zeros(2))
+    assert _prior_sigmas(book) == sigmas
+
+    every, book = LayerStates(dataclasses.replace(layers.config, current_prior_revisit_sigma=None)), FactorBook()
+    for k in range(80):
+        pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
+        pings += [30] if k == 10 else [23] if k == 50 else []
+        every.add(k, 0.5 * k, k // 60, 10, pings)
+    every.emit_all(book, t_kf, lambda step: np.zeros(2))
+    assert all(sigma < 20.0 for sigma in _prior_sigmas(book).values())
 
 
 def test_initial_values_come_from_dead_reckoning_not_truth(descent):

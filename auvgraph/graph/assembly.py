@@ -273,7 +273,7 @@ class LayerStates:
 
         ``c_mean(step)``: the horizontal prior mean (NED m/s) for a state first used at ``step``."""
         for i in new:
-            self._prior(book, t_kf, i, c_mean)
+            self._prior(book, t_kf, i, c_mean, self._linked_to(t_kf, i, self.latest_of_layer.get(self.layer[i])))
         pos = {self.states[i]: i for i in new}
         for i in new:
             e, j = self.epoch[i], self.layer[i]
@@ -288,10 +288,12 @@ class LayerStates:
         for i in new:
             self._walk(book, t_kf, i)
 
-    def _prior(self, book, t_kf, i: int, c_mean) -> None:
+    def _prior(self, book, t_kf, i: int, c_mean, revisit: bool = False) -> None:
         """The prior on state ``i``: no vertical current; horizontally the weak mean ``c_mean(step)``,
         σ ``current_prior_sigma`` on the first state of each epoch and ``current_prior_linked_sigma``
-        on the others (linked to it by the smoothness chain).
+        on the others (linked to it by the smoothness chain), ``current_prior_revisit_sigma`` where
+        a time walk links the state to its layer's earlier state (``revisit``): that state already
+        carries the layer's prior.
 
         Per-state priors act together as a measurement of the mean current at σ/√(number of
         states), biased to the surface current (docs/reliability.md, "Deep descents"); what
@@ -300,6 +302,8 @@ class LayerStates:
         step = self.step[i]
         c = c_mean(step)
         horizontal = cfg.current_prior_sigma if i in self.opens_epoch else cfg.current_prior_linked_sigma
+        if revisit and cfg.current_prior_revisit_sigma is not None:
+            horizontal = cfg.current_prior_revisit_sigma
         book.add(current_layers.current_prior_factor(
             C(self.states[i]), np.array([c[0], c[1], 0.0]),
             np.array([horizontal, horizontal, cfg.current_vertical_sigma])),
@@ -319,25 +323,35 @@ class LayerStates:
         j = self.layer[i]
         prev = self.latest_of_layer.get(j)
         self.latest_of_layer[j] = i
-        if prev is None:
+        if not self._linked_to(t_kf, i, prev):
             return
-        # from the last use of the old state to the first use of the new one
-        dt = max(float(t_kf[self.step[i]] - t_kf[self.last_use(prev)]), 1.0 / cfg.keyframe_rate_hz)
-        if cfg.current_time_walk_per_sqrt_s * np.sqrt(dt) > cfg.current_time_walk_max_sigma:
-            # After so long the old estimate says little about the new current, and
-            # the link would tie an onboard smoother's newest keyframes to states
-            # from long ago (every update then re-eliminates that path).
-            return
+        dt = self._walk_dt(t_kf, i, prev)
         step = self.step[i]
         book.add(current_layers.current_time_walk_factor(
             C(self.states[prev]), C(self.states[i]), cfg.current_time_walk_per_sqrt_s, dt),
             "current_time_walk", t_kf[step], step)
 
+    def _walk_dt(self, t_kf, i: int, prev: int) -> float:
+        """The time walk's interval: from the last use of the old state to the first use of the new one."""
+        return max(float(t_kf[self.step[i]] - t_kf[self.last_use(prev)]), 1.0 / self.config.keyframe_rate_hz)
+
+    def _linked_to(self, t_kf, i: int, prev: int | None) -> bool:
+        """Whether a time walk links state ``i`` to ``prev``, its layer's state before it."""
+        if prev is None:
+            return False
+        cfg = self.config
+        # After so long the old estimate says little about the new current, and
+        # the link would tie an onboard smoother's newest keyframes to states
+        # from long ago (every update then re-eliminates that path).
+        return cfg.current_time_walk_per_sqrt_s * np.sqrt(self._walk_dt(t_kf, i, prev)) <= cfg.current_time_walk_max_sigma
+
     def emit_all(self, book: FactorBook, t_kf: np.ndarray, c_mean) -> None:
         """Batch: every state's factors, in (epoch, layer) order."""
         order = sorted(range(len(self.states)), key=lambda i: (self.epoch[i], self.layer[i]))
+        latest: dict[int, int] = {}
         for i in order:
-            self._prior(book, t_kf, i, c_mean)
+            self._prior(book, t_kf, i, c_mean, self._linked_to(t_kf, i, latest.get(self.layer[i])))
+            latest[self.layer[i]] = i
         for a, b in zip(order[:-1], order[1:]):
             if self.epoch[a] == self.epoch[b] and self.layer[b] == self.layer[a] + 1:
                 self._smoothness(book, t_kf, self.states[a], self.states[b], max(self.step[a], self.step[b]))

@@ -119,6 +119,13 @@ class GraphConfig:
                                                 # a diverging model (tests/test_graph_navigator.py), the first
                                                 # keyframes' causal speed reached 3.3 m/s (2.1 at 2): kept at 2
                                                 # (docs/reliability.md, "Deep descents")
+    current_prior_revisit_sigma: float | None = 20.0  # m/s, the horizontal prior of a state that a time walk
+                                                      # links to its layer's state of an earlier epoch: as good
+                                                      # as none, so a layer's prior counts once (through its
+                                                      # first state) however many epochs revisit it, not once
+                                                      # per epoch. None: as the other states. 21 missions as
+                                                      # above, None -> 20: mean 0.699 -> 0.664 %, NEES 2.87 ->
+                                                      # 2.53 (docs/reliability.md, "Deep descents")
     current_vertical_sigma: float = 0.01        # m/s, tight prior: no vertical mean current
     current_smoothness_per_sqrt_m: float = 0.05  # m/s/√m, random walk of the current with depth
     current_time_walk_per_sqrt_s: float = 1.0e-2  # m/s/√s, random walk in time between visits. Loose on

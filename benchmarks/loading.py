@@ -4,7 +4,10 @@ Writes a one-hour mission with plain numpy (IMU 100 Hz = 360 000 rows, attitude 
 controls 25 Hz, depth and DVL 1 Hz, truth 10 Hz) into a temporary directory, then
 times ``load_mission`` (parsing and every validation check) against a bare
 ``numpy.loadtxt(delimiter=",", skiprows=1)`` of the same files. The target is a load
-under 3 s; the ratio says what validation costs on top of parsing.
+under 3 s; the ratio says what validation costs on top of parsing. The same hour is then
+written with 6 significant digits, as loggers write their sensors, and timed again: its
+large files are read by the compiled plain-number reader (:mod:`auvgraph.io.plain_numbers`),
+which declines the full-precision files (more than 15 digits) at their first such cell.
 
 Usage: ``python -m benchmarks.loading``.
 """
@@ -23,6 +26,7 @@ from auvgraph.io.mission import load_mission, write_mission
 DURATION_S = 3600.0
 RATES_HZ = {"imu": 100.0, "attitude": 25.0, "controls": 25.0, "depth": 1.0, "dvl": 1.0, "truth": 10.0}
 TARGET_S = 3.0
+LOGGER_DIGITS = 6   # significant digits of the logger-precision copy (the simulator's sensor files have up to 6)
 
 
 def _columns(stream: str, t: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -45,14 +49,16 @@ def _columns(stream: str, t: np.ndarray, rng: np.random.Generator) -> dict[str, 
             "yaw": 0.3 + 1e-3 * t}
 
 
-def write_hour_mission(root: Path, seed: int = 0) -> Path:
-    """Write the one-hour mission with plain numpy (``repr`` floats, as the format asks)."""
+def write_hour_mission(root: Path, seed: int = 0, digits: int | None = None) -> Path:
+    """Write the one-hour mission with plain numpy: ``repr`` floats (every digit of a double), or
+    with ``digits`` significant digits, as a logger writes its sensors' readings."""
     rng = np.random.default_rng(seed)
     root.mkdir(parents=True)
     files = {}
+    cell = float.__repr__ if digits is None else f"{{:.{int(digits)}g}}".format
     for stream, rate in RATES_HZ.items():
         cols = _columns(stream, np.arange(0.0, DURATION_S, 1.0 / rate), rng)
-        cells = [list(map(float.__repr__, c.tolist())) for c in cols.values()]
+        cells = [list(map(cell, c.tolist())) for c in cols.values()]
         text = "\n".join([",".join(cols), *map(",".join, zip(*cells))]) + "\n"
         files[stream] = f"{stream}.csv"
         (root / files[stream]).write_text(text)
@@ -89,10 +95,19 @@ def main(repeats: int = 3) -> dict:
         start = time.perf_counter()
         write_mission(mission, Path(tmp) / "copy")
         t_write = time.perf_counter() - start
+        # the same hour at a logger's precision: the large files go through the compiled reader
+        logged = write_hour_mission(Path(tmp) / "logged", digits=LOGGER_DIGITS)
+        logged_files = [logged / f"{s}.csv" for s in RATES_HZ]
+        t_loadtxt_logged = _best_of(lambda: [np.loadtxt(f, delimiter=",", skiprows=1) for f in logged_files], repeats)
+        t_load_logged = _best_of(lambda: load_mission(logged), repeats)
     figures = {
         "load_mission_s": round(t_load, 3),
         "loadtxt_s": round(t_loadtxt, 3),
         "ratio_load_mission_over_loadtxt": round(t_load / t_loadtxt, 3),
+        "logger_digits": LOGGER_DIGITS,
+        "load_mission_logged_s": round(t_load_logged, 3),
+        "loadtxt_logged_s": round(t_loadtxt_logged, 3),
+        "ratio_load_mission_over_loadtxt_logged": round(t_load_logged / t_loadtxt_logged, 3),
         "write_mission_s": round(t_write, 3),
         "imu_rows": rows["imu"],
         "total_rows": sum(rows.values()),
@@ -105,6 +120,10 @@ def main(repeats: int = 3) -> dict:
     print(f"  numpy.loadtxt of the same files: {t_loadtxt:.3f} s")
     print(f"  ratio load_mission / loadtxt:    {t_load / t_loadtxt:.2f}")
     print(f"  write_mission:                   {t_write:.3f} s")
+    print(f"the same hour with {LOGGER_DIGITS} significant digits (a logger's precision):")
+    print(f"  load_mission (with validation): {t_load_logged:.3f} s")
+    print(f"  numpy.loadtxt of the same files: {t_loadtxt_logged:.3f} s")
+    print(f"  ratio load_mission / loadtxt:    {t_load_logged / t_loadtxt_logged:.2f}")
     return figures
 
 

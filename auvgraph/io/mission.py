@@ -173,17 +173,30 @@ def _require_columns(names: list[str], required: tuple[str, ...] | list[str], la
         raise MissionFormatError(label, f"is missing the column{plural} {', '.join(missing)} (header: {','.join(names)})", 1)
 
 
+#: A file at least this large is read by the compiled plain-number reader first
+#: (:mod:`auvgraph.io.plain_numbers`, the same values to the bit); below it, by numpy's parser alone.
+COMPILED_PARSE_MIN_BYTES = 4 * 1024**2
+
+
 def _parse_numbers(path: Path, raw: bytes, residue: bytes, names: list[str], nrows: int, label: str) -> np.ndarray:
     """(nrows, ncols) float64 array of the data lines, or an error naming the bad line.
 
-    numpy's C parser reads the file in one pass. It skips empty lines, so a row
-    count that differs from the number of lines also sends us to the slow scan.
+    A large file whose cells are all plain decimal numbers is read by a compiled loop
+    (:mod:`auvgraph.io.plain_numbers`); any other, and any such file with a cell it does not
+    take, by numpy's C parser in one pass. That skips empty lines, so a row count that
+    differs from the number of lines also sends us to the slow scan.
     """
     ncols = len(names)
     if nrows == 0:
         return np.empty((0, ncols))
     if b"#" in residue:
         _locate_bad_line(raw, names, label)
+    if len(raw) >= COMPILED_PARSE_MIN_BYTES:
+        from auvgraph.io import plain_numbers  # Numba's import (~0.5 s) pays off on large files only
+
+        data = plain_numbers.parse(memoryview(raw)[raw.find(b"\n") + 1:], nrows, ncols)
+        if data is not None:
+            return data
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" on blank-only bodies

@@ -16,12 +16,12 @@ $(BIN)/python:
 
 # The environment is exactly the committed lock (every package pinned, with hashes); the
 # package itself goes in editable on top, with the build backend taken from the lock; then
-# Numba compiles the model's, the slerp's and the IMU gate's loops once (cached in __pycache__).
+# Numba compiles the model's, the slerp's, the IMU gate's and the CSV reader's loops once (cached in __pycache__).
 $(STAMP): $(LOCK) pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --require-hashes -r $(LOCK)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -m ipykernel install --sys-prefix --name python3 >/dev/null
-	$(BIN)/python -c "from auvgraph.model import integrator; from auvgraph.graph import slerp; from factors import hampel; integrator.load(); slerp.load(); hampel.load()"
+	$(BIN)/python -c "from auvgraph.model import integrator; from auvgraph.graph import slerp; from auvgraph.io import plain_numbers; from factors import hampel; integrator.load(); slerp.load(); plain_numbers.load(); hampel.load()"
 	touch $(STAMP)
 
 # Re-resolve the lock from pyproject.toml. Pins already in the lock are kept unless named:

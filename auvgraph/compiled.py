@@ -6,8 +6,9 @@ a service user without a home) makes ``njit(cache=True)`` raise at import. There
 function is compiled in memory for the process instead (seconds at its first call), and a
 RuntimeWarning says so once, with the remedy: point ``NUMBA_CACHE_DIR`` at a writable
 directory. Used by the compiled loops of :mod:`auvgraph.model.integrator` and
-:mod:`auvgraph.graph.slerp` (:mod:`factors.hampel` has its own: the factors package stands
-alone), whose callers hand them their arrays through :func:`c_array`.
+:mod:`auvgraph.graph.slerp`, whose callers hand them their arrays through :func:`c_array`,
+and by :mod:`auvgraph.io.plain_numbers`, which reads a file's bytes as they are
+(:mod:`factors.hampel` has its own: the factors package stands alone).
 """
 
 from __future__ import annotations

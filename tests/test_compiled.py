@@ -53,19 +53,23 @@ def test_the_imu_gates_loop_without_a_cache_place(tmp_path):
 def test_batch_and_navigator_call_each_loop_with_the_signature_it_was_compiled_for():
     """Numba compiles one machine-code version per argument type, and a read-only or strided array
     is another type: a caller that passed one would compile again mid-run (5 s in the navigator's
-    first keyframe, seen once). After a batch and an online smooth of tamar-m1, each loop the
-    callers use holds the one signature that `load()` (and so `make venv`) compiles."""
+    first keyframe, seen once). After a batch and an online smooth of tamar-m1 (its files read by
+    the compiled CSV reader, the size limit at zero), each loop the callers use holds the one
+    signature that `load()` (and so `make venv`) compiles."""
     code = (
-        "from auvgraph.io.mission import load_mission\n"
+        "from auvgraph.io import mission as mission_io\n"
         "from auvgraph.methods import SmoothOptions, method_function\n"
         "from auvgraph.model.modelfile import gavia_baseline\n"
         "from auvgraph.model import integrator\nfrom auvgraph.graph import slerp\nfrom factors import hampel\n"
-        "for m in (integrator, slerp, hampel):\n    m.load()\n"
-        "mission = load_mission('datasets/tamar-m1')\n"
+        "from auvgraph.io import plain_numbers\n"
+        "for m in (integrator, slerp, hampel, plain_numbers):\n    m.load()\n"
+        "mission_io.COMPILED_PARSE_MIN_BYTES = 0\n"
+        "mission = mission_io.load_mission('datasets/tamar-m1')\n"
         "for options in (SmoothOptions(), SmoothOptions(online=True)):\n"
         "    method_function('graph')(mission, gavia_baseline(), options)\n"
-        "print([len(f.signatures) for f in (integrator.water_velocity, slerp.rotations, hampel.running_median_flags)])")
+        "print([len(f.signatures) for f in (integrator.water_velocity, slerp.rotations, hampel.running_median_flags,\n"
+        "                                   plain_numbers._scan)])")
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600,
                           env={**os.environ, "RERUN_ANALYTICS": "0"})
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip().splitlines()[-1] == "[1, 1, 1]"
+    assert done.stdout.strip().splitlines()[-1] == "[1, 1, 1, 1]"

@@ -112,3 +112,9 @@ def parse(body, nrows: int, ncols: int) -> np.ndarray | None:
     out = np.empty((nrows, ncols))
     status = _scan(np.frombuffer(body, dtype=np.uint8), int(nrows), int(ncols), _POW10, _NAN, out)
     return out if status == 0 else None
+
+
+def load() -> None:
+    """Compile (first use after install) or load (from the cache) the reader now (``make venv``
+    compiles it with the other loops, so that a user's first large file does not wait for it)."""
+    parse(b"0,1\n", 1, 2)

@@ -122,13 +122,11 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         ordering = graph.orderingCOLAMD()
         fast = _cholesky_steps(graph, initial, ordering, int(max_iterations), step_tol, relative_tol, check)
         values, error, e0, iteration, cholesky_steps, use_cholesky, certify = fast
-        if certify and check == "none":
-            return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
-                                 method="gauss-newton", converged=True, cholesky_iterations=cholesky_steps)
+        converged = certify and check == "none"   # unchecked: where Cholesky's steps stop is the result
     else:
         e0 = float(graph.error(initial))
         values, error = initial, e0
-    while iteration < int(max_iterations):
+    while not converged and iteration < int(max_iterations):
         iteration += 1
         tree = delta = None   # the last iteration's tree and step: freed before this one's are made
         checking = certify     # this elimination checks a point Cholesky judged converged

@@ -273,7 +273,8 @@ class LayerStates:
 
         ``c_mean(step)``: the horizontal prior mean (NED m/s) for a state first used at ``step``."""
         for i in new:
-            self._prior(book, t_kf, i, c_mean, self._linked_to(t_kf, i, self.latest_of_layer.get(self.layer[i])))
+            revisit = self._walk_interval(t_kf, i, self.latest_of_layer.get(self.layer[i])) is not None
+            self._prior(book, t_kf, i, c_mean, revisit)
         pos = {self.states[i]: i for i in new}
         for i in new:
             e, j = self.epoch[i], self.layer[i]
@@ -323,34 +324,34 @@ class LayerStates:
         j = self.layer[i]
         prev = self.latest_of_layer.get(j)
         self.latest_of_layer[j] = i
-        if not self._linked_to(t_kf, i, prev):
+        dt = self._walk_interval(t_kf, i, prev)
+        if dt is None:
             return
-        dt = self._walk_dt(t_kf, i, prev)
         step = self.step[i]
         book.add(current_layers.current_time_walk_factor(
             C(self.states[prev]), C(self.states[i]), cfg.current_time_walk_per_sqrt_s, dt),
             "current_time_walk", t_kf[step], step)
 
-    def _walk_dt(self, t_kf, i: int, prev: int) -> float:
-        """The time walk's interval: from the last use of the old state to the first use of the new one."""
-        return max(float(t_kf[self.step[i]] - t_kf[self.last_use(prev)]), 1.0 / self.config.keyframe_rate_hz)
-
-    def _linked_to(self, t_kf, i: int, prev: int | None) -> bool:
-        """Whether a time walk links state ``i`` to ``prev``, its layer's state before it."""
+    def _walk_interval(self, t_kf, i: int, prev: int | None) -> float | None:
+        """The interval of the time walk from ``prev`` (its layer's state before it) to state ``i``:
+        from the last use of the old state to the first use of the new one; None where no walk
+        links them (no earlier state, or one so long ago that the walk's σ would exceed
+        ``current_time_walk_max_sigma``)."""
         if prev is None:
-            return False
+            return None
         cfg = self.config
+        dt = max(float(t_kf[self.step[i]] - t_kf[self.last_use(prev)]), 1.0 / cfg.keyframe_rate_hz)
         # After so long the old estimate says little about the new current, and
         # the link would tie an onboard smoother's newest keyframes to states
         # from long ago (every update then re-eliminates that path).
-        return cfg.current_time_walk_per_sqrt_s * np.sqrt(self._walk_dt(t_kf, i, prev)) <= cfg.current_time_walk_max_sigma
+        return dt if cfg.current_time_walk_per_sqrt_s * np.sqrt(dt) <= cfg.current_time_walk_max_sigma else None
 
     def emit_all(self, book: FactorBook, t_kf: np.ndarray, c_mean) -> None:
         """Batch: every state's factors, in (epoch, layer) order."""
         order = sorted(range(len(self.states)), key=lambda i: (self.epoch[i], self.layer[i]))
         latest: dict[int, int] = {}
         for i in order:
-            self._prior(book, t_kf, i, c_mean, self._linked_to(t_kf, i, latest.get(self.layer[i])))
+            self._prior(book, t_kf, i, c_mean, self._walk_interval(t_kf, i, latest.get(self.layer[i])) is not None)
             latest[self.layer[i]] = i
         for a, b in zip(order[:-1], order[1:]):
             if self.epoch[a] == self.epoch[b] and self.layer[b] == self.layer[a] + 1:

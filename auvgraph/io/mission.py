@@ -76,11 +76,11 @@ def read_csv_table(
     # stray characters) that the text checks can scan quickly.
     residue = raw.translate(None, _PLAIN_NUMBER_BYTES)
     _check_text(raw, residue, label)
-    names, nrows = _read_header(raw, label)
+    names, nrows, body = _read_header(raw, label)
     _require_columns(names, required_columns, label)
     if nrows > validation.MAX_ROWS:
         raise MissionFormatError(label, f"has {nrows} rows, more than the {validation.MAX_ROWS} allowed for one stream; is it a log of one mission?")
-    data = _parse_numbers(path, raw, residue, names, nrows, label)
+    data = _parse_numbers(path, raw, residue, names, nrows, label, body)
     if not allow_nan:
         bad = ~np.isfinite(data)
         if bad.any():
@@ -138,8 +138,8 @@ def _check_text(raw: bytes, residue: bytes, label: str) -> None:
         raise MissionFormatError(label, "has a bare carriage return; lines must end with \\n (or \\r\\n)", _line_at(raw, offset))
 
 
-def _read_header(raw: bytes, label: str) -> tuple[list[str], int]:
-    """Header names and the number of data lines after it."""
+def _read_header(raw: bytes, label: str) -> tuple[list[str], int, int]:
+    """Header names, the number of data lines after it and the offset of the first."""
     if not raw:
         raise MissionFormatError(label, "is empty; a CSV file starts with its header row", 1)
     end = raw.find(b"\n")
@@ -163,7 +163,7 @@ def _read_header(raw: bytes, label: str) -> tuple[list[str], int]:
         if n in seen:
             raise MissionFormatError(label, f"column {n!r} appears twice in the header", 1)
         seen.add(n)
-    return names, nrows
+    return names, nrows, (len(raw) if end < 0 else end + 1)
 
 
 def _require_columns(names: list[str], required: tuple[str, ...] | list[str], label: str) -> None:
@@ -178,11 +178,12 @@ def _require_columns(names: list[str], required: tuple[str, ...] | list[str], la
 COMPILED_PARSE_MIN_BYTES = 4 * 1024**2
 
 
-def _parse_numbers(path: Path, raw: bytes, residue: bytes, names: list[str], nrows: int, label: str) -> np.ndarray:
+def _parse_numbers(path: Path, raw: bytes, residue: bytes, names: list[str], nrows: int, label: str,
+                   body: int) -> np.ndarray:
     """(nrows, ncols) float64 array of the data lines, or an error naming the bad line.
 
     A large file whose cells are all plain decimal numbers is read by a compiled loop
-    (:mod:`auvgraph.io.plain_numbers`); any other, and any such file with a cell it does not
+    (:mod:`auvgraph.io.plain_numbers`, from ``body``, the offset of the first data line); any other, and any such file with a cell it does not
     take, by numpy's C parser in one pass. That skips empty lines, so a row count that
     differs from the number of lines also sends us to the slow scan.
     """
@@ -194,7 +195,7 @@ def _parse_numbers(path: Path, raw: bytes, residue: bytes, names: list[str], nro
     if len(raw) >= COMPILED_PARSE_MIN_BYTES:
         from auvgraph.io import plain_numbers  # Numba's import (~0.5 s) pays off on large files only
 
-        data = plain_numbers.parse(memoryview(raw)[raw.find(b"\n") + 1:], nrows, ncols)
+        data = plain_numbers.parse(memoryview(raw)[body:], nrows, ncols)
         if data is not None:
             return data
     try:

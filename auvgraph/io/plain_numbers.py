@@ -3,11 +3,12 @@
 A logger writes cells such as ``-0.01542``, ``8e-05`` or ``1402.5``. Each is a sign, at most
 15 significant digits and a power of ten within ±22; for those, ``m × 10^e`` (or ``m / 10^−e``)
 with the integer m and the exact double 10^|e| is one correctly rounded IEEE operation
-(Clinger's fast path), so the value is bit for bit what a correctly rounded parser
-(numpy's, Python's ``float``) gives; ``nan`` (any case, signed) is read as they read it. :func:`parse` reads such a body in one compiled pass
-(bluewater-1h's 22 MB IMU file: 0.51 s with ``numpy.loadtxt``, see docs/performance.md) and
-answers ``None`` at the first cell it does not take (more digits, ``inf``, spaces, an empty
-cell, a ragged row), so the caller reads the file the general way, with its error messages.
+(Clinger's fast path), so the value is bit for bit what a correctly rounded parser (numpy's,
+Python's ``float``) gives; ``nan`` (any case, signed) is read as they read it. :func:`parse`
+reads such a body in one compiled pass (bluewater-1h's 22 MB IMU file: 0.11 s, against 0.70 s
+with ``numpy.loadtxt`` measured beside it; docs/performance.md) and answers ``None`` at the
+first cell it does not take (more digits, ``inf``, spaces, an empty cell, a ragged row), so the
+caller reads the file the general way, with its error messages.
 """
 
 from __future__ import annotations

@@ -122,10 +122,14 @@ def _layer_use(carry_s: float) -> tuple[LayerStates, dict]:
     layers = LayerStates(dataclasses.replace(GraphConfig(), layer_epoch_carry_s=carry_s))
     made = {}
     for k in range(80):
-        pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
-        pings += [30] if k == 10 else [23] if k == 50 else []
-        made[k] = sorted((layers.epoch[i], layers.layer[i]) for i in layers.add(k, 0.5 * k, k // 60, 10, pings))
+        made[k] = sorted((layers.epoch[i], layers.layer[i]) for i in layers.add(k, 0.5 * k, k // 60, 10, _pings(k)))
     return layers, made
+
+
+def _pings(k: int) -> list[int]:
+    """The ADCP layers of keyframe k in :func:`_layer_use`'s pattern."""
+    pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
+    return pings + ([30] if k == 10 else [23] if k == 50 else [])
 
 
 def test_a_new_epoch_makes_the_states_of_the_layers_used_just_before_it():
@@ -178,17 +182,13 @@ def test_a_layer_revisited_by_a_later_epoch_counts_its_prior_once():
 
     streamed, book = LayerStates(layers.config), FactorBook()   # the navigator's path: emit_new per keyframe
     for k in range(80):
-        pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
-        pings += [30] if k == 10 else [23] if k == 50 else []
-        new = streamed.add(k, 0.5 * k, k // 60, 10, pings)
+        new = streamed.add(k, 0.5 * k, k // 60, 10, _pings(k))
         streamed.emit_new(book, t_kf[:k + 1], new, lambda step: np.zeros(2))
     assert _prior_sigmas(book) == sigmas
 
     every, book = LayerStates(dataclasses.replace(layers.config, current_prior_revisit_sigma=None)), FactorBook()
     for k in range(80):
-        pings = list(range(0, 10)) if k % 10 == 1 else list(range(11, 21)) if k % 10 == 2 else []
-        pings += [30] if k == 10 else [23] if k == 50 else []
-        every.add(k, 0.5 * k, k // 60, 10, pings)
+        every.add(k, 0.5 * k, k // 60, 10, _pings(k))
     every.emit_all(book, t_kf, lambda step: np.zeros(2))
     assert all(sigma < 20.0 for sigma in _prior_sigmas(book).values())
 

@@ -272,9 +272,9 @@ class LayerStates:
         """Prior, smoothness to existing neighbours and time walk of the states at ``new``.
 
         ``c_mean(step)``: the horizontal prior mean (NED m/s) for a state first used at ``step``."""
+        links = {i: self._link(t_kf, i) for i in new}
         for i in new:
-            revisit = self._walk_interval(t_kf, i, self.latest_of_layer.get(self.layer[i])) is not None
-            self._prior(book, t_kf, i, c_mean, revisit)
+            self._prior(book, t_kf, i, c_mean, links[i][1] is not None)
         pos = {self.states[i]: i for i in new}
         for i in new:
             e, j = self.epoch[i], self.layer[i]
@@ -287,7 +287,7 @@ class LayerStates:
                 step = max(self.step[i], self.step[i_other] if i_other is not None else self._pos(other))
                 self._smoothness(book, t_kf, lo, hi, step)
         for i in new:
-            self._walk(book, t_kf, i)
+            self._walk(book, t_kf, i, *links[i])
 
     def _prior(self, book, t_kf, i: int, c_mean, revisit: bool = False) -> None:
         """The prior on state ``i``: no vertical current; horizontally the weak mean ``c_mean(step)``,
@@ -319,14 +319,19 @@ class LayerStates:
             C(lo), C(hi), cfg.current_smoothness_per_sqrt_m, cfg.layer_thickness_m,
             vertical_sigma=cfg.current_vertical_sigma), "current_smoothness", t_kf[step], step)
 
-    def _walk(self, book, t_kf, i: int) -> None:
-        cfg = self.config
+    def _link(self, t_kf, i: int) -> tuple[int | None, float | None]:
+        """(state ``i``'s layer's state before it, the interval of the time walk between them or
+        None: :meth:`_walk_interval`); ``i`` becomes its layer's newest state."""
         j = self.layer[i]
         prev = self.latest_of_layer.get(j)
         self.latest_of_layer[j] = i
-        dt = self._walk_interval(t_kf, i, prev)
+        return prev, self._walk_interval(t_kf, i, prev)
+
+    def _walk(self, book, t_kf, i: int, prev: int | None, dt: float | None) -> None:
+        """The time walk from ``prev`` to state ``i`` over ``dt`` (none where ``dt`` is None)."""
         if dt is None:
             return
+        cfg = self.config
         step = self.step[i]
         book.add(current_layers.current_time_walk_factor(
             C(self.states[prev]), C(self.states[i]), cfg.current_time_walk_per_sqrt_s, dt),
@@ -349,16 +354,15 @@ class LayerStates:
     def emit_all(self, book: FactorBook, t_kf: np.ndarray, c_mean) -> None:
         """Batch: every state's factors, in (epoch, layer) order."""
         order = sorted(range(len(self.states)), key=lambda i: (self.epoch[i], self.layer[i]))
-        latest: dict[int, int] = {}
+        self.latest_of_layer = {}
+        links = {i: self._link(t_kf, i) for i in order}
         for i in order:
-            self._prior(book, t_kf, i, c_mean, self._walk_interval(t_kf, i, latest.get(self.layer[i])) is not None)
-            latest[self.layer[i]] = i
+            self._prior(book, t_kf, i, c_mean, links[i][1] is not None)
         for a, b in zip(order[:-1], order[1:]):
             if self.epoch[a] == self.epoch[b] and self.layer[b] == self.layer[a] + 1:
                 self._smoothness(book, t_kf, self.states[a], self.states[b], max(self.step[a], self.step[b]))
-        self.latest_of_layer = {}
         for i in order:
-            self._walk(book, t_kf, i)
+            self._walk(book, t_kf, i, *links[i])
 
     def arrays(self, order=None):
         """(states, layer, epoch, step) as arrays in (epoch, layer) order."""

@@ -79,9 +79,18 @@ DEGRADES = 1.05
 
 
 def _cases():
-    """(label, change of the true vehicle, the smoother's model: None for the vehicle's own,
-    :func:`auvgraph.sim.scenarios.own_model`) of every row of a mission."""
-    return [*((label, change, gavia_baseline()) for label, change in CHANGES.items()), (RIGHT, {}, None)]
+    """(label, change of the true vehicle, the smoother's model of the mission: the baseline, or for
+    ``right`` the vehicle's own, :func:`auvgraph.sim.scenarios.own_model`) of every row of a mission."""
+    baseline = gavia_baseline()
+    return [*((label, change, lambda mission: baseline) for label, change in CHANGES.items()),
+            (RIGHT, {}, own_model)]
+
+
+def _solve_case(name: str, change: dict, model_of, drop: tuple, seed=None) -> tuple:
+    """(mission, {way: result}) of one row: the changed vehicle's mission smoothed every way."""
+    mission = _mission(name, change, drop, seed)
+    model = model_of(mission)
+    return mission, {way: _solve(mission, way, model) for way in WAYS}
 
 
 def _solve(mission, way: str, model):
@@ -127,10 +136,8 @@ def descents() -> list[dict]:
     rows = []
     for name, drop in MISSIONS:
         label_m = name + (" (model only)" if drop else "")
-        for label, change, model in _cases():
-            mission = _mission(name, change, drop)
-            model = model if model is not None else own_model(mission)
-            results = {way: _solve(mission, way, model) for way in WAYS}
+        for label, change, model_of in _cases():
+            mission, results = _solve_case(name, change, model_of, drop)
             rows.append(_row(label_m, label, {w: solution_metrics(mission, r)["final_error_pct_distance"]
                                               for w, r in results.items()}, results))
     return rows
@@ -141,10 +148,8 @@ def midwater() -> list[dict]:
     for name, drop, seeds in MIDWATER:
         for seed in seeds:
             label_m = name + (f" s{seed}" if seed is not None else "") + (" (model only)" if drop else "")
-            for label, change, model in _cases():
-                mission = _mission(name, change, drop, seed)
-                model = model if model is not None else own_model(mission)
-                results = {way: _solve(mission, way, model) for way in WAYS}
+            for label, change, model_of in _cases():
+                mission, results = _solve_case(name, change, model_of, drop, seed)
                 between = {w: between_fix_error(mission, r) for w, r in results.items()}
                 rows.append(_row(label_m, label, {w: b["pct"] for w, b in between.items()}, results,
                                  {"scenario": name, "seed": seed, "model_only": bool(drop),

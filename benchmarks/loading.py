@@ -68,6 +68,11 @@ def write_hour_mission(root: Path, seed: int = 0, digits: int | None = None) -> 
     return root
 
 
+def _bare_loadtxt(files) -> None:
+    for f in files:
+        np.loadtxt(f, delimiter=",", skiprows=1)
+
+
 def _best_of(fn, repeats: int) -> float:
     best = np.inf
     for _ in range(repeats):
@@ -85,11 +90,7 @@ def main(repeats: int = 3) -> dict:
         rows = {s: int(DURATION_S * r) for s, r in RATES_HZ.items()}
         size_mb = sum(f.stat().st_size for f in files) / 1e6
 
-        def bare_loadtxt():
-            for f in files:
-                np.loadtxt(f, delimiter=",", skiprows=1)
-
-        t_loadtxt = _best_of(bare_loadtxt, repeats)
+        t_loadtxt = _best_of(lambda: _bare_loadtxt(files), repeats)
         t_load = _best_of(lambda: load_mission(root), repeats)
         mission = load_mission(root)
         start = time.perf_counter()
@@ -98,7 +99,7 @@ def main(repeats: int = 3) -> dict:
         # the same hour at a logger's precision: the large files go through the compiled reader
         logged = write_hour_mission(Path(tmp) / "logged", digits=LOGGER_DIGITS)
         logged_files = [logged / f"{s}.csv" for s in RATES_HZ]
-        t_loadtxt_logged = _best_of(lambda: [np.loadtxt(f, delimiter=",", skiprows=1) for f in logged_files], repeats)
+        t_loadtxt_logged = _best_of(lambda: _bare_loadtxt(logged_files), repeats)
         t_load_logged = _best_of(lambda: load_mission(logged), repeats)
     figures = {
         "load_mission_s": round(t_load, 3),

@@ -210,6 +210,43 @@ def test_inputs_from_mission_rates_and_derivatives(baseline):
     assert np.sqrt(np.mean(naive ** 2)) > 3 * np.sqrt(np.mean(err ** 2))
 
 
+@pytest.mark.parametrize("n", [3, 4, 5, 24, 25, 26, 400])
+def test_smoothed_derivative_is_scipys_savitzky_golay(n):
+    """The derivative without scipy.signal: the weights and the "interp" edges of
+    ``savgol_filter(x, window, 2, deriv=1, mode="interp")`` to rounding, on windows cut by
+    short records; a quadratic's slope exactly, edges included."""
+    from scipy.signal import savgol_coeffs, savgol_filter
+
+    from auvgraph.model.hydrodynamics import savgol_derivative_weights, smoothed_derivative
+
+    t = 3.0 + 0.01 * np.arange(n)
+    x = np.cumsum(np.random.default_rng(n).normal(size=n))
+    window = min(25, n if n % 2 else n - 1)
+    want = savgol_filter(x, window, 2, deriv=1, delta=0.01, mode="interp")
+    np.testing.assert_allclose(smoothed_derivative(t, x), want, rtol=0, atol=1e-12 * np.abs(want).max())
+    for w, order, dt in ((window, 2, 0.01), (7, 3, 0.05), (25, 4, 0.002)):
+        coeffs = savgol_coeffs(w, order, deriv=1, delta=dt, use="dot")
+        np.testing.assert_allclose(savgol_derivative_weights(w, order, dt), coeffs, rtol=0,
+                                   atol=1e-12 * np.abs(coeffs).max())
+    quadratic = 0.7 - 2.0 * (t - 3.1) + 5.0 * (t - 3.1) ** 2
+    np.testing.assert_allclose(smoothed_derivative(t, quadratic), -2.0 + 10.0 * (t - 3.1), atol=1e-9)
+
+
+def test_smoothing_path_does_not_import_scipy_signal(tmp_path):
+    """The model's inputs (the smoothing path's one Savitzky–Golay use) leave scipy.signal
+    unimported (about 1 s of start-up on the command line, docs/performance.md)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from auvgraph.model.hydrodynamics import smoothed_derivative\n"
+            "import auvgraph.graph.smoother, auvgraph.graph.navigator\n"
+            "smoothed_derivative(0.01 * np.arange(300), np.sin(np.arange(300)))\n"
+            "print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_inputs_from_mission_unwraps_yaw_and_holds_rpm(baseline):
     mission = synthetic_id_mission(baseline, duration=20.0, seed=1)
     t = mission.attitude.t

@@ -65,8 +65,6 @@ def test_gaps_and_runs_are_the_general_ones():
 def _inputs_reference(imu_rows, att_rows, ctl_rows, t_from):
     """The model inputs over the whole window, then cut at ``t_from`` (what the navigator computed
     before it started from the first sample used)."""
-    from scipy.signal import savgol_coeffs
-
     from auvgraph.frames import interpolate_euler, wrap_angle
     from auvgraph.model import hydrodynamics as hd
 
@@ -79,7 +77,7 @@ def _inputs_reference(imu_rows, att_rows, ctl_rows, t_from):
         h = window // 2
         dots = np.gradient(rates, t, axis=0)
         # the navigator's filter: made for the spacing rounded to 1e-12 s (whatever ran before)
-        coeffs = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=round(dt, 12), use="dot")
+        coeffs = hd.savgol_derivative_weights(window, hd.DERIVATIVE_POLYORDER, round(dt, 12))
         dots[h:len(t) - h] = np.lib.stride_tricks.sliding_window_view(rates, window, axis=0) @ coeffs
     else:
         dots = np.column_stack([hd.smoothed_derivative(t, rates[:, i]) for i in range(3)])

@@ -268,8 +268,6 @@ class Navigator:
         from auvgraph.graph import slerp
         slerp.load()
         if model is not None:
-            from scipy.signal import savgol_filter  # noqa: F401
-
             from auvgraph.model import integrator
             integrator.load()
         if self.config.imu_gate == "robust":
@@ -1456,11 +1454,9 @@ def _model_inputs(imu_rows: np.ndarray, att_rows: np.ndarray, ctl_rows: np.ndarr
     if uniform and window <= n:
         key = (window, round(dt, 12))
         if key not in _SAVGOL:
-            from scipy.signal import savgol_coeffs
-
             # made for the key's own spacing, not the first dt that rounds to it: the same
             # coefficients whatever ran before in the process (deterministic)
-            _SAVGOL[key] = savgol_coeffs(window, hd.DERIVATIVE_POLYORDER, deriv=1, delta=key[1], use="dot")
+            _SAVGOL[key] = hd.savgol_derivative_weights(window, hd.DERIVATIVE_POLYORDER, key[1])
         h = window // 2
         # the filter on the rows [h, n - h), np.gradient's differences on the rest (rows first:stop)
         dots = np.empty((stop - first, 3))

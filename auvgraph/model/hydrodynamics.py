@@ -143,14 +143,43 @@ def hold_previous(t_samples, values, t_new) -> np.ndarray:
     return np.asarray(values, dtype=float)[np.clip(idx, 0, len(values) - 1)]
 
 
+def savgol_derivative_weights(window: int, polyorder: int, delta: float) -> np.ndarray:
+    """The Savitzky–Golay first-derivative weights of an odd ``window`` of samples ``delta`` apart:
+    dx/dt at the window's centre ≈ w · x[centre − h … centre + h], h = window // 2.
+
+    The least-squares polynomial of order ``polyorder`` through the window, p(j) = Σ_i c_i j^i
+    at offsets j = −h … h, has c = V⁺ x with V_ji = j^i (Vandermonde); its slope at j = 0 is
+    c_1, so w = (row 1 of V⁺) / delta. The same weights as ``scipy.signal.savgol_coeffs(window,
+    polyorder, deriv=1, delta=delta, use="dot")`` to rounding (tests/test_model.py), without
+    importing ``scipy.signal`` (about 1 s, most of it scipy.stats, on the command line's path).
+    """
+    h = int(window) // 2
+    vander = np.vander(np.arange(-h, h + 1, dtype=float), int(polyorder) + 1, increasing=True)
+    return np.linalg.pinv(vander)[1] / float(delta)
+
+
+def _savgol_edge_derivative(x: np.ndarray, window: int, polyorder: int, delta: float, left: bool) -> np.ndarray:
+    """The first ``window // 2`` (``left``) or last samples' derivative from one polynomial fitted
+    to the first (last) ``window`` samples (the edge rule of savgol_filter's mode "interp")."""
+    h = window // 2
+    j = np.arange(window, dtype=float)
+    fit = np.linalg.pinv(np.vander(j, polyorder + 1, increasing=True))   # coefficients c = fit · x
+    at = j[:h] if left else j[window - h:]
+    powers = np.arange(1, polyorder + 1)
+    slope = (powers * at[:, None] ** (powers - 1)) @ fit[1:]            # p'(at) as weights on x
+    return slope @ (x[:window] if left else x[len(x) - window:]) / delta
+
+
 def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
                         polyorder: int = DERIVATIVE_POLYORDER) -> np.ndarray:
     """dx/dt by a Savitzky–Golay derivative (local quadratic fit over ``window_s``).
 
     The signal is put on a uniform grid at the median sample interval, differentiated
-    with :func:`scipy.signal.savgol_filter` (``deriv=1``) and interpolated back. With a
-    0.25 s window and order 2 the filter passes ≈ 0–3 Hz and its gain falls below
-    −3 dB near 3.5 Hz, so gyro noise is not amplified as a plain difference would.
+    by :func:`savgol_derivative_weights` (the first and last half windows by the polynomial
+    fitted to the first and last window, as ``scipy.signal.savgol_filter(..., deriv=1,
+    mode="interp")``) and interpolated back. With a 0.25 s window and order 2 the filter
+    passes ≈ 0–3 Hz and its gain falls below −3 dB near 3.5 Hz, so gyro noise is not
+    amplified as a plain difference would.
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -166,9 +195,11 @@ def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
     if window <= polyorder:
         d = np.gradient(xg, grid)
     else:
-        from scipy.signal import savgol_filter  # imported here, not at start-up (docs/performance.md)
-
-        d = savgol_filter(xg, window, polyorder, deriv=1, delta=dt, mode="interp")
+        h = window // 2
+        d = np.empty_like(xg)
+        d[h:len(xg) - h] = np.convolve(xg, savgol_derivative_weights(window, polyorder, dt)[::-1], mode="valid")
+        d[:h] = _savgol_edge_derivative(xg, window, polyorder, dt, left=True)
+        d[len(xg) - h:] = _savgol_edge_derivative(xg, window, polyorder, dt, left=False)
     return d if uniform else np.interp(t, grid, d)
 
 

@@ -362,6 +362,18 @@ def test_no_check_stops_where_cholesky_stops(solved):
     assert plain.converged and plain.tree is None
     assert plain.iterations == plain.cholesky_iterations == gn.iterations - 1
     assert np.max(np.abs(_positions(plain.values, K) - _positions(gn.values, K))) < 1e-9
+    # the ordering it used is handed on, and given back it gives the same steps to the bit
+    assert plain.ordering is not None and plain.ordering.size() == problem.initial.size()
+    again = batch_solver.solve_batch(problem.graph, problem.initial, check="none", ordering=plain.ordering)
+    assert again.iterations == plain.iterations
+    assert np.array_equal(_positions(again.values, K), _positions(plain.values, K))
+    reversed_order = gtsam.Ordering()
+    for i in reversed(range(plain.ordering.size())):
+        reversed_order.push_back(plain.ordering.at(i))
+    other = batch_solver.solve_batch(problem.graph, problem.initial, check="none", ordering=reversed_order)
+    assert other.ordering.at(0) == plain.ordering.at(plain.ordering.size() - 1)
+    assert np.max(np.abs(_positions(other.values, K) - _positions(plain.values, K))) < 1e-6
+
 
 def test_combination_covariance_equals_the_joint_marginal(solved):
     """Cov(V_k − C_s) and Cov(X_i + X_j) by the triangular solve up the tree equal A Σ_joint Aᵀ

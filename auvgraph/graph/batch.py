@@ -64,6 +64,7 @@ class BatchSolution:
     method: str = "gauss-newton"                 # "gauss-newton", or "levenberg-marquardt" after a fallback
     converged: bool = True                       # stopped on its tests, not on the iteration limit
     cholesky_iterations: int = 0                 # of ``iterations``, those eliminated by Cholesky (the rest: QR)
+    ordering: gtsam.Ordering | None = None        # the elimination ordering of the Gauss–Newton steps
 
 
 def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bool = False
@@ -86,7 +87,8 @@ def lm_params(max_iterations: int = 100, relative_tol: float = 1e-7, verbose: bo
 
 def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
                 step_tol: float = 0.02, relative_tol: float = 1e-7, method: str = "gauss-newton",
-                cholesky: bool = True, check: str = "qr") -> BatchSolution:
+                cholesky: bool = True, check: str = "qr",
+                ordering: gtsam.Ordering | None = None) -> BatchSolution:
     """Minimise Σ‖e_i‖²_Σ over all variables (Gauss–Newton; LM with ``method="lm"``).
 
     Gauss–Newton stops when no tangent-space component of a **QR** step exceeds
@@ -105,6 +107,10 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
     size in accuracy (the false-lock pre-pass), the QR elimination (about 6× a
     Cholesky one) is saved. ``check="none"``: that point is the result, without a
     tree (for a re-solve whose covariances come from elsewhere: the calibration hold).
+
+    ``ordering``: the elimination ordering (None: COLAMD of the graph, 0.06 s on
+    bluewater-1h); the solution's ``ordering`` is the one used, valid for any graph on the
+    same keys (the calibration hold's re-solve takes the free solve's).
     """
     if check not in ("qr", "cholesky", "none"):
         raise ValueError(f"check must be 'qr', 'cholesky' or 'none', not {check!r}")
@@ -112,14 +118,14 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         return _solve_lm(graph, initial, float(graph.error(initial)), max_iterations)
     if method != "gauss-newton":
         raise ValueError(f"method must be 'gauss-newton' or 'lm', not {method!r}")
-    tree, ordering = None, None
+    tree = None
     converged = False
     use_cholesky = bool(cholesky)
     certify = False        # the next QR elimination checks a point Cholesky judged converged
     iteration = cholesky_steps = 0
     by_qr = checking = False
     if use_cholesky and int(max_iterations) > 0:
-        ordering = graph.orderingCOLAMD()
+        ordering = graph.orderingCOLAMD() if ordering is None else ordering
         fast = _cholesky_steps(graph, initial, ordering, int(max_iterations), step_tol, relative_tol, check)
         values, error, e0, iteration, cholesky_steps, use_cholesky, certify = fast
         converged = certify and check == "none"   # unchecked: where Cholesky's steps stop is the result
@@ -171,7 +177,7 @@ def solve_batch(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_it
         _tree_index(tree, delta)   # the marginal passes read the tree's dimensions from this step
     return BatchSolution(values=values, iterations=iteration, initial_error=e0, final_error=error,
                          tree=tree if kept else None, method="gauss-newton", converged=converged,
-                         cholesky_iterations=cholesky_steps)
+                         cholesky_iterations=cholesky_steps, ordering=ordering)
 
 
 def _cholesky_steps(graph, initial, ordering, max_iterations: int, step_tol: float, relative_tol: float, check: str):

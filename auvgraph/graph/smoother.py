@@ -585,7 +585,8 @@ def hold_unsupported_calibration(mission, problem: GraphProblem, sol, tree) -> t
     test = calibration_test(problem, sol.values, tree)
     if test is None or not test["held"]:
         return sol, test
-    held = _optimise(mission, calibration_held_graph(problem, test["held"]), sol.values, check="none")
+    held = _optimise(mission, calibration_held_graph(problem, test["held"]), sol.values, check="none",
+                     ordering=sol.ordering)
     return dataclasses.replace(sol, values=held.values, iterations=sol.iterations + held.iterations,
                                final_error=held.final_error, converged=held.converged), test
 

@@ -12,7 +12,10 @@ smoothed with the Gavia baseline model three ways (:data:`WAYS`): ``fixed`` (``m
 estimate is within 2 σ of the identified model is held there and the track re-solved).
 One more row per mission, ``right``, is the unchanged vehicle smoothed the same three ways
 with its own model (:func:`auvgraph.sim.scenarios.own_model`: the baseline file with the
-true vehicle's coefficients), the case where there is nothing to calibrate.
+true vehicle's coefficients), the case where there is nothing to calibrate. Each changed
+vehicle's mission is also smoothed once with that vehicle's own model (column ``own``): the
+change alters what the vehicle flies (a slower vehicle covers less distance in the same
+drift time), so what the model error costs is read against this, on the same mission.
 
 Two kinds of mission, two metrics:
 
@@ -29,9 +32,9 @@ Two kinds of mission, two metrics:
 
 Printed: the metric each way, fixed ÷ tested, the estimated calibration (the last
 block), its σ and whether the tested solve held it. What the issue asks: ≤ 1.0 % with
-the calibration where the fixed model degrades, read on the changed vehicles of the
-missions that the right model holds within 1 % and where the fixed model's error is
-above :data:`DEGRADES` × the right model's; and no result more than 5 % worse where the
+the calibration where the fixed model degrades, read on the changed vehicles' missions
+that their own model holds within 1 % and where the fixed model's error is above
+:data:`DEGRADES` × the own model's; and no result more than 5 % worse where the
 model is right (the ``right`` rows). The ``none`` rows get their own summary line: there
 the calibration corrects the identification's own error, and whether the track gains
 from that is what they show. Usage: ``python -m benchmarks model_mismatch``
@@ -74,8 +77,11 @@ CHANGES = {
 WAYS = {"fixed": {"model_calibration": False}, "free": {"model_calibration_min_z": None}, "tested": {}}
 #: the row of the unchanged vehicle smoothed with its own model (nothing to calibrate)
 RIGHT = "right"
-#: the fixed model "degrades" on a changed vehicle when its error exceeds this × the right model's
+#: the fixed model "degrades" on a changed vehicle when its error exceeds this × the right model's on
+#: the same mission (the changed vehicle's own model, ``OWN``)
 DEGRADES = 1.05
+#: a changed vehicle's mission smoothed with its own model: what the model error alone costs
+OWN = "own"
 
 
 def _cases():
@@ -87,10 +93,14 @@ def _cases():
 
 
 def _solve_case(name: str, change: dict, model_of, drop: tuple, seed=None) -> tuple:
-    """(mission, {way: result}) of one row: the changed vehicle's mission smoothed every way."""
+    """(mission, {way: result}) of one row: the changed vehicle's mission smoothed every way; for a
+    changed vehicle also ``OWN``: the same mission smoothed with that vehicle's own model (fixed)."""
     mission = _mission(name, change, drop, seed)
     model = model_of(mission)
-    return mission, {way: _solve(mission, way, model) for way in WAYS}
+    results = {way: _solve(mission, way, model) for way in WAYS}
+    if change:
+        results[OWN] = _solve(mission, "fixed", own_model(mission))
+    return mission, results
 
 
 def _solve(mission, way: str, model):
@@ -118,17 +128,22 @@ def _mission(name: str, change: dict, drop: tuple, seed=None):
     return mission
 
 
-HEADER = (f"{'mission':34s} {'change':12s} {'fixed %':>8s} {'free %':>8s} {'tested %':>8s} {'ratio':>6s}  "
-          "calibration: estimate ± σ (held: the tested solve kept the identified model)")
+HEADER = (f"{'mission':34s} {'change':12s} {'fixed %':>8s} {'free %':>8s} {'tested %':>8s} {'ratio':>6s} "
+          f"{'own %':>6s}  calibration: estimate ± σ (held: the tested solve kept the identified model; "
+          "own: the changed vehicle's own model on the same mission)")
 
 
 def _row(label_m, label, pct: dict, results: dict, extra=None) -> dict:
-    """``pct`` and ``results`` per way (:data:`WAYS`); ratio = fixed ÷ tested."""
+    """``pct`` and ``results`` per way (:data:`WAYS`, and :data:`OWN` for a changed vehicle); ratio =
+    fixed ÷ tested."""
     est = _calibration(results["tested"])
+    own = pct.get(OWN)
     print(f"{label_m:34s} {label:12s} {pct['fixed']:8.3f} {pct['free']:8.3f} {pct['tested']:8.3f} "
-          f"{pct['fixed'] / pct['tested']:6.2f}  {_calibration_text(est)}", flush=True)
+          f"{pct['fixed'] / pct['tested']:6.2f} {'' if own is None else f'{own:.3f}':>6s}  {_calibration_text(est)}",
+          flush=True)
     return {"mission": label_m, "change": label, "fixed_pct": pct["fixed"], "free_pct": pct["free"],
-            "calibrated_pct": pct["tested"], **{f"status_{w}": r.summary["status"] for w, r in results.items()},
+            "calibrated_pct": pct["tested"], "own_model_pct": own,
+            **{f"status_{w}": r.summary["status"] for w, r in results.items()},
             "calibration": est, **(extra or {})}
 
 
@@ -181,10 +196,11 @@ def _verdict(rows: list[dict]) -> dict:
     right = _changes([r for r in rows if r["change"] == RIGHT])
     unchanged = _changes([r for r in rows if r["change"] == "none"])
     changed = [r for r in rows if r["change"] not in ("none", RIGHT)]
-    # the issue's case: a mission the right model holds within 1 %, on which the fixed model degrades
-    right_pct = {r["mission"]: r["fixed_pct"] for r in rows if r["change"] == RIGHT}
-    degrades = [r for r in changed if right_pct[r["mission"]] <= 1.0
-                and r["fixed_pct"] > DEGRADES * right_pct[r["mission"]]]
+    # the issue's case: a changed vehicle's mission that its own model holds within 1 %, on which the
+    # fixed (identified) model degrades; the reference is the same mission, since the change also
+    # changes what the vehicle flies (gavia-deep-tide with drag +15 %: 1.13 % with its own model,
+    # against 0.98 % for the unchanged vehicle's mission)
+    degrades = [r for r in changed if r["own_model_pct"] <= 1.0 and r["fixed_pct"] > DEGRADES * r["own_model_pct"]]
     return {
         "degraded_rows": len(degrades),
         "degraded_within_1pct": (sum(r["calibrated_pct"] <= 1.0 for r in degrades) / len(degrades)
@@ -212,8 +228,8 @@ def _print_verdict(what: str, v: dict) -> None:
           f"{v['changed_within_1pct']:.0%}, free {v['changed_free_within_1pct']:.0%}, fixed "
           f"{v['changed_fixed_within_1pct']:.0%}")
     if v["degraded_rows"]:
-        print(f"  where the right model holds <= 1.0 % and the fixed model degrades (> {DEGRADES:g}x the right "
-              f"model's error; {v['degraded_rows']} rows): tested <= 1.0 % {v['degraded_within_1pct']:.0%}, "
+        print(f"  where the vehicle's own model holds <= 1.0 % and the fixed model degrades (> {DEGRADES:g}x the "
+              f"own model's error on the same mission; {v['degraded_rows']} rows): tested <= 1.0 % {v['degraded_within_1pct']:.0%}, "
               f"fixed {v['degraded_fixed_within_1pct']:.0%}")
 
 

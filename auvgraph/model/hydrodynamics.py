@@ -150,7 +150,7 @@ def savgol_derivative_weights(window: int, polyorder: int, delta: float) -> np.n
     The least-squares polynomial of order ``polyorder`` through the window, p(j) = Σ_i c_i j^i
     at offsets j = −h … h, has c = V⁺ x with V_ji = j^i (Vandermonde); its slope at j = 0 is
     c_1, so w = (row 1 of V⁺) / delta. The same weights as ``scipy.signal.savgol_coeffs(window,
-    polyorder, deriv=1, delta=delta, use="dot")`` to rounding (tests/test_model.py), without
+    polyorder, deriv=1, delta=delta, use="dot")`` to rounding (tests/test_model_hydrodynamics.py), without
     importing ``scipy.signal`` (about 1 s, most of it scipy.stats, on the command line's path).
     """
     h = int(window) // 2

@@ -64,7 +64,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from auvgraph.sim.currents import CurrentField, Seabed, UniformCurrent
-from auvgraph.sim.vehicle import InitialState, Leg, VehicleTruth
+from auvgraph.sim.vehicle import InitialState, Leg, VehicleTruth, pitch_command, wobble, wobble_parameters, wrap_pi
 
 EQUATIONS = "XYZKMN"
 VELOCITIES = "uvwpqr"
@@ -366,12 +366,6 @@ def scaled_vehicle(name: str, seed: int, length_range=(0.5, 2.0), mass_spread: f
 
 # --- the closed loop -------------------------------------------------------------
 
-def _wobble_parameters(rng: np.random.Generator, amplitude: float) -> tuple:
-    periods = rng.uniform(10.0, 60.0, 3)
-    phases = rng.uniform(0.0, 2 * math.pi, 3)
-    amps = amplitude * rng.uniform(0.5, 1.0, 3)
-    return tuple((float(a), float(2 * math.pi / T), float(ph)) for a, T, ph in zip(amps, periods, phases))
-
 
 def _current_table(current: CurrentField, t0: float, duration: float, depth_max: float,
                    dz: float = 0.1, dt_table: float = 10.0):
@@ -405,9 +399,6 @@ def _current_table(current: CurrentField, t0: float, duration: float, depth_max:
 
     return sample
 
-
-def _wrap(a: float) -> float:
-    return math.pi - (math.pi - a) % (2 * math.pi)
 
 
 def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
@@ -461,9 +452,6 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
         wf, tded = prop["wake_fraction"], prop["thrust_deduction"]
         tcoef = (1.0 - tded) * rho * D ** 4
     wob_p, wob_y = wobbles
-
-    def wobble(params, t):
-        return sum(a * math.sin(om * t + ph) for a, om, ph in params)
 
     def rhs(t, y, leg: Leg):
         n_, e_, d, ph, th, ps, ur, vr, wr, p, q, r, dr, ds, rpm, ith = y
@@ -557,20 +545,14 @@ def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
         dth = q * cph - r * sph
         dps = (q * sph + r * cph) / cth
         # autopilot
-        if leg.pitch is not None:
-            th_c = leg.pitch
-        else:
-            d_c = leg.depth if leg.depth is not None else seabed_depth(n_, e_) - leg.altitude
-            lim = th_max_default if leg.pitch_max is None else leg.pitch_max
-            th_c = min(max(k_z * (d - d_c) + k_zd * vd, -lim), lim)
-        th_c += wobble(wob_p, t)
+        th_c = pitch_command(leg, d, vd, n_, e_, seabed_depth, k_z, k_zd, th_max_default) + wobble(wob_p, t)
         e_th = th_c - th
         ctrl = max(uu, u_min * u_min)
         q_d = min(max(k_th * e_th, -q_max), q_max)
         ds_c = min(max(m55 * (w_q * (q_d - q) + k_i * ith) / (m_stern * ctrl), -dmax), dmax)
         dith = e_th if abs(ith + 1e-9 * e_th) < i_lim or ith * e_th < 0 else 0.0
         ps_c = leg.heading + wobble(wob_y, t)
-        r_d = min(max(k_psi * _wrap(ps_c - ps), -r_max), r_max)
+        r_d = min(max(k_psi * wrap_pi(ps_c - ps), -r_max), r_max)
         dr_c = min(max(m66 * w_r * (r_d - r) / (n_rud * ctrl), -dmax), dmax)
         return (vn, ve, vd, dph, dth, dps, acc[0], acc[1], acc[2], acc[3], acc[4], acc[5],
                 (dr_c - dr) / tfin, (ds_c - ds) / tfin, (leg.rpm - rpm) / tau_n, dith)
@@ -600,8 +582,8 @@ def simulate_sixdof(vehicle: SixDofVehicle, plan: list[Leg], *, current: Current
     current = current or UniformCurrent()
     ap = vehicle.autopilot
     if rng is not None:
-        wob = (_wobble_parameters(rng, math.radians(ap["pitch_wobble_deg"])),
-               _wobble_parameters(rng, math.radians(ap["yaw_wobble_deg"])))
+        wob = (wobble_parameters(rng, math.radians(ap["pitch_wobble_deg"])),
+               wobble_parameters(rng, math.radians(ap["yaw_wobble_deg"])))
     else:
         wob = ((), ())
     ends = np.cumsum([leg.duration for leg in plan]).tolist()

@@ -84,7 +84,8 @@ def body_rate_derivatives(euler, euler_rate, euler_acc) -> np.ndarray:
     ])
 
 
-def _wrap(a: float) -> float:
+def wrap_pi(a: float) -> float:
+    """An angle (rad, a float) wrapped to (−π, π] (the simulators' scalar form)."""
     return math.pi - (math.pi - a) % (2 * math.pi)
 
 
@@ -178,11 +179,31 @@ class InitialState:
     surge: float | None = None   # None: the steady surge at ``rpm``
 
 
-def _wobble_parameters(rng: np.random.Generator, amplitude: float) -> tuple:
+def wobble_parameters(rng: np.random.Generator, amplitude: float) -> tuple:
+    """Three seeded sinusoids (amplitude × U(0.5, 1), periods U(10, 60) s, random phases) as
+    (a, ω, φ) triples for :func:`wobble` (the autopilots' attitude wobbles, 3-DOF and 6-DOF)."""
     periods = rng.uniform(10.0, 60.0, 3)
     phases = rng.uniform(0.0, 2 * math.pi, 3)
     amps = amplitude * rng.uniform(0.5, 1.0, 3)
     return tuple((float(a), float(2 * math.pi / T), float(ph)) for a, T, ph in zip(amps, periods, phases))
+
+
+def wobble(params: tuple, t: float) -> float:
+    """Σ a sin(ω t + φ) over :func:`wobble_parameters`' triples (0 for none)."""
+    return sum(a * math.sin(om * t + ph) for a, om, ph in params)
+
+
+def pitch_command(leg: Leg, d: float, vd: float, n: float, e: float, seabed_depth, gain: float,
+                  rate_gain: float, pitch_max: float) -> float:
+    """The depth autopilot's pitch command θ_c (rad, before the wobble), shared by the 3-DOF and
+    6-DOF simulators: the leg's own pitch if it has one, else clip(k_z (d − d_c) + k_ż ḋ, ±θ_max)
+    towards its depth d_c, or towards its altitude above ``seabed_depth(n, e)``; the leg's
+    ``pitch_max`` replaces ``pitch_max`` where given."""
+    if leg.pitch is not None:
+        return leg.pitch
+    d_c = leg.depth if leg.depth is not None else seabed_depth(n, e) - leg.altitude
+    lim = pitch_max if leg.pitch_max is None else leg.pitch_max
+    return min(max(gain * (d - d_c) + rate_gain * vd, -lim), lim)
 
 
 # --- the truth -------------------------------------------------------------------
@@ -325,9 +346,9 @@ def simulate_vehicle(model, plan: list[Leg], *, current: CurrentField | None = N
     accel = water_acceleration(model)
     ap = autopilot
     if rng is not None:
-        wob_p = _wobble_parameters(rng, ap.pitch_wobble)
-        wob_y = _wobble_parameters(rng, ap.yaw_wobble)
-        wob_r = _wobble_parameters(rng, ap.roll_wobble)
+        wob_p = wobble_parameters(rng, ap.pitch_wobble)
+        wob_y = wobble_parameters(rng, ap.yaw_wobble)
+        wob_r = wobble_parameters(rng, ap.roll_wobble)
     else:
         wob_p = wob_y = wob_r = ()
     ends = np.cumsum([leg.duration for leg in plan]).tolist()
@@ -343,9 +364,6 @@ def simulate_vehicle(model, plan: list[Leg], *, current: CurrentField | None = N
     kz, kzd, thmax = ap.depth_gain, ap.depth_rate_gain, ap.pitch_max
     krr, troll, trpm = ap.roll_per_yaw_rate, ap.roll_tau, ap.rpm_tau
 
-    def wobble(params, t):
-        return sum(a * math.sin(om * t + ph) for a, om, ph in params)
-
     def rhs(t, y, leg: Leg):
         n, e, d, u, v, w, ph, th, ps, dph, dth, dps, rpm = y
         sph, cph, sth, cth = math.sin(ph), math.cos(ph), math.sin(th), math.cos(th)
@@ -356,16 +374,10 @@ def simulate_vehicle(model, plan: list[Leg], *, current: CurrentField | None = N
         ve = sps * cth * u + (sps * sth * sph + cps * cph) * v + (sps * sth * cph - cps * sph) * w + ce
         vd = -sth * u + cth * sph * v + cth * cph * w + cd
         # autopilot
-        if leg.pitch is not None:
-            th_c = leg.pitch
-        else:
-            d_c = leg.depth if leg.depth is not None else seabed_depth(n, e) - leg.altitude
-            lim = thmax if leg.pitch_max is None else leg.pitch_max
-            th_c = min(max(kz * (d - d_c) + kzd * vd, -lim), lim)
-        th_c += wobble(wob_p, t)
+        th_c = pitch_command(leg, d, vd, n, e, seabed_depth, kz, kzd, thmax) + wobble(wob_p, t)
         ddth = (min(max(kp * (th_c - th), -qmax), qmax) - dth) / tq
         ps_c = leg.heading + wobble(wob_y, t)
-        ddps = (min(max(ky * _wrap(ps_c - ps), -rmax), rmax) - dps) / tr
+        ddps = (min(max(ky * wrap_pi(ps_c - ps), -rmax), rmax) - dps) / tr
         ph_c = krr * dps + wobble(wob_r, t)
         ddph = ((ph_c - ph) / troll - dph) / tq
         drpm = (leg.rpm - rpm) / trpm

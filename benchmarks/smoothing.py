@@ -16,6 +16,10 @@ less (the same work, whatever the other processes do), and the ratio of those
   pre-pass (with the rebuild where it rejects pings) / solve (Gauss–Newton) / the
   calibration test (and the re-solve where it holds parameters) / marginal sigmas (one pass over the Bayes tree) / residual report / verdict /
   write, and what the split leaves unaccounted against the end-to-end run.
+* ``command_line_s``: the same as a user runs it, ``python -m auvgraph smooth MISSION
+  --out DIR`` in a fresh interpreter of the tree under test (its imports, Numba's cached
+  loops and the model's first use included, which the in-process best run no longer
+  pays), best of ``REPEATS`` (``command_line_runs_s``).
 * ``bare_gtsam``: the already-built graph and initial values solved by bare GTSAM
   with the pipeline's own solver (auvgraph.graph.batch): Gauss–Newton, each
   iteration linearise → COLAMD ordering → multifrontal Cholesky, and at the point
@@ -92,6 +96,19 @@ def _end_to_end(mission_dir: Path, out_dir: Path, model, options) -> dict:
             "target_end_to_end_s": TARGETS["end_to_end_s"],
             "iterations": result.summary.get("iterations"),
             "final_error_pct_distance": _final_error_pct(mission, result)}
+
+
+def _command_line(mission_dir: Path, out_dir: Path) -> float:
+    """Wall seconds of ``python -m auvgraph smooth MISSION --out DIR`` in a fresh interpreter of the
+    package this benchmark imports (its directory first on the path); the run must succeed."""
+    import subprocess
+
+    root = Path(batch_solver.__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(root), "RERUN_ANALYTICS": "0"}
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "auvgraph", "smooth", str(mission_dir), "--out", str(out_dir)],
+                   cwd=root, env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
 
 
 def _phases(mission_dir: Path, out_dir: Path, model, options) -> tuple[dict, object, object, int]:
@@ -255,6 +272,8 @@ def main(fixed_lag_s: float = 30.0, batch_only: bool = False) -> dict:
         runs = [_end_to_end(mission_dir, Path(tmp) / f"result{i}", model, options) for i in range(REPEATS)]
         out.update(min(runs, key=lambda r: r["end_to_end_s"]))
         out["end_to_end_runs_s"] = [round(r["end_to_end_s"], 2) for r in runs]
+        cli = [_command_line(mission_dir, Path(tmp) / f"cli{i}") for i in range(REPEATS)]
+        out["command_line_s"], out["command_line_runs_s"] = min(cli), [round(x, 2) for x in cli]
         phases, mission, problem, iterations = _phases(mission_dir, Path(tmp) / "phases", model, options)
         phases["unaccounted_s"] = out["end_to_end_s"] - phases["total_s"]
         out["phases"] = phases

@@ -400,7 +400,6 @@ def _current_table(current: CurrentField, t0: float, duration: float, depth_max:
     return sample
 
 
-
 def _rhs_factory(veh: SixDofVehicle, sample_current, seabed_depth, wobbles):
     """The state derivative f(t, y, leg) on floats (state layout: see simulate_sixdof)."""
     M_RB = veh.rigid_body_mass()

@@ -366,7 +366,6 @@ def scaled_vehicle(name: str, seed: int, length_range=(0.5, 2.0), mass_spread: f
 
 # --- the closed loop -------------------------------------------------------------
 
-
 def _current_table(current: CurrentField, t0: float, duration: float, depth_max: float,
                    dz: float = 0.1, dt_table: float = 10.0):
     """A float sampler (d, t) -> (c, ∂c/∂d, ∂c/∂t) of the field, bilinear on a table."""

@@ -143,31 +143,30 @@ def hold_previous(t_samples, values, t_new) -> np.ndarray:
     return np.asarray(values, dtype=float)[np.clip(idx, 0, len(values) - 1)]
 
 
-def savgol_derivative_weights(window: int, polyorder: int, delta: float) -> np.ndarray:
-    """The Savitzky–Golay first-derivative weights of an odd ``window`` of samples ``delta`` apart:
-    dx/dt at the window's centre ≈ w · x[centre − h … centre + h], h = window // 2.
+def savgol_slope_matrix(window: int, polyorder: int, delta: float) -> np.ndarray:
+    """(window, window) matrix S of Savitzky–Golay slopes: S[a] · x[0 … window−1] is dx/dt at sample
+    a of the least-squares polynomial of order ``polyorder`` through a window of samples ``delta``
+    apart.
 
-    The least-squares polynomial of order ``polyorder`` through the window, p(j) = Σ_i c_i j^i
-    at offsets j = −h … h, has c = V⁺ x with V_ji = j^i (Vandermonde); its slope at j = 0 is
-    c_1, so w = (row 1 of V⁺) / delta. The same weights as ``scipy.signal.savgol_coeffs(window,
-    polyorder, deriv=1, delta=delta, use="dot")`` to rounding (tests/test_model_hydrodynamics.py), without
-    importing ``scipy.signal`` (about 1 s, most of it scipy.stats, on the command line's path).
+    At offsets j = a − h from the centre (h = window // 2) the polynomial is p(j) = Σ_i c_i j^i
+    with c = V⁺ x, V_ji = j^i (Vandermonde); its slope is Σ_i i c_i j^(i−1) / delta. The centre
+    row S[h] is (row 1 of V⁺) / delta, the filter's weights (:func:`savgol_derivative_weights`);
+    the first and last h rows are the edge rule of ``scipy.signal.savgol_filter(..., deriv=1,
+    mode="interp")``. The same values as SciPy's to rounding (tests/test_model_hydrodynamics.py),
+    without importing ``scipy.signal`` (about 1 s, most of it scipy.stats, on the command line's
+    path).
     """
-    h = int(window) // 2
-    vander = np.vander(np.arange(-h, h + 1, dtype=float), int(polyorder) + 1, increasing=True)
-    return np.linalg.pinv(vander)[1] / float(delta)
+    j = np.arange(int(window), dtype=float) - int(window) // 2
+    fit = np.linalg.pinv(np.vander(j, int(polyorder) + 1, increasing=True))   # coefficients c = fit · x
+    powers = np.arange(1, int(polyorder) + 1)
+    return (powers * j[:, None] ** (powers - 1)) @ fit[1:] / float(delta)
 
 
-def _savgol_edge_derivative(x: np.ndarray, window: int, polyorder: int, delta: float, left: bool) -> np.ndarray:
-    """The first ``window // 2`` (``left``) or last samples' derivative from one polynomial fitted
-    to the first (last) ``window`` samples (the edge rule of savgol_filter's mode "interp")."""
-    h = window // 2
-    j = np.arange(window, dtype=float)
-    fit = np.linalg.pinv(np.vander(j, polyorder + 1, increasing=True))   # coefficients c = fit · x
-    at = j[:h] if left else j[window - h:]
-    powers = np.arange(1, polyorder + 1)
-    slope = (powers * at[:, None] ** (powers - 1)) @ fit[1:]            # p'(at) as weights on x
-    return slope @ (x[:window] if left else x[len(x) - window:]) / delta
+def savgol_derivative_weights(window: int, polyorder: int, delta: float) -> np.ndarray:
+    """The Savitzky–Golay first-derivative weights of an odd ``window``: dx/dt at the window's
+    centre ≈ w · x[centre − h … centre + h] (the centre row of :func:`savgol_slope_matrix`; the same
+    as ``scipy.signal.savgol_coeffs(window, polyorder, deriv=1, delta=delta, use="dot")``)."""
+    return savgol_slope_matrix(window, polyorder, delta)[int(window) // 2]
 
 
 def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
@@ -175,9 +174,9 @@ def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
     """dx/dt by a Savitzky–Golay derivative (local quadratic fit over ``window_s``).
 
     The signal is put on a uniform grid at the median sample interval, differentiated
-    by :func:`savgol_derivative_weights` (the first and last half windows by the polynomial
-    fitted to the first and last window, as ``scipy.signal.savgol_filter(..., deriv=1,
-    mode="interp")``) and interpolated back. With a 0.25 s window and order 2 the filter
+    by :func:`savgol_slope_matrix` (its centre row inside, the first and last half windows by
+    the polynomial fitted to the first and last window, as ``scipy.signal.savgol_filter(...,
+    deriv=1, mode="interp")``) and interpolated back. With a 0.25 s window and order 2 the filter
     passes ≈ 0–3 Hz and its gain falls below −3 dB near 3.5 Hz, so gyro noise is not
     amplified as a plain difference would.
     """
@@ -196,10 +195,11 @@ def smoothed_derivative(t, x, window_s: float = DERIVATIVE_WINDOW_S,
         d = np.gradient(xg, grid)
     else:
         h = window // 2
+        slopes = savgol_slope_matrix(window, polyorder, dt)
         d = np.empty_like(xg)
-        d[h:len(xg) - h] = np.convolve(xg, savgol_derivative_weights(window, polyorder, dt)[::-1], mode="valid")
-        d[:h] = _savgol_edge_derivative(xg, window, polyorder, dt, left=True)
-        d[len(xg) - h:] = _savgol_edge_derivative(xg, window, polyorder, dt, left=False)
+        d[h:len(xg) - h] = np.convolve(xg, slopes[h][::-1], mode="valid")
+        d[:h] = slopes[:h] @ xg[:window]
+        d[len(xg) - h:] = slopes[h + 1:] @ xg[len(xg) - window:]
     return d if uniform else np.interp(t, grid, d)
 
 

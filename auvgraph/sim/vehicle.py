@@ -85,7 +85,8 @@ def body_rate_derivatives(euler, euler_rate, euler_acc) -> np.ndarray:
 
 
 def wrap_pi(a: float) -> float:
-    """An angle (rad, a float) wrapped to (−π, π] (the simulators' scalar form)."""
+    """An angle (rad, a float) wrapped to (−π, π]: :func:`auvgraph.frames.wrap_angle` on one float,
+    without numpy's per-call cost, for the simulators' right-hand sides (evaluated per step)."""
     return math.pi - (math.pi - a) % (2 * math.pi)
 
 
@@ -107,7 +108,7 @@ def water_acceleration(model):
     lim = float(getattr(model, "lateral_limit", 1e9))
 
     def f(u, v, w, rpm, pitch, yaw, p, q, r, pd, qd, rd):
-        psi = math.pi - (math.pi - yaw) % (2 * math.pi)
+        psi = wrap_pi(yaw)
         vs = min(max(v, -lim), lim)
         ws = min(max(w, -lim), lim)
         ud = (a1 * rd + a2 * qd + a3 * math.sin(pitch) + a4 * u * u * u + a5 * u * abs(u)
